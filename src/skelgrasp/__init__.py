@@ -1,0 +1,47 @@
+"""skelgrasp: training-free parallel-jaw grasp detection from one depth frame.
+
+Implements and improves Vohra, Prakash & Behera, "Real-time Grasp Pose Estimation for
+Novel Objects in Densely Cluttered Environment" (arXiv 2001.02076).
+
+>>> from skelgrasp import detect, Intrinsics
+>>> det = detect(depth_m, Intrinsics(525, 525, 319.5, 239.5, 640, 480))  # doctest: +SKIP
+>>> det.best.position_cam_m  # doctest: +SKIP
+"""
+
+from ._version import __version__
+from .camera import Intrinsics, load_intrinsics
+from .config import (
+    BoundaryConfig,
+    CandidateConfig,
+    CleanupConfig,
+    DetectorConfig,
+    GripperConfig,
+    LoopConfig,
+    RegionConfig,
+    SelectionConfig,
+    SkeletonConfig,
+)
+from .detector import detect, detect_cloud
+from .errors import InputError
+from .result import Detection, Grasp, ObjectRegion
+
+__all__ = [
+    "BoundaryConfig",
+    "CandidateConfig",
+    "CleanupConfig",
+    "Detection",
+    "DetectorConfig",
+    "Grasp",
+    "GripperConfig",
+    "InputError",
+    "Intrinsics",
+    "LoopConfig",
+    "ObjectRegion",
+    "RegionConfig",
+    "SelectionConfig",
+    "SkeletonConfig",
+    "__version__",
+    "detect",
+    "detect_cloud",
+    "load_intrinsics",
+]

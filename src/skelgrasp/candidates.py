@@ -1,0 +1,158 @@
+"""Stage 3: grasp candidates in the image (paper Sec. III-C, IV-E 2).
+
+Each candidate is a centre ``(u, v)`` in pixels and the closing angle ``angle_rad`` of the
+gripper in the image: the angle of the closing direction from the +u axis (right) towards
++v (down), wrapped to [-pi/2, pi/2).
+
+Strategies:
+
+* ``skeleton`` (the paper): one candidate per skeleton pixel. The local skeleton inside a
+  circle of ``fit_radius_px`` gets a total-least-squares line (the principal axis of the
+  pixels' covariance), and the gripper closes perpendicular to it.
+* ``centroid`` (the paper's strategy 1): the centroid, with ``n_angles`` orientations.
+* ``pca`` (the paper's strategy 2): points along the region's major axis, closing along
+  the minor axis.
+
+The paper's eq. (10) computes the line slope from sigma_r and sigma_c (square roots of sums
+of squares) together with sigma_rc (a plain sum of products): the units disagree, so the
+angle is wrong on every skeleton that is not axis-aligned, and it divides 0 by 0 on a
+horizontal one. The correct total-least-squares slope uses the sums of squares themselves;
+``line_fit="paper"`` keeps the literal formula only for comparison.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .config import CandidateConfig
+
+__all__ = [
+    "centroid_candidates",
+    "line_angle_paper",
+    "line_angle_tls",
+    "pca_candidates",
+    "skeleton_candidates",
+    "wrap_angle",
+]
+
+
+def wrap_angle(angle_rad: np.ndarray | float) -> np.ndarray:
+    """Wrap an undirected angle to [-pi/2, pi/2)."""
+    return (np.asarray(angle_rad, dtype=np.float64) + np.pi / 2) % np.pi - np.pi / 2
+
+
+def _local_moments(
+    pixels_uv: np.ndarray, radius_px: float, chunk: int = 1024
+) -> tuple[np.ndarray, ...]:
+    """Per pixel: count and central second moments of the pixels within ``radius_px``."""
+    u = pixels_uv[:, 0].astype(np.float64)
+    v = pixels_uv[:, 1].astype(np.float64)
+    n = len(u)
+    out = [np.empty(n) for _ in range(6)]
+    r2 = radius_px * radius_px
+    for a in range(0, n, chunk):
+        du = u[a : a + chunk, None] - u[None, :]
+        dv = v[a : a + chunk, None] - v[None, :]
+        w = (du * du + dv * dv <= r2).astype(np.float64)
+        cnt = w.sum(axis=1)
+        mu = (w @ u) / cnt
+        mv = (w @ v) / cnt
+        suu = (w @ (u * u)) - cnt * mu * mu
+        svv = (w @ (v * v)) - cnt * mv * mv
+        suv = (w @ (u * v)) - cnt * mu * mv
+        for arr, val in zip(out, (cnt, mu, mv, suu, svv, suv)):
+            arr[a : a + chunk] = val
+    return tuple(out)
+
+
+def line_angle_tls(suu: np.ndarray, svv: np.ndarray, suv: np.ndarray) -> np.ndarray:
+    """Angle of the total-least-squares line from central sums of squares, in (u, v).
+
+    The principal axis of ``[[suu, suv], [suv, svv]]``; 0 for an isotropic spread.
+    """
+    suu = np.maximum(suu, 0.0)
+    svv = np.maximum(svv, 0.0)
+    return wrap_angle(0.5 * np.arctan2(2.0 * suv, suu - svv))
+
+
+def line_angle_paper(suu: np.ndarray, svv: np.ndarray, suv: np.ndarray) -> np.ndarray:
+    """Eq. (10)-(11) as printed: ``b = (s_r - s_c + sqrt((s_r - s_c)^2 + 4 s_rc^2)) / (2 s_rc)``
+    with ``s_r = sqrt(svv)``, ``s_c = sqrt(suu)``, ``s_rc = suv``; angle = arctan(b).
+
+    Rows are v and columns u, so b is dv/du. NaN where the formula divides 0 by 0.
+    """
+    s_r = np.sqrt(np.maximum(svv, 0.0))
+    s_c = np.sqrt(np.maximum(suu, 0.0))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        b = (s_r - s_c + np.sqrt((s_r - s_c) ** 2 + 4.0 * suv**2)) / (2.0 * suv)
+        return wrap_angle(np.arctan(b))
+
+
+def skeleton_candidates(
+    skeleton: np.ndarray, config: CandidateConfig = CandidateConfig()
+) -> tuple[np.ndarray, np.ndarray]:
+    """One candidate per skeleton pixel.
+
+    Parameters
+    ----------
+    skeleton : (H, W) bool
+    config : CandidateConfig
+
+    Returns
+    -------
+    centres_uv : (N, 2) float64
+        Candidate centres ``(u, v)`` in raster order of the skeleton.
+    angles_rad : (N,) float64
+        Closing angles, perpendicular to the local skeleton line; NaN where the paper's
+        literal fit is undefined.
+    """
+    rows, cols = np.nonzero(skeleton)
+    centres = np.stack([cols, rows], axis=1).astype(np.float64)
+    if len(centres) == 0:
+        return centres, np.zeros(0)
+    _, _, _, suu, svv, suv = _local_moments(centres, config.fit_radius_px)
+    fit = line_angle_paper if config.line_fit == "paper" else line_angle_tls
+    return centres, wrap_angle(fit(suu, svv, suv) + np.pi / 2)
+
+
+def centroid_candidates(
+    centroid_uv: tuple[float, float], config: CandidateConfig = CandidateConfig()
+) -> tuple[np.ndarray, np.ndarray]:
+    """``n_angles`` candidates at the centroid, angles evenly spaced from -pi/2."""
+    n = config.n_angles
+    angles = -np.pi / 2 + np.pi * np.arange(n) / n
+    centres = np.repeat(np.asarray(centroid_uv, dtype=np.float64)[None, :], n, axis=0)
+    return centres, angles
+
+
+def principal_axis(region: np.ndarray) -> tuple[tuple[float, float], float]:
+    """Centroid ``(u, v)`` and major-axis angle (rad, in (u, v)) of a region's pixels."""
+    rows, cols = np.nonzero(region)
+    u = cols.astype(np.float64)
+    v = rows.astype(np.float64)
+    mu, mv = u.mean(), v.mean()
+    suu = np.sum((u - mu) ** 2)
+    svv = np.sum((v - mv) ** 2)
+    suv = np.sum((u - mu) * (v - mv))
+    return (float(mu), float(mv)), float(line_angle_tls(suu, svv, suv))
+
+
+def pca_candidates(
+    region: np.ndarray, config: CandidateConfig = CandidateConfig()
+) -> tuple[np.ndarray, np.ndarray]:
+    """Candidates every ``pca_step_px`` along the major axis, inside the region, closing
+    along the minor axis."""
+    (mu, mv), major = principal_axis(region)
+    h, w = region.shape
+    reach = float(np.hypot(h, w))
+    t = np.arange(-reach, reach + 1e-9, config.pca_step_px)
+    u = mu + t * np.cos(major)
+    v = mv + t * np.sin(major)
+    ui = np.rint(u).astype(np.int64)
+    vi = np.rint(v).astype(np.int64)
+    inside = (ui >= 0) & (ui < w) & (vi >= 0) & (vi < h)
+    keep = np.zeros_like(inside)
+    keep[inside] = region[vi[inside], ui[inside]]
+    centres = np.stack([u[keep], v[keep]], axis=1)
+    angles = np.full(len(centres), float(wrap_angle(major + np.pi / 2)))
+    return centres, angles

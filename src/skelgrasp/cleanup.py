@@ -1,0 +1,42 @@
+"""Stage 1b: removal of false boundary points (ours; not in the paper).
+
+The raw score (eq. 4) is high wherever a point's neighbourhood is one-sided. Depth noise
+lifts single pixels out of flat surfaces; their near neighbours then all lie on one side,
+and the point scores as a boundary. Such dots are small and isolated, while real
+boundaries are long bands along depth edges, so boundary components (8-connected) with
+fewer than ``min_component_px`` pixels are removed.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from .config import CleanupConfig
+
+__all__ = ["clean_boundary"]
+
+
+def clean_boundary(mask: np.ndarray, config: CleanupConfig = CleanupConfig()) -> np.ndarray:
+    """Drop small 8-connected components of a boundary mask.
+
+    Parameters
+    ----------
+    mask : (H, W) bool
+        Raw boundary mask, indexed ``[row, col]``.
+    config : CleanupConfig
+
+    Returns
+    -------
+    (H, W) bool
+        The mask without components of fewer than ``config.min_component_px`` pixels.
+    """
+    mask = np.asarray(mask, dtype=bool)
+    if not config.enabled or not mask.any():
+        return mask.copy()
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(
+        mask.astype(np.uint8), connectivity=8, ltype=cv2.CV_32S
+    )
+    keep = stats[:, cv2.CC_STAT_AREA] >= config.min_component_px
+    keep[0] = False
+    return keep[labels]

@@ -1,0 +1,318 @@
+"""Frozen configuration records, one per pipeline stage.
+
+Every threshold of the detector lives here, with its unit in its name. The defaults are
+the paper's (Vohra et al., Sec. IV-D) where the paper gives a value; the others are ours
+and say so. Configs are immutable: derive a variant with :func:`dataclasses.replace`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, fields, replace
+from typing import Any, Literal
+
+from .errors import InputError
+
+__all__ = [
+    "BoundaryConfig",
+    "CandidateConfig",
+    "CleanupConfig",
+    "DetectorConfig",
+    "GripperConfig",
+    "LoopConfig",
+    "RegionConfig",
+    "SelectionConfig",
+    "SkeletonConfig",
+    "STRATEGIES",
+]
+
+STRATEGIES = ("skeleton", "centroid", "pca")
+
+
+def _check_choice(name: str, value: str, choices: tuple[str, ...]) -> None:
+    if value not in choices:
+        raise InputError(f"{name} must be one of {', '.join(choices)}; got {value!r}")
+
+
+def _check_positive(obj: object, *names: str) -> None:
+    for name in names:
+        value = getattr(obj, name)
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
+            raise InputError(f"{name} must be a positive number, got {value!r}")
+
+
+@dataclass(frozen=True)
+class GripperConfig:
+    """Parallel-jaw gripper geometry (WSG-50 defaults, paper Sec. IV-D v).
+
+    Attributes
+    ----------
+    max_opening_m : float
+        Largest distance between the fingers (the grasp rectangle's length).
+    finger_width_m : float
+        Finger width across the closing direction (the rectangle's breadth).
+    finger_thickness_m : float
+        Finger thickness along the closing direction: the depth of each finger region
+        at the rectangle's ends. Ours; the paper draws the regions without a size.
+    """
+
+    max_opening_m: float = 0.10
+    finger_width_m: float = 0.025
+    finger_thickness_m: float = 0.012
+
+    def __post_init__(self) -> None:
+        _check_positive(self, "max_opening_m", "finger_width_m", "finger_thickness_m")
+        if 2 * self.finger_thickness_m >= self.max_opening_m:
+            raise InputError(
+                f"finger_thickness_m={self.finger_thickness_m} leaves no room inside "
+                f"max_opening_m={self.max_opening_m}"
+            )
+
+
+@dataclass(frozen=True)
+class BoundaryConfig:
+    """Boundary score, paper eq. (1)-(4).
+
+    Attributes
+    ----------
+    radius_m : float
+        Neighbourhood radius r_s (paper: 0.02 m).
+    threshold : float
+        Score above which a point is a boundary point (paper: 0.35).
+    """
+
+    radius_m: float = 0.02
+    threshold: float = 0.35
+
+    def __post_init__(self) -> None:
+        _check_positive(self, "radius_m")
+        if not 0.0 <= self.threshold < 1.0:
+            raise InputError(f"threshold must lie in [0, 1), got {self.threshold!r}")
+
+
+@dataclass(frozen=True)
+class CleanupConfig:
+    """Removal of false boundary points (ours; the paper has no such stage).
+
+    Depth noise makes single pixels stick out of flat surfaces, and the raw score marks
+    them. Real boundaries form long bands, so 8-connected boundary components smaller
+    than ``min_component_px`` pixels are dropped.
+    """
+
+    enabled: bool = True
+    min_component_px: int = 30
+
+    def __post_init__(self) -> None:
+        _check_positive(self, "min_component_px")
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    """Closed-loop search over the boundary points (paper Sec. III-A 2).
+
+    Attributes
+    ----------
+    link_radius_m : float
+        Two boundary points are neighbours for the walk when they lie within this 3-D
+        distance. Ours: the paper's nearest neighbour has no limit, which lets the walk
+        jump between objects.
+    link_window_px : int
+        Half-size of the pixel window searched for links.
+    min_loop_points : int
+        Loops with fewer points are dropped.
+    layer_window_m : float
+        Window (at the frame's median depth) in which a point looks for deeper points
+        to decide its side of a depth edge.
+    layer_jump_m : float
+        Depth difference that counts as a depth edge between layers.
+    max_objects : int
+        Stop after this many objects.
+    """
+
+    link_radius_m: float = 0.01
+    link_window_px: int = 4
+    min_loop_points: int = 40
+    layer_window_m: float = 0.006
+    layer_jump_m: float = 0.01
+    max_objects: int = 20
+
+    def __post_init__(self) -> None:
+        _check_positive(
+            self,
+            "link_radius_m",
+            "link_window_px",
+            "min_loop_points",
+            "layer_window_m",
+            "layer_jump_m",
+            "max_objects",
+        )
+
+
+@dataclass(frozen=True)
+class RegionConfig:
+    """Object region from a loop (paper Sec. III-A 3, IV-D ii).
+
+    Attributes
+    ----------
+    method : {"enclosed", "flood"}
+        ``"enclosed"`` (default, ours) fills everything the loop encloses;
+        ``"flood"`` is the paper's flood fill from the loop's mean pixel, inverted when it
+        covers more than half the image.
+    min_region_px : int
+        Regions with fewer pixels are dropped.
+    max_region_fraction : float
+        Regions covering more of the image than this are dropped (table, image border).
+    max_overlap : float
+        A region whose pixels already belong to an earlier object by more than this
+        fraction is a duplicate (the table ring around an object) and is dropped.
+    hole_depth_m : float
+        ``enclosed`` only: enclosed pixels deeper than the loop's deepest point by more
+        than this are holes (a ring's middle) and are left out.
+    """
+
+    method: Literal["enclosed", "flood"] = "enclosed"
+    min_region_px: int = 150
+    max_region_fraction: float = 0.5
+    max_overlap: float = 0.5
+    hole_depth_m: float = 0.02
+
+    def __post_init__(self) -> None:
+        _check_choice("region method", self.method, ("enclosed", "flood"))
+        _check_positive(
+            self, "min_region_px", "max_region_fraction", "max_overlap", "hole_depth_m"
+        )
+
+
+@dataclass(frozen=True)
+class SkeletonConfig:
+    """Skeleton of the object region (paper Sec. III-B 2).
+
+    ``"thinning"`` (default, ours) is Zhang-Suen thinning, connected and one pixel wide;
+    ``"morphological"`` is the paper's erode/open skeleton (OpenCV, 3x3 cross).
+    """
+
+    method: Literal["thinning", "morphological"] = "thinning"
+
+    def __post_init__(self) -> None:
+        _check_choice("skeleton method", self.method, ("thinning", "morphological"))
+
+
+@dataclass(frozen=True)
+class CandidateConfig:
+    """Grasp candidates (paper Sec. III-C).
+
+    Attributes
+    ----------
+    fit_radius_px : float
+        Radius of the circle of local skeleton pixels fitted by total least squares.
+    line_fit : {"tls", "paper"}
+        ``"tls"`` is the principal axis of the covariance. ``"paper"`` is eq. (10) as
+        printed (standard deviations mixed with a covariance), kept for comparison only.
+    n_angles : int
+        Orientations swept by the ``centroid`` strategy.
+    pca_step_px : float
+        Spacing of candidates along the major axis for the ``pca`` strategy.
+    """
+
+    fit_radius_px: float = 10.0
+    line_fit: Literal["tls", "paper"] = "tls"
+    n_angles: int = 16
+    pca_step_px: float = 2.0
+
+    def __post_init__(self) -> None:
+        _check_positive(self, "fit_radius_px", "n_angles", "pca_step_px")
+        _check_choice("line_fit", self.line_fit, ("tls", "paper"))
+
+
+@dataclass(frozen=True)
+class SelectionConfig:
+    """Validity test and selection (paper Sec. III-D, IV-D v).
+
+    Attributes
+    ----------
+    finger_clearance_m : float
+        Every valid depth pixel in a finger region must be deeper than the reference by
+        more than this (paper: 0.03 m).
+    clearance_reference : {"surface", "centroid"}
+        ``"surface"`` (default, ours) compares with the object's top surface between the
+        fingers; ``"centroid"`` with the depth at the object centroid, as the paper does.
+    finger_placement : {"adaptive", "max_opening"}
+        ``"max_opening"`` checks the finger regions at the rectangle's ends, as the paper
+        does. ``"adaptive"`` (default, ours) places each finger just outside the object
+        along the closing line, so that a neighbour 4 cm away does not block a 2 cm grasp.
+    finger_margin_m : float
+        Gap between the object and an adaptive finger, and added to the needed opening.
+    """
+
+    finger_clearance_m: float = 0.03
+    clearance_reference: Literal["surface", "centroid"] = "surface"
+    finger_placement: Literal["adaptive", "max_opening"] = "adaptive"
+    finger_margin_m: float = 0.01
+
+    def __post_init__(self) -> None:
+        _check_positive(self, "finger_clearance_m", "finger_margin_m")
+        _check_choice("clearance_reference", self.clearance_reference, ("surface", "centroid"))
+        _check_choice("finger_placement", self.finger_placement, ("adaptive", "max_opening"))
+
+
+@dataclass(frozen=True)
+class DetectorConfig:
+    """All settings of the detector. ``DetectorConfig.paper()`` gives the literal paper."""
+
+    strategy: str = "skeleton"
+    gripper: GripperConfig = field(default_factory=GripperConfig)
+    boundary: BoundaryConfig = field(default_factory=BoundaryConfig)
+    cleanup: CleanupConfig = field(default_factory=CleanupConfig)
+    loops: LoopConfig = field(default_factory=LoopConfig)
+    region: RegionConfig = field(default_factory=RegionConfig)
+    skeleton: SkeletonConfig = field(default_factory=SkeletonConfig)
+    candidates: CandidateConfig = field(default_factory=CandidateConfig)
+    selection: SelectionConfig = field(default_factory=SelectionConfig)
+
+    def __post_init__(self) -> None:
+        _check_choice("strategy", self.strategy, STRATEGIES)
+
+    @classmethod
+    def paper(cls, strategy: str = "skeleton") -> DetectorConfig:
+        """The method as printed: no cleanup, flood fill, morphological skeleton,
+        eq. (10) literally, fingers at the maximum opening, clearance from the centroid."""
+        return cls(
+            strategy=strategy,
+            cleanup=CleanupConfig(enabled=False),
+            region=RegionConfig(method="flood"),
+            skeleton=SkeletonConfig(method="morphological"),
+            candidates=CandidateConfig(line_fit="paper"),
+            selection=SelectionConfig(
+                clearance_reference="centroid", finger_placement="max_opening"
+            ),
+        )
+
+    def with_options(self, **changes: Any) -> DetectorConfig:
+        """Return a copy with dotted-or-plain field changes, e.g. ``gripper__max_opening_m``."""
+        top: dict[str, Any] = {}
+        nested: dict[str, dict[str, Any]] = {}
+        for key, value in changes.items():
+            if "__" in key:
+                group, name = key.split("__", 1)
+                nested.setdefault(group, {})[name] = value
+            else:
+                top[key] = value
+        for group, values in nested.items():
+            top[group] = replace(getattr(self, group), **values)
+        return replace(self, **top)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> DetectorConfig:
+        kwargs: dict[str, Any] = {}
+        types = {f.name: f for f in fields(cls)}
+        for key, value in data.items():
+            if key not in types:
+                raise InputError(f"unknown config key {key!r}")
+            if isinstance(value, dict):
+                sub = getattr(cls(), key).__class__
+                kwargs[key] = sub(**value)
+            else:
+                kwargs[key] = value
+        return cls(**kwargs)

@@ -1,0 +1,199 @@
+"""Stage 1c: closed loops of boundary points (paper Sec. III-A 2).
+
+The paper walks from the boundary point nearest the camera to its nearest neighbour,
+removes visited points, backtracks at dead ends, and stops when the walk returns to its
+start. We keep that walk and add what it needs to work on real frames:
+
+* the boundary band is several pixels wide and, at a depth edge, has two layers (the
+  object's rim and the table around it) that touch in the image but not in 3-D, joined
+  by the object's visible side walls. Points are split into the rim layer and the rest
+  (:func:`layer_masks`), and each layer is thinned to one-pixel curves,
+  so the walk follows a curve instead of filling a band;
+* the nearest neighbour must lie within ``link_radius_m`` (the paper's has no limit, so a
+  walk could jump to another object);
+* the walk is repeated from the nearest remaining point until no point is left, giving
+  every loop in the frame, nearest first.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import cv2
+import numba as nb
+import numpy as np
+
+from .config import LoopConfig
+from .skeleton import thin
+
+__all__ = ["Loop", "find_loops", "layer_masks"]
+
+
+class Loop(NamedTuple):
+    """One closed loop.
+
+    Attributes
+    ----------
+    pixels_rc : (N, 2) int64
+        Loop pixels in walk order, as ``(row, col)``.
+    start_depth_m : float
+        z-depth of the loop's start, the loop point nearest the camera.
+    is_rim : bool
+        True when most loop points lie on an object's rim (the near side of a depth
+        edge); False when the loop runs on the surface around an object.
+    """
+
+    pixels_rc: np.ndarray
+    start_depth_m: float
+    is_rim: bool
+
+
+def layer_masks(
+    boundary: np.ndarray, depth: np.ndarray, *, window_px: int, jump_m: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Split boundary points into the two sides of a depth edge.
+
+    Within a square window of ``window_px`` half-size, a point with a neighbour deeper by
+    more than ``jump_m`` is on the near side of a depth edge (an object's rim or the wall
+    below it); every other boundary point (the surface around an object, noise, the
+    image border) forms the second layer. Missing pixels count as deeper: a depth sensor
+    loses pixels in the shadow beside an object's rim.
+
+    Returns ``(rim, rest)``, two ``(H, W)`` bool masks.
+    """
+    valid = depth > 0
+    size = (2 * window_px + 1, 2 * window_px + 1)
+    kernel = np.ones(size, dtype=np.uint8)
+    far = cv2.dilate(np.where(valid, depth, np.float32(1e6)).astype(np.float32), kernel)
+    deeper = far > depth + jump_m
+    rim = boundary & valid & deeper
+    rest = boundary & valid & ~deeper
+    return rim, rest
+
+
+@nb.njit(cache=True)
+def _walk_all(
+    curve: np.ndarray,
+    points: np.ndarray,
+    starts: np.ndarray,
+    link2: float,
+    window: int,
+    min_points: int,
+    max_loops: int,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Nearest-neighbour walks with backtracking, one from each unused start."""
+    h, w = curve.shape
+    available = curve.copy()
+    path = np.empty((starts.shape[0], 2), dtype=np.int64)
+    out = np.empty((starts.shape[0], 2), dtype=np.int64)
+    offsets = np.zeros(max_loops + 1, dtype=np.int64)
+    n_loops = 0
+    n_out = 0
+    for s in range(starts.shape[0]):
+        sr = starts[s, 0]
+        sc = starts[s, 1]
+        if not available[sr, sc]:
+            continue
+        available[sr, sc] = False
+        path[0, 0] = sr
+        path[0, 1] = sc
+        top = 1
+        closed = False
+        while top > 0:
+            r = path[top - 1, 0]
+            c = path[top - 1, 1]
+            if top >= min_points:
+                d2 = 0.0
+                for k in range(3):
+                    d = np.float64(points[r, c, k]) - np.float64(points[sr, sc, k])
+                    d2 += d * d
+                if d2 <= link2:
+                    closed = True
+                    break
+            best = -1.0
+            br = -1
+            bc = -1
+            for rr in range(max(r - window, 0), min(r + window + 1, h)):
+                for cc in range(max(c - window, 0), min(c + window + 1, w)):
+                    if not available[rr, cc]:
+                        continue
+                    d2 = 0.0
+                    for k in range(3):
+                        d = np.float64(points[rr, cc, k]) - np.float64(points[r, c, k])
+                        d2 += d * d
+                    if d2 <= link2 and (best < 0.0 or d2 < best):
+                        best = d2
+                        br = rr
+                        bc = cc
+            if br < 0:
+                top -= 1  # dead end: backtrack
+                continue
+            available[br, bc] = False
+            path[top, 0] = br
+            path[top, 1] = bc
+            top += 1
+        if closed:
+            for i in range(top):
+                out[n_out + i, 0] = path[i, 0]
+                out[n_out + i, 1] = path[i, 1]
+            n_out += top
+            n_loops += 1
+            offsets[n_loops] = n_out
+            if n_loops == max_loops:
+                break
+    return out[:n_out], offsets[: n_loops + 1]
+
+
+def find_loops(
+    boundary: np.ndarray,
+    points_cam: np.ndarray,
+    config: LoopConfig = LoopConfig(),
+    *,
+    focal_px: float,
+    max_loops: int | None = None,
+) -> tuple[list[Loop], np.ndarray]:
+    """Every closed loop of a boundary mask, the nearest to the camera first.
+
+    Parameters
+    ----------
+    boundary : (H, W) bool
+        Boundary mask (after cleanup), ``[row, col]``.
+    points_cam : (H, W, 3) float32
+        Organized cloud in the camera frame, metres; z = 0 where invalid.
+    config : LoopConfig
+    focal_px : float
+        Focal length in pixels, to size the layer window.
+    max_loops : int, optional
+        Stop after this many loops (default: ``4 * config.max_objects``, since region
+        checks drop duplicates later).
+
+    Returns
+    -------
+    loops : list of Loop
+    curves : (H, W) bool
+        The thinned boundary curves the walks ran on.
+    """
+    link2 = float(config.link_radius_m) ** 2
+    depth = points_cam[:, :, 2]
+    valid_z = depth[depth > 0]
+    median_z = float(np.median(valid_z)) if len(valid_z) else 1.0
+    window_px = max(1, int(np.ceil(focal_px * config.layer_window_m / median_z)))
+    rim, rest = layer_masks(boundary, depth, window_px=window_px, jump_m=config.layer_jump_m)
+    rim_curves = thin(rim)
+    curves = rim_curves | thin(rest)
+    rows, cols = np.nonzero(curves)
+    if len(rows) == 0:
+        return [], curves
+    z = points_cam[rows, cols, 2]
+    order = np.lexsort((cols, rows, z))  # nearest first; ties in raster order
+    starts = np.stack([rows[order], cols[order]], axis=1).astype(np.int64)
+    limit = 4 * config.max_objects if max_loops is None else max_loops
+    flat, offsets = _walk_all(
+        curves, points_cam, starts, link2, config.link_window_px, config.min_loop_points, limit
+    )
+    loops = []
+    for a, b in zip(offsets[:-1], offsets[1:]):
+        pix = flat[a:b]
+        on_rim = float(rim_curves[pix[:, 0], pix[:, 1]].mean())
+        loops.append(Loop(pix, float(points_cam[pix[0, 0], pix[0, 1], 2]), on_rim >= 0.5))
+    return loops, curves

@@ -1,0 +1,260 @@
+"""The whole detector: depth (or a cloud) in, ranked grasps and every intermediate out.
+
+Stages, in the paper's order (Fig. 3), each in its own module:
+
+1. :mod:`~skelgrasp.boundary` score, thresholded, then :mod:`~skelgrasp.cleanup`;
+2. :mod:`~skelgrasp.contour` closed loops, nearest the camera first;
+3. :mod:`~skelgrasp.region` object regions and centroids, :mod:`~skelgrasp.skeleton`;
+4. :mod:`~skelgrasp.candidates` per strategy, :mod:`~skelgrasp.selection` validity and choice.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from contextlib import contextmanager
+from typing import Iterator
+
+import numpy as np
+
+from .boundary import boundary_score, boundary_score_cloud, check_cloud
+from .camera import Intrinsics, check_depth, points_from_depth
+from .candidates import centroid_candidates, pca_candidates, skeleton_candidates
+from .cleanup import clean_boundary
+from .config import DetectorConfig
+from .contour import find_loops
+from .errors import InputError
+from .region import loop_region, region_centroid
+from .result import Detection, Grasp, ObjectRegion
+from .selection import REASONS, CandidateSet, evaluate_candidates
+from .skeleton import skeletonize
+from .splat import splat_cloud
+from .transforms import check_transform, gripper_pose
+
+__all__ = ["detect", "detect_cloud"]
+
+
+class _Timer:
+    def __init__(self) -> None:
+        self.ms: dict[str, float] = {}
+
+    @contextmanager
+    def stage(self, name: str) -> Iterator[None]:
+        start = time.perf_counter()
+        yield
+        self.ms[name] = self.ms.get(name, 0.0) + (time.perf_counter() - start) * 1e3
+
+
+def detect(
+    depth: np.ndarray,
+    intrinsics: Intrinsics,
+    *,
+    config: DetectorConfig = DetectorConfig(),
+    cam_to_base: np.ndarray | None = None,
+) -> Detection:
+    """Detect top-down grasps in one z-depth image.
+
+    Parameters
+    ----------
+    depth : (H, W) or (H, W, 1) array
+        z-depth in metres; 0, NaN and inf mark invalid pixels.
+    intrinsics : Intrinsics
+        Camera model; its size must match ``depth``.
+    config : DetectorConfig
+        All thresholds and the strategy (``skeleton``, ``centroid`` or ``pca``).
+    cam_to_base : (4, 4) array, optional
+        Camera pose in the robot base frame; adds ``*_base`` fields to every grasp.
+
+    Returns
+    -------
+    Detection
+        Ranked grasps, one per object, nearest object first, and all intermediates.
+
+    Raises
+    ------
+    InputError
+        On a bad depth image, a size mismatch or a bad transform.
+    """
+    timer = _Timer()
+    start = time.perf_counter()
+    depth = check_depth(depth, intrinsics)
+    cam_to_base = None if cam_to_base is None else check_transform(cam_to_base, "cam_to_base")
+    with timer.stage("boundary"):
+        score, _ = boundary_score(depth, intrinsics, radius_m=config.boundary.radius_m)
+    return _detect_from_score(depth, intrinsics, score, config, cam_to_base, timer, start)
+
+
+def detect_cloud(
+    points_cam: np.ndarray,
+    intrinsics: Intrinsics,
+    *,
+    config: DetectorConfig = DetectorConfig(),
+    cam_to_base: np.ndarray | None = None,
+) -> Detection:
+    """Detect grasps in an unorganized cloud ``points_cam (N, 3)`` (camera frame, metres).
+
+    The boundary score is computed on the cloud itself (uniform grid, exact). The points
+    are then splatted into the image of ``intrinsics`` (nearest point wins), and the
+    image stages run as for a depth image.
+    """
+    timer = _Timer()
+    start = time.perf_counter()
+    pts = check_cloud(points_cam)
+    pts = pts[pts[:, 2] > 0]
+    if len(pts) == 0:
+        raise InputError("the point cloud has no point in front of the camera (z > 0)")
+    cam_to_base = None if cam_to_base is None else check_transform(cam_to_base, "cam_to_base")
+    with timer.stage("boundary"):
+        score_pts, _ = boundary_score_cloud(pts, radius_m=config.boundary.radius_m)
+    with timer.stage("splat"):
+        depth, score = splat_cloud(pts, score_pts, intrinsics)
+    if not (depth > 0).any():
+        raise InputError("no point of the cloud projects into the image of the intrinsics")
+    return _detect_from_score(depth, intrinsics, score, config, cam_to_base, timer, start)
+
+
+def _strategy_candidates(
+    config: DetectorConfig, region: np.ndarray, skeleton: np.ndarray, centroid: tuple[float, float]
+) -> tuple[np.ndarray, np.ndarray]:
+    makers: dict[str, Callable[[], tuple[np.ndarray, np.ndarray]]] = {
+        "skeleton": lambda: skeleton_candidates(skeleton, config.candidates),
+        "centroid": lambda: centroid_candidates(centroid, config.candidates),
+        "pca": lambda: pca_candidates(region, config.candidates),
+    }
+    return makers[config.strategy]()
+
+
+def _detect_from_score(
+    depth: np.ndarray,
+    intrinsics: Intrinsics,
+    score: np.ndarray,
+    config: DetectorConfig,
+    cam_to_base: np.ndarray | None,
+    timer: _Timer,
+    start: float,
+) -> Detection:
+    with timer.stage("cleanup"):
+        raw = score > config.boundary.threshold
+        boundary = clean_boundary(raw, config.cleanup)
+    points_cam = points_from_depth(depth, intrinsics)
+    with timer.stage("loops"):
+        loops, curves = find_loops(
+            boundary, points_cam, config.loops, focal_px=max(intrinsics.fx, intrinsics.fy)
+        )
+
+    objects: list[ObjectRegion] = []
+    taken = np.zeros(depth.shape, dtype=bool)
+    max_px = config.region.max_region_fraction * depth.size
+    for loop in loops:
+        if len(objects) == config.loops.max_objects:
+            break
+        with timer.stage("regions"):
+            region = loop_region(
+                loop.pixels_rc,
+                depth,
+                config.region,
+                is_rim=loop.is_rim,
+                layer_jump_m=config.loops.layer_jump_m,
+            )
+            area = int(region.sum())
+            if area < config.region.min_region_px or area > max_px:
+                continue
+            if (region & taken).sum() > config.region.max_overlap * area:
+                continue
+            taken |= region
+            centroid = region_centroid(region)
+        with timer.stage("skeleton"):
+            skeleton = skeletonize(region, config.skeleton)
+        with timer.stage("candidates"):
+            centres, angles = _strategy_candidates(config, region, skeleton, centroid)
+        with timer.stage("selection"):
+            cands = evaluate_candidates(
+                centres,
+                angles,
+                region=region,
+                depth=depth,
+                intrinsics=intrinsics,
+                centroid_uv=centroid,
+                gripper=config.gripper,
+                config=config.selection,
+            )
+        objects.append(ObjectRegion(len(objects), loop, region, centroid, skeleton, cands))
+
+    grasps = []
+    for obj in objects:
+        order = obj.candidates.ranking()
+        if len(order):
+            grasps.append(_make_grasp(obj, int(order[0]), intrinsics, cam_to_base))
+    timer.ms["total"] = (time.perf_counter() - start) * 1e3
+    return Detection(
+        grasps=tuple(grasps),
+        objects=tuple(objects),
+        depth=depth,
+        intrinsics=intrinsics,
+        boundary_score=score,
+        boundary_raw=raw,
+        boundary=boundary,
+        curves=curves,
+        strategy=config.strategy,
+        timings_ms=dict(timer.ms),
+        reason=None if grasps else _no_grasp_reason(boundary, loops, objects),
+    )
+
+
+def _no_grasp_reason(boundary: np.ndarray, loops: list, objects: list[ObjectRegion]) -> str:
+    if not boundary.any():
+        return "no boundary points"
+    if not loops:
+        return "no closed boundary loop"
+    if not objects:
+        return "no loop encloses an object region of plausible size"
+    counts = np.zeros(len(REASONS), dtype=np.int64)
+    for obj in objects:
+        counts += np.bincount(obj.candidates.reason.astype(np.int64), minlength=len(REASONS))
+    if counts.sum() == 0:
+        return "no grasp candidate"
+    worst = REASONS[int(np.argmax(counts[1:])) + 1]
+    return f"no valid candidate (most were rejected as {worst})"
+
+
+def _deproject(u: float, v: float, z: float, intr: Intrinsics) -> np.ndarray:
+    return np.array([(u - intr.cx) / intr.fx * z, (v - intr.cy) / intr.fy * z, z])
+
+
+def _make_grasp(
+    obj: ObjectRegion, i: int, intr: Intrinsics, cam_to_base: np.ndarray | None
+) -> Grasp:
+    c: CandidateSet = obj.candidates
+    u, v = (float(x) for x in c.centres_uv[i])
+    angle = float(c.angles_rad[i])
+    z = float(c.surface_depth_m[i])
+    position = _deproject(u, v, z, intr)
+    ahead = _deproject(u + np.cos(angle), v + np.sin(angle), z, intr)
+    closing = (ahead - position) / np.linalg.norm(ahead - position)
+    approach = np.array([0.0, 0.0, 1.0])
+    pose_cam = gripper_pose(position, closing, approach)
+    extra: dict[str, object] = {}
+    if cam_to_base is not None:
+        pose_base = cam_to_base @ pose_cam
+        extra = {
+            "pose_base": pose_base,
+            "position_base_m": pose_base[:3, 3].copy(),
+            "yaw_base_rad": float(np.arctan2(pose_base[1, 0], pose_base[0, 0])),
+        }
+    return Grasp(
+        u_px=u,
+        v_px=v,
+        angle_rad=angle,
+        length_px=float(c.length_px[i]),
+        breadth_px=float(c.breadth_px[i]),
+        opening_px=float(c.opening_px[i]),
+        opening_m=float(c.opening_m[i]),
+        position_cam_m=position,
+        closing_cam=closing,
+        approach_cam=approach,
+        yaw_cam_rad=float(np.arctan2(closing[1], closing[0])),
+        object_id=obj.object_id,
+        centroid_distance_px=float(c.centroid_distance_px[i]),
+        pose_cam=pose_cam,
+        **extra,  # type: ignore[arg-type]
+    )

@@ -1,0 +1,82 @@
+"""Stage 2: object region, centroid (paper Sec. III-A 3, III-B 1, IV-D ii).
+
+* ``flood`` (the paper): draw the loop, flood-fill from the mean loop pixel, and invert the
+  mask when it covers more than half the image. A seed that falls outside a non-convex
+  object (the paper's blower) fills the background instead, which the inversion only
+  partly repairs.
+* ``enclosed`` (default, ours): everything the closed loop encloses, independent of any
+  seed. Pixels inside that are much deeper than the loop (the hole of a ring, the table
+  seen through a handle) are not the object and are removed.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+from scipy import ndimage
+
+from .config import RegionConfig
+
+__all__ = ["loop_region", "region_centroid"]
+
+
+def _draw_loop(loop_rc: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    barrier = np.zeros(shape, dtype=np.uint8)
+    pts = np.ascontiguousarray(loop_rc[:, ::-1], dtype=np.int32).reshape(-1, 1, 2)  # (u, v)
+    cv2.polylines(barrier, [pts], isClosed=True, color=1, thickness=1)
+    return barrier
+
+
+def loop_region(
+    loop_rc: np.ndarray,
+    depth: np.ndarray,
+    config: RegionConfig = RegionConfig(),
+    *,
+    is_rim: bool = True,
+    layer_jump_m: float = 0.01,
+) -> np.ndarray:
+    """Object region of one closed loop.
+
+    Parameters
+    ----------
+    loop_rc : (N, 2) int
+        Loop pixels in walk order, as ``(row, col)``.
+    depth : (H, W) float32
+        z-depth in metres, 0 where invalid.
+    config : RegionConfig
+    is_rim : bool
+        ``enclosed`` only. A rim loop runs on the object; a loop around it (``False``)
+        runs on the surface the object stands on, and only pixels nearer than that
+        surface by ``layer_jump_m`` are the object.
+    layer_jump_m : float
+
+    Returns
+    -------
+    (H, W) bool
+        The region mask.
+    """
+    shape = depth.shape
+    barrier = _draw_loop(loop_rc, shape)
+    if config.method == "flood":
+        seed_r, seed_c = np.round(loop_rc.mean(axis=0)).astype(int)
+        filled = barrier.copy()
+        flood_mask = np.zeros((shape[0] + 2, shape[1] + 2), dtype=np.uint8)
+        cv2.floodFill(filled, flood_mask, (int(seed_c), int(seed_r)), 2, 0, 0, 4)
+        region = (filled == 2) | (barrier == 1)
+        if region.sum() > region.size / 2:
+            region = filled != 2
+        return region
+    region = ndimage.binary_fill_holes(barrier.astype(bool))
+    loop_depth = depth[loop_rc[:, 0], loop_rc[:, 1]]
+    loop_depth = loop_depth[loop_depth > 0]
+    if not len(loop_depth):
+        return region
+    if is_rim:
+        return region & ~(depth > float(np.max(loop_depth)) + config.hole_depth_m)
+    return region & (depth > 0) & (depth < float(np.median(loop_depth)) - layer_jump_m)
+
+
+def region_centroid(region: np.ndarray) -> tuple[float, float]:
+    """Mean pixel of a region as ``(u, v)`` (column, row)."""
+    rows, cols = np.nonzero(region)
+    return float(cols.mean()), float(rows.mean())

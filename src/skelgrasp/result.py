@@ -1,0 +1,196 @@
+"""Result records: :class:`Grasp`, :class:`ObjectRegion`, :class:`Detection`.
+
+Frames: ``*_cam`` is the camera's optical frame (x right, y down, z forward), ``*_base``
+the robot base frame given by a 4x4 ``cam_to_base`` transform. The gripper frame has
+x = closing direction, z = approach direction (towards the object), y = z cross x.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .camera import Intrinsics
+from .contour import Loop
+from .selection import REASONS, CandidateSet
+
+__all__ = ["Detection", "Grasp", "ObjectRegion"]
+
+
+def _list(a: np.ndarray | None) -> Any:
+    return None if a is None else np.asarray(a, dtype=np.float64).round(6).tolist()
+
+
+@dataclass(frozen=True, eq=False)
+class Grasp:
+    """One top-down parallel-jaw grasp.
+
+    Attributes
+    ----------
+    u_px, v_px : float
+        Grasp centre in the image (column, row).
+    angle_rad : float
+        Closing direction in the image, from +u (right) towards +v (down), in [-pi/2, pi/2).
+    length_px, breadth_px : float
+        Gripper rectangle at full opening and finger width, projected at the grasp depth.
+    opening_px, opening_m : float
+        Opening the grasp needs: object width along the closing line plus margins.
+    position_cam_m : (3,) float64
+        Grasp point on the object's surface, camera frame.
+    closing_cam, approach_cam : (3,) float64
+        Unit closing and approach directions, camera frame.
+    yaw_cam_rad : float
+        Angle of the closing direction about the camera's z axis, from +x towards +y.
+    object_id : int
+        Index of the object in :attr:`Detection.objects`.
+    centroid_distance_px : float
+        Distance from the centre to the object's centroid.
+    pose_cam : (4, 4) float64
+        Gripper pose in the camera frame.
+    pose_base, position_base_m, yaw_base_rad
+        The same in the robot base frame, when ``cam_to_base`` was given; else None.
+    """
+
+    u_px: float
+    v_px: float
+    angle_rad: float
+    length_px: float
+    breadth_px: float
+    opening_px: float
+    opening_m: float
+    position_cam_m: np.ndarray
+    closing_cam: np.ndarray
+    approach_cam: np.ndarray
+    yaw_cam_rad: float
+    object_id: int
+    centroid_distance_px: float
+    pose_cam: np.ndarray
+    pose_base: np.ndarray | None = None
+    position_base_m: np.ndarray | None = None
+    yaw_base_rad: float | None = None
+
+    def corners_uv(self, length_px: float | None = None) -> np.ndarray:
+        """Rectangle corners ``(4, 2)`` as ``(u, v)``; length defaults to ``length_px``."""
+        length = self.length_px if length_px is None else length_px
+        return rectangle_corners(self.u_px, self.v_px, self.angle_rad, length, self.breadth_px)
+
+    def to_dict(self) -> dict[str, Any]:
+        out: dict[str, Any] = {
+            "u_px": round(self.u_px, 3),
+            "v_px": round(self.v_px, 3),
+            "angle_rad": round(self.angle_rad, 6),
+            "length_px": round(self.length_px, 3),
+            "breadth_px": round(self.breadth_px, 3),
+            "opening_px": round(self.opening_px, 3),
+            "opening_m": round(self.opening_m, 6),
+            "position_cam_m": _list(self.position_cam_m),
+            "closing_cam": _list(self.closing_cam),
+            "approach_cam": _list(self.approach_cam),
+            "yaw_cam_rad": round(self.yaw_cam_rad, 6),
+            "object_id": self.object_id,
+            "centroid_distance_px": round(self.centroid_distance_px, 3),
+            "pose_cam": _list(self.pose_cam),
+        }
+        if self.pose_base is not None:
+            out["position_base_m"] = _list(self.position_base_m)
+            out["pose_base"] = _list(self.pose_base)
+            out["yaw_base_rad"] = round(float(self.yaw_base_rad), 6)  # type: ignore[arg-type]
+        return out
+
+
+def rectangle_corners(
+    u_px: float, v_px: float, angle_rad: float, length_px: float, breadth_px: float
+) -> np.ndarray:
+    """Corners ``(4, 2)`` ``(u, v)`` of a rectangle with its length along ``angle_rad``."""
+    d = np.array([np.cos(angle_rad), np.sin(angle_rad)]) * length_px / 2
+    e = np.array([-np.sin(angle_rad), np.cos(angle_rad)]) * breadth_px / 2
+    c = np.array([u_px, v_px])
+    return np.stack([c - d - e, c + d - e, c + d + e, c - d + e])
+
+
+@dataclass(frozen=True, eq=False)
+class ObjectRegion:
+    """One object found in the frame, with its intermediates.
+
+    Attributes
+    ----------
+    object_id : int
+    loop : Loop
+        The closed boundary loop.
+    region : (H, W) bool
+    centroid_uv : (float, float)
+    skeleton : (H, W) bool
+    candidates : CandidateSet
+        Every candidate of the active strategy, with its rejection reason.
+    """
+
+    object_id: int
+    loop: Loop
+    region: np.ndarray
+    centroid_uv: tuple[float, float]
+    skeleton: np.ndarray
+    candidates: CandidateSet
+
+    def rejection_counts(self) -> dict[str, int]:
+        """How many candidates failed for each reason (``"valid"`` for those that passed)."""
+        counts = np.bincount(self.candidates.reason.astype(np.int64), minlength=len(REASONS))
+        return {(name or "valid"): int(c) for name, c in zip(REASONS, counts) if c}
+
+
+@dataclass(frozen=True, eq=False)
+class Detection:
+    """Everything one detection computed.
+
+    Attributes
+    ----------
+    grasps : tuple of Grasp
+        The best grasp of every object that has one, nearest object first.
+    objects : tuple of ObjectRegion
+        Every object, in the loop order (nearest the camera first).
+    depth : (H, W) float32
+        The z-depth the detector saw, 0 where invalid.
+    intrinsics : Intrinsics
+    boundary_score : (H, W) float32
+    boundary_raw, boundary : (H, W) bool
+        Boundary mask before and after cleanup.
+    curves : (H, W) bool
+        Thinned boundary curves that the loop walk follows.
+    timings_ms : dict
+        Milliseconds per stage and ``"total"``.
+    strategy : str
+    reason : str or None
+        Why no grasp was found, when none was.
+    """
+
+    grasps: tuple[Grasp, ...]
+    objects: tuple[ObjectRegion, ...]
+    depth: np.ndarray
+    intrinsics: Intrinsics
+    boundary_score: np.ndarray
+    boundary_raw: np.ndarray
+    boundary: np.ndarray
+    curves: np.ndarray
+    strategy: str
+    timings_ms: dict[str, float] = field(default_factory=dict)
+    reason: str | None = None
+
+    @property
+    def best(self) -> Grasp | None:
+        """The first-ranked grasp, or None."""
+        return self.grasps[0] if self.grasps else None
+
+    def to_dict(self, *, version: str) -> dict[str, Any]:
+        """The JSON document of ``skelgrasp detect --json`` (see the README)."""
+        out: dict[str, Any] = {
+            "grasps": [g.to_dict() for g in self.grasps],
+            "objects": len(self.objects),
+            "strategy": self.strategy,
+            "timing_ms": {k: round(v, 3) for k, v in self.timings_ms.items()},
+            "rejections": [o.rejection_counts() for o in self.objects],
+            "skelgrasp_version": version,
+        }
+        if not self.grasps:
+            out["reason"] = self.reason
+        return out

@@ -1,0 +1,246 @@
+"""Stage 4: validity of each candidate and the final choice (paper Sec. III-D, IV-D v).
+
+A candidate's rectangle lies along its closing direction. Sampled on a one-pixel grid it
+splits into the object part and two finger regions. A candidate is valid when
+
+1. the object lies between the two finger regions: the object run along the closing line,
+   through the centre, ends before the finger regions; and
+2. every valid depth pixel in both finger regions is deeper than the reference surface by
+   more than ``finger_clearance_m`` (the fingers can descend there).
+
+Where the paper measures clearance from the centroid's depth, the default measures it
+from the object's surface between the fingers: on a tilted or stepped object the centroid
+depth says little about the grasp at hand. With ``finger_placement="adaptive"`` each
+finger region sits ``finger_margin_m`` outside the object run instead of at the gripper's
+full opening, and the needed opening is reported.
+
+Rectangle sizes come from metres and the depth at the candidate:
+``length_px = max_opening_m * f / z`` along the closing direction, with ``f`` the focal
+length along that direction. The paper's 80 x 20 px hold for its camera at 0.8 m only.
+"""
+
+from __future__ import annotations
+
+import warnings
+from typing import NamedTuple
+
+import numpy as np
+
+from .camera import Intrinsics
+from .config import GripperConfig, SelectionConfig
+
+__all__ = ["CandidateSet", "REASONS", "evaluate_candidates", "focal_along"]
+
+REASONS = (
+    "",  # valid
+    "no_depth",
+    "center_off_object",
+    "object_wider_than_opening",
+    "finger_collision",
+    "outside_image",
+    "degenerate_fit",
+)
+
+
+class CandidateSet(NamedTuple):
+    """Evaluated candidates of one object; all arrays have length N.
+
+    Attributes
+    ----------
+    centres_uv : (N, 2) float64
+        Grasp centres ``(u, v)``, re-centred on the object run when fingers are adaptive.
+    angles_rad : (N,) float64
+        Closing angle in the image, from +u towards +v, in [-pi/2, pi/2).
+    length_px, breadth_px : (N,) float64
+        Gripper rectangle at full opening, projected at the surface depth.
+    opening_px, opening_m : (N,) float64
+        Opening the grasp needs (object run plus margins), capped at the maximum.
+    surface_depth_m : (N,) float64
+        z-depth of the grasp surface (median of the object pixels between the fingers).
+    reason : (N,) int8
+        Index into :data:`REASONS`; 0 means valid.
+    centroid_distance_px : (N,) float64
+        Distance from the centre to the object centroid.
+    """
+
+    centres_uv: np.ndarray
+    angles_rad: np.ndarray
+    length_px: np.ndarray
+    breadth_px: np.ndarray
+    opening_px: np.ndarray
+    opening_m: np.ndarray
+    surface_depth_m: np.ndarray
+    reason: np.ndarray
+    centroid_distance_px: np.ndarray
+
+    @property
+    def valid(self) -> np.ndarray:
+        return self.reason == 0
+
+    def ranking(self) -> np.ndarray:
+        """Indices of the valid candidates, nearest the centroid first.
+
+        Ties go to the narrower opening, then to the lower index, so the order is total.
+        """
+        idx = np.flatnonzero(self.valid)
+        keys = (idx, self.opening_px[idx], self.centroid_distance_px[idx])
+        return idx[np.lexsort(keys)]
+
+
+def focal_along(intrinsics: Intrinsics, angle_rad: np.ndarray) -> np.ndarray:
+    """Focal length in pixels along image direction ``angle_rad``."""
+    return np.hypot(intrinsics.fx * np.cos(angle_rad), intrinsics.fy * np.sin(angle_rad))
+
+
+def _run_lengths(occupied: np.ndarray, centre: int) -> tuple[np.ndarray, np.ndarray]:
+    """Samples of the contiguous True run through ``centre`` on each side (C, T) -> (C,)."""
+    right = occupied[:, centre:]
+    left = occupied[:, centre::-1]
+    n_right = np.where((~right).any(axis=1), np.argmax(~right, axis=1), right.shape[1])
+    n_left = np.where((~left).any(axis=1), np.argmax(~left, axis=1), left.shape[1])
+    return n_left, n_right
+
+
+def evaluate_candidates(
+    centres_uv: np.ndarray,
+    angles_rad: np.ndarray,
+    *,
+    region: np.ndarray,
+    depth: np.ndarray,
+    intrinsics: Intrinsics,
+    centroid_uv: tuple[float, float],
+    gripper: GripperConfig = GripperConfig(),
+    config: SelectionConfig = SelectionConfig(),
+) -> CandidateSet:
+    """Test every candidate of one object and measure what it needs.
+
+    Parameters
+    ----------
+    centres_uv : (N, 2) float
+        Candidate centres ``(u, v)``.
+    angles_rad : (N,) float
+        Closing angles; NaN marks a degenerate fit.
+    region : (H, W) bool
+        The object's region.
+    depth : (H, W) float32
+        z-depth in metres, 0 where invalid.
+    intrinsics : Intrinsics
+    centroid_uv : (float, float)
+        Object centroid ``(u, v)``.
+    gripper, config
+        Gripper geometry and selection settings.
+    """
+    centres = np.asarray(centres_uv, dtype=np.float64).reshape(-1, 2)
+    angles = np.asarray(angles_rad, dtype=np.float64).reshape(-1)
+    n = len(centres)
+    h, w = depth.shape
+    reason = np.zeros(n, dtype=np.int8)
+    degenerate = ~np.isfinite(angles)
+    angles = np.where(degenerate, 0.0, angles)
+    reason[degenerate] = REASONS.index("degenerate_fit")
+
+    region_depth = depth[region & (depth > 0)]
+    fallback_z = float(np.median(region_depth)) if len(region_depth) else np.nan
+    ci = np.clip(np.rint(centres[:, 1]).astype(np.int64), 0, h - 1)
+    cj = np.clip(np.rint(centres[:, 0]).astype(np.int64), 0, w - 1)
+    z0 = depth[ci, cj].astype(np.float64)
+    z0 = np.where(z0 > 0, z0, fallback_z)
+
+    f_along = focal_along(intrinsics, angles)
+    f_across = focal_along(intrinsics, angles + np.pi / 2)
+    with np.errstate(invalid="ignore"):
+        length_px = gripper.max_opening_m * f_along / z0
+        breadth_px = gripper.finger_width_m * f_across / z0
+        thick_px = gripper.finger_thickness_m * f_along / z0
+        margin_px = config.finger_margin_m * f_along / z0
+    no_depth = ~np.isfinite(z0)
+    reason[(reason == 0) & no_depth] = REASONS.index("no_depth")
+    length_px = np.where(no_depth, 0.0, length_px)
+    breadth_px = np.where(no_depth, 0.0, breadth_px)
+    thick_px = np.where(no_depth, 0.0, thick_px)
+    margin_px = np.where(no_depth, 0.0, margin_px)
+
+    # One-pixel sample grid: t along the closing direction, s across it.
+    half_t = int(np.ceil(np.max(length_px, initial=0.0) / 2)) + 1
+    half_s = int(np.ceil(np.max(breadth_px, initial=0.0) / 2))
+    t = np.arange(-half_t, half_t + 1, dtype=np.float64)
+    s = np.arange(-half_s, half_s + 1, dtype=np.float64)
+    cos_a = np.cos(angles)[:, None, None]
+    sin_a = np.sin(angles)[:, None, None]
+    su = centres[:, 0, None, None] + t[None, :, None] * cos_a - s[None, None, :] * sin_a
+    sv = centres[:, 1, None, None] + t[None, :, None] * sin_a + s[None, None, :] * cos_a
+    iu = np.rint(su).astype(np.int64)
+    iv = np.rint(sv).astype(np.int64)
+    in_image = (iu >= 0) & (iu < w) & (iv >= 0) & (iv < h)
+    iu_c = np.clip(iu, 0, w - 1)
+    iv_c = np.clip(iv, 0, h - 1)
+    across = np.abs(s)[None, None, :] <= breadth_px[:, None, None] / 2
+    on_object = region[iv_c, iu_c] & in_image & across
+    sample_depth = np.where(in_image, depth[iv_c, iu_c], 0.0).astype(np.float64)
+
+    centre_idx = half_t
+    occupied = on_object.any(axis=2)
+    reason[(reason == 0) & ~occupied[:, centre_idx]] = REASONS.index("center_off_object")
+    n_left, n_right = _run_lengths(occupied, centre_idx)
+    run_lo = -(n_left - 1).astype(np.float64)  # first and last t of the run, in px
+    run_hi = (n_right - 1).astype(np.float64)
+
+    half_len = length_px / 2
+    if config.finger_placement == "adaptive":
+        inner_lo = run_lo - margin_px
+        inner_hi = run_hi + margin_px
+        outer_lo = inner_lo - thick_px
+        outer_hi = inner_hi + thick_px
+        too_wide = (outer_hi - outer_lo) > length_px + 1e-9
+    else:
+        outer_lo, outer_hi = -half_len, half_len
+        inner_lo, inner_hi = -half_len + thick_px, half_len - thick_px
+        too_wide = (run_lo < inner_lo) | (run_hi > inner_hi)
+    reason[(reason == 0) & too_wide] = REASONS.index("object_wider_than_opening")
+
+    tt = t[None, :]
+    finger_t = ((tt >= outer_lo[:, None]) & (tt < inner_lo[:, None])) | (
+        (tt > inner_hi[:, None]) & (tt <= outer_hi[:, None])
+    )
+    finger = finger_t[:, :, None] & across
+    finger_in = finger & in_image
+    left_t = tt < 0
+    left_in = (finger_in & left_t[:, :, None]).any(axis=(1, 2))
+    right_in = (finger_in & ~left_t[:, :, None]).any(axis=(1, 2))
+    reason[(reason == 0) & ~(left_in & right_in)] = REASONS.index("outside_image")
+
+    between = ((tt >= run_lo[:, None]) & (tt <= run_hi[:, None]))[:, :, None] & on_object
+    surface = np.where(between & (sample_depth > 0), sample_depth, np.nan)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN rows: no valid surface
+        surface_z = np.nanmedian(surface.reshape(n, -1), axis=1) if n else np.zeros(0)
+    surface_z = np.where(np.isfinite(surface_z), surface_z, z0)
+    if config.clearance_reference == "centroid":
+        cu, cv = int(round(centroid_uv[0])), int(round(centroid_uv[1]))
+        zc = float(depth[min(max(cv, 0), h - 1), min(max(cu, 0), w - 1)])
+        ref_z = np.full(n, zc if zc > 0 else fallback_z)
+    else:
+        ref_z = surface_z
+    finger_valid = finger_in & (sample_depth > 0)
+    too_shallow = sample_depth <= (ref_z + config.finger_clearance_m)[:, None, None]
+    collision = (finger_valid & too_shallow).any(axis=(1, 2))
+    reason[(reason == 0) & collision] = REASONS.index("finger_collision")
+
+    needed_px = np.minimum(run_hi - run_lo + 2 * margin_px, length_px)
+    if config.finger_placement == "adaptive":
+        shift = (run_lo + run_hi) / 2
+        centres = centres + shift[:, None] * np.stack([np.cos(angles), np.sin(angles)], axis=1)
+    with np.errstate(invalid="ignore"):
+        opening_m = needed_px * surface_z / f_along
+    dist = np.hypot(centres[:, 0] - centroid_uv[0], centres[:, 1] - centroid_uv[1])
+    return CandidateSet(
+        centres_uv=centres,
+        angles_rad=angles,
+        length_px=length_px,
+        breadth_px=breadth_px,
+        opening_px=needed_px,
+        opening_m=opening_m,
+        surface_depth_m=surface_z,
+        reason=reason,
+        centroid_distance_px=dist,
+    )

@@ -1,0 +1,107 @@
+"""Stage 2b: skeleton of an object region (paper Sec. III-B 2, IV-D iii).
+
+* ``morphological``: the paper's skeleton from OpenCV erosion and opening with a 3x3 cross
+  (Lantuéjoul's formula). It is not always connected and it is sensitive to noise.
+* ``thinning`` (default): Zhang-Suen thinning, one pixel wide and connected, which is what
+  the candidate stage wants. A numba kernel, with a pure-Python reference in the tests.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numba as nb
+import numpy as np
+
+from .config import SkeletonConfig
+
+__all__ = ["morphological_skeleton", "skeletonize", "thin"]
+
+
+def morphological_skeleton(mask: np.ndarray) -> np.ndarray:
+    """Lantuéjoul skeleton: union over k of erode^k(X) minus open(erode^k(X)), 3x3 cross."""
+    img = np.asarray(mask, dtype=np.uint8) * 255
+    kernel = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
+    skel = np.zeros_like(img)
+    while cv2.countNonZero(img):
+        eroded = cv2.erode(img, kernel)
+        opened = cv2.dilate(eroded, kernel)
+        skel |= cv2.subtract(img, opened)
+        img = eroded
+    return skel > 0
+
+
+@nb.njit(cache=True)
+def _zhang_suen(img: np.ndarray) -> np.ndarray:
+    """Zhang & Suen (1984) thinning of a 0/1 uint8 image padded by one pixel of zeros."""
+    h, w = img.shape
+    out = img.copy()
+    marks = np.empty((h * w, 2), dtype=np.int64)
+    changed = True
+    while changed:
+        changed = False
+        for step in range(2):
+            n_marks = 0
+            for r in range(1, h - 1):
+                for c in range(1, w - 1):
+                    if out[r, c] == 0:
+                        continue
+                    p2 = out[r - 1, c]
+                    p3 = out[r - 1, c + 1]
+                    p4 = out[r, c + 1]
+                    p5 = out[r + 1, c + 1]
+                    p6 = out[r + 1, c]
+                    p7 = out[r + 1, c - 1]
+                    p8 = out[r, c - 1]
+                    p9 = out[r - 1, c - 1]
+                    b = p2 + p3 + p4 + p5 + p6 + p7 + p8 + p9
+                    if b < 2 or b > 6:
+                        continue
+                    a = (
+                        (p2 == 0 and p3 == 1)
+                        + (p3 == 0 and p4 == 1)
+                        + (p4 == 0 and p5 == 1)
+                        + (p5 == 0 and p6 == 1)
+                        + (p6 == 0 and p7 == 1)
+                        + (p7 == 0 and p8 == 1)
+                        + (p8 == 0 and p9 == 1)
+                        + (p9 == 0 and p2 == 1)
+                    )
+                    if a != 1:
+                        continue
+                    if step == 0:
+                        if p2 * p4 * p6 != 0 or p4 * p6 * p8 != 0:
+                            continue
+                    else:
+                        if p2 * p4 * p8 != 0 or p2 * p6 * p8 != 0:
+                            continue
+                    marks[n_marks, 0] = r
+                    marks[n_marks, 1] = c
+                    n_marks += 1
+            for i in range(n_marks):
+                out[marks[i, 0], marks[i, 1]] = 0
+            if n_marks > 0:
+                changed = True
+    return out
+
+
+def thin(mask: np.ndarray) -> np.ndarray:
+    """Zhang-Suen thinning of a boolean ``(H, W)`` mask; returns a boolean mask."""
+    mask = np.asarray(mask, dtype=bool)
+    if not mask.any():
+        return mask.copy()
+    rows, cols = np.nonzero(mask)
+    r0, r1 = rows.min(), rows.max() + 1
+    c0, c1 = cols.min(), cols.max() + 1
+    crop = np.zeros((r1 - r0 + 2, c1 - c0 + 2), dtype=np.uint8)
+    crop[1:-1, 1:-1] = mask[r0:r1, c0:c1]
+    thinned = _zhang_suen(crop)[1:-1, 1:-1].astype(bool)
+    out = np.zeros_like(mask)
+    out[r0:r1, c0:c1] = thinned
+    return out
+
+
+def skeletonize(mask: np.ndarray, config: SkeletonConfig = SkeletonConfig()) -> np.ndarray:
+    """Skeleton of a region ``(H, W)`` bool with the method that ``config`` names."""
+    if config.method == "morphological":
+        return morphological_skeleton(mask)
+    return thin(mask)

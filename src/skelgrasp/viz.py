@@ -1,0 +1,123 @@
+"""Pictures of a detection, in the manner of the paper's Fig. 3-5.
+
+:func:`stages_image` lays four panels side by side:
+
+1. boundary points (grey: removed by cleanup, yellow: kept) and closed loops (magenta);
+2. object regions, centroids (red dots) and skeletons (white);
+3. every candidate rectangle, green when valid, red when rejected;
+4. the chosen grasp of each object on the colour image (or the depth image), the first
+   one thick.
+
+Drawn with OpenCV only, so the core needs no plotting library.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from .errors import InputError
+from .result import Detection, rectangle_corners
+
+__all__ = ["depth_to_bgr", "draw_grasp", "save_png", "stages_image"]
+
+_MAGENTA = (255, 0, 255)
+_GREEN = (60, 200, 60)
+_RED = (50, 50, 230)
+_YELLOW = (0, 220, 255)
+
+
+def depth_to_bgr(depth: np.ndarray) -> np.ndarray:
+    """Grey-scale picture of a depth image, near = bright, invalid = black."""
+    valid = depth > 0
+    img = np.zeros(depth.shape + (3,), dtype=np.uint8)
+    if valid.any():
+        lo, hi = np.percentile(depth[valid], [1, 99])
+        scaled = 1.0 - np.clip((depth - lo) / max(hi - lo, 1e-6), 0, 1)
+        grey = (40 + 200 * scaled).astype(np.uint8)
+        img[valid] = grey[valid][:, None]
+    return img
+
+
+def draw_grasp(
+    img: np.ndarray,
+    u_px: float,
+    v_px: float,
+    angle_rad: float,
+    length_px: float,
+    breadth_px: float,
+    color: tuple[int, int, int],
+    thickness: int = 1,
+) -> None:
+    """Draw a grasp rectangle in place; the finger ends are drawn thicker."""
+    corners = rectangle_corners(u_px, v_px, angle_rad, length_px, breadth_px)
+    pts = np.round(corners).astype(np.int32)
+    cv2.line(img, tuple(pts[0]), tuple(pts[1]), color, thickness, cv2.LINE_AA)
+    cv2.line(img, tuple(pts[2]), tuple(pts[3]), color, thickness, cv2.LINE_AA)
+    cv2.line(img, tuple(pts[1]), tuple(pts[2]), color, thickness + 1, cv2.LINE_AA)
+    cv2.line(img, tuple(pts[3]), tuple(pts[0]), color, thickness + 1, cv2.LINE_AA)
+
+
+def _label(img: np.ndarray, text: str) -> None:
+    cv2.rectangle(img, (0, 0), (img.shape[1], 22), (0, 0, 0), -1)
+    cv2.putText(img, text, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1)
+
+
+def stages_image(det: Detection, color: np.ndarray | None = None) -> np.ndarray:
+    """The four-panel picture ``(H, 4 W, 3)`` BGR uint8 of one detection."""
+    base = depth_to_bgr(det.depth)
+    p1 = (base // 2).copy()
+    p1[det.boundary_raw & ~det.boundary] = (120, 120, 120)
+    p1[det.boundary] = _YELLOW
+    for obj in det.objects:
+        pix = obj.loop.pixels_rc
+        p1[pix[:, 0], pix[:, 1]] = _MAGENTA
+    _label(p1, f"1 boundary ({int(det.boundary.sum())} px) + {len(det.objects)} loops")
+
+    p2 = (base // 3).copy()
+    for obj in det.objects:
+        tint = np.array(cv2.applyColorMap(
+            np.uint8([[37 * obj.object_id % 255]]), cv2.COLORMAP_JET)[0, 0], dtype=np.uint16)
+        p2[obj.region] = ((p2[obj.region].astype(np.uint16) + tint) // 2).astype(np.uint8)
+        p2[obj.skeleton] = (255, 255, 255)
+        cu, cv = obj.centroid_uv
+        cv2.circle(p2, (int(round(cu)), int(round(cv))), 4, (0, 0, 255), -1)
+    _label(p2, "2 regions, centroids, skeletons")
+
+    p3 = (base // 2).copy()
+    n_valid = 0
+    for obj in det.objects:
+        c = obj.candidates
+        for i in range(len(c.reason)):
+            ok = c.reason[i] == 0
+            n_valid += int(ok)
+            draw_grasp(p3, *c.centres_uv[i], c.angles_rad[i], c.length_px[i],
+                       c.breadth_px[i], _GREEN if ok else _RED)  # fmt: skip
+    _label(p3, f"3 candidates ({n_valid} valid)")
+
+    p4 = color.copy() if color is not None else base.copy()
+    if p4.shape[:2] != det.depth.shape:
+        p4 = cv2.resize(p4, (det.depth.shape[1], det.depth.shape[0]))
+    for rank, g in enumerate(det.grasps):
+        thick = 3 if rank == 0 else 1
+        draw_grasp(p4, g.u_px, g.v_px, g.angle_rad, g.opening_px, g.breadth_px, _GREEN, thick)
+        cv2.putText(p4, str(rank + 1), (int(g.u_px) + 6, int(g.v_px) - 6),
+                    cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1)  # fmt: skip
+    _label(p4, "4 chosen grasps" if det.grasps else f"4 no grasp: {det.reason}")
+    return np.concatenate([p1, p2, p3, p4], axis=1)
+
+
+def save_png(path: str | Path, image: np.ndarray) -> None:
+    """Write a PNG atomically: a temporary file beside it, then rename."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp.png")
+    try:
+        ok = cv2.imwrite(str(tmp), image)
+    except cv2.error:
+        ok = False
+    if not ok:
+        tmp.unlink(missing_ok=True)
+        raise InputError(f"cannot write image {str(path)!r}")
+    tmp.replace(path)
