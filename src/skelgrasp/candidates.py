@@ -22,6 +22,7 @@ horizontal one. The correct total-least-squares slope uses the sums of squares t
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
 from .config import CandidateConfig
@@ -41,28 +42,57 @@ def wrap_angle(angle_rad: np.ndarray | float) -> np.ndarray:
     return (np.asarray(angle_rad, dtype=np.float64) + np.pi / 2) % np.pi - np.pi / 2
 
 
-def _local_moments(
-    pixels_uv: np.ndarray, radius_px: float, chunk: int = 1024
-) -> tuple[np.ndarray, ...]:
-    """Per pixel: count and central second moments of the pixels within ``radius_px``."""
+def _local_moments(skeleton: np.ndarray, radius_px: float) -> tuple[np.ndarray, ...]:
+    """Central second moments of the skeleton pixels within ``radius_px`` of each one.
+
+    Sums of 1, u, v, u^2, v^2, uv over a disc are box-free correlations with a disc
+    kernel, computed on the skeleton's bounding box. Returns ``(suu, svv, suv)`` for the
+    skeleton pixels in raster order; see :func:`_local_moments_reference` for the plain
+    pairwise definition the tests compare with.
+    """
+    rows, cols = np.nonzero(skeleton)
+    reach = int(np.floor(radius_px))
+    r0, c0 = rows.min() - reach, cols.min() - reach
+    h = rows.max() - r0 + reach + 1
+    w = cols.max() - c0 + reach + 1
+    img = np.zeros((h, w), dtype=np.float64)
+    img[rows - r0, cols - c0] = 1.0
+    dv, du = np.mgrid[-reach : reach + 1, -reach : reach + 1]
+    disc = (du * du + dv * dv <= radius_px * radius_px).astype(np.float64)
+    # Offsets relative to each centre keep the sums small and exact in float64.
+    maps = {
+        "n": disc,
+        "u": disc * du,
+        "v": disc * dv,
+        "uu": disc * du * du,
+        "vv": disc * dv * dv,
+        "uv": disc * du * dv,
+    }
+    sums = {
+        k: cv2.filter2D(img, cv2.CV_64F, kern, borderType=cv2.BORDER_CONSTANT)[
+            rows - r0, cols - c0
+        ]
+        for k, kern in maps.items()
+    }
+    n = sums["n"]
+    suu = sums["uu"] - sums["u"] ** 2 / n
+    svv = sums["vv"] - sums["v"] ** 2 / n
+    suv = sums["uv"] - sums["u"] * sums["v"] / n
+    return suu, svv, suv
+
+
+def _local_moments_reference(
+    pixels_uv: np.ndarray, radius_px: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Pairwise definition of :func:`_local_moments`, for tests."""
     u = pixels_uv[:, 0].astype(np.float64)
     v = pixels_uv[:, 1].astype(np.float64)
-    n = len(u)
-    out = [np.empty(n) for _ in range(6)]
-    r2 = radius_px * radius_px
-    for a in range(0, n, chunk):
-        du = u[a : a + chunk, None] - u[None, :]
-        dv = v[a : a + chunk, None] - v[None, :]
-        w = (du * du + dv * dv <= r2).astype(np.float64)
-        cnt = w.sum(axis=1)
-        mu = (w @ u) / cnt
-        mv = (w @ v) / cnt
-        suu = (w @ (u * u)) - cnt * mu * mu
-        svv = (w @ (v * v)) - cnt * mv * mv
-        suv = (w @ (u * v)) - cnt * mu * mv
-        for arr, val in zip(out, (cnt, mu, mv, suu, svv, suv)):
-            arr[a : a + chunk] = val
-    return tuple(out)
+    out = []
+    for i in range(len(u)):
+        near = (u - u[i]) ** 2 + (v - v[i]) ** 2 <= radius_px**2
+        du, dv = u[near] - u[near].mean(), v[near] - v[near].mean()
+        out.append((du @ du, dv @ dv, du @ dv))
+    return tuple(np.array(col) for col in zip(*out))  # type: ignore[return-value]
 
 
 def line_angle_tls(suu: np.ndarray, svv: np.ndarray, suv: np.ndarray) -> np.ndarray:
@@ -110,7 +140,7 @@ def skeleton_candidates(
     centres = np.stack([cols, rows], axis=1).astype(np.float64)
     if len(centres) == 0:
         return centres, np.zeros(0)
-    _, _, _, suu, svv, suv = _local_moments(centres, config.fit_radius_px)
+    suu, svv, suv = _local_moments(skeleton, config.fit_radius_px)
     fit = line_angle_paper if config.line_fit == "paper" else line_angle_tls
     return centres, wrap_angle(fit(suu, svv, suv) + np.pi / 2)
 

@@ -9,7 +9,7 @@ splits into the object part and two finger regions. A candidate is valid when
    more than ``finger_clearance_m`` (the fingers can descend there).
 
 Where the paper measures clearance from the centroid's depth, the default measures it
-from the object's surface between the fingers: on a tilted or stepped object the centroid
+from the object's top between the fingers (the fingers descend that far below the top): on a tilted or stepped object the centroid
 depth says little about the grasp at hand. With ``finger_placement="adaptive"`` each
 finger region sits ``finger_margin_m`` outside the object run instead of at the gripper's
 full opening, and the needed opening is reported.
@@ -21,7 +21,6 @@ length along that direction. The paper's 80 x 20 px hold for its camera at 0.8 m
 
 from __future__ import annotations
 
-import warnings
 from typing import NamedTuple
 
 import numpy as np
@@ -56,7 +55,8 @@ class CandidateSet(NamedTuple):
     opening_px, opening_m : (N,) float64
         Opening the grasp needs (object run plus margins), capped at the maximum.
     surface_depth_m : (N,) float64
-        z-depth of the grasp surface (median of the object pixels between the fingers).
+        z-depth of the grasp surface: the object's top between the fingers (its nearest
+        valid pixel; flying pixels at edges lie deeper, so the minimum is robust).
     reason : (N,) int8
         Index into :data:`REASONS`; 0 means valid.
     centroid_distance_px : (N,) float64
@@ -210,10 +210,8 @@ def evaluate_candidates(
     reason[(reason == 0) & ~(left_in & right_in)] = REASONS.index("outside_image")
 
     between = ((tt >= run_lo[:, None]) & (tt <= run_hi[:, None]))[:, :, None] & on_object
-    surface = np.where(between & (sample_depth > 0), sample_depth, np.nan)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN rows: no valid surface
-        surface_z = np.nanmedian(surface.reshape(n, -1), axis=1) if n else np.zeros(0)
+    surface = np.where(between & (sample_depth > 0), sample_depth, np.inf)
+    surface_z = surface.reshape(n, -1).min(axis=1) if n else np.zeros(0)
     surface_z = np.where(np.isfinite(surface_z), surface_z, z0)
     if config.clearance_reference == "centroid":
         cu, cv = int(round(centroid_uv[0])), int(round(centroid_uv[1]))

@@ -10,8 +10,9 @@ axial noise sigma(z) = 1.2 mm + 1.9 mm * (z - 0.4)^2 / m^2, disparity quantisati
 1/8 pixel with a 7.5 cm baseline, pixels missing in the projector's shadow, and pixels
 dropped at random along depth edges.
 
-World frame: origin on the table below the camera, x along +u, y along +v, z up. The
-camera frame is the optical frame (z down to the table).
+Object poses (``SceneObject.x_m, y_m, yaw_rad``) are given on the table in the camera's
+axes: x along +u, y along +v, origin below the camera. The world frame of
+``SyntheticScene.cam_to_world`` has its origin there too, x along +u, y along -v, z up.
 """
 
 from __future__ import annotations
@@ -345,7 +346,7 @@ def render_scene(
             else np.zeros(depth.shape, dtype=bool)
         )
         depth = _apply_noise(depth, shadow, intr, noise, seed)
-    cam_to_world = np.diag([1.0, 1.0, -1.0, 1.0])
+    cam_to_world = np.diag([1.0, -1.0, -1.0, 1.0])
     cam_to_world[2, 3] = camera_height_m
     return SyntheticScene(
         depth=depth,

@@ -1,0 +1,228 @@
+"""The ``skelgrasp`` command line: a thin layer over the library.
+
+``main`` parses, calls typed functions, prints and writes. Every user error ends as one
+``error: ...`` line on stderr with exit code 2; results are written atomically, so a
+failed run leaves no partial file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from pathlib import Path
+from typing import NoReturn
+
+from ._version import __version__
+from .errors import InputError
+
+__all__ = ["main"]
+
+# Subcommands implemented in optional subpackages: (group, name) -> module.
+_PLUGINS = {
+    ("bench", "speed"): "skelgrasp.bench.speed",
+    ("bench", "sim"): "skelgrasp.sim.cli",
+    ("eval", None): "skelgrasp.eval.cli",
+}
+
+
+class _Parser(argparse.ArgumentParser):
+    """ArgumentParser that reports errors as :class:`InputError` (one line, exit 2)."""
+
+    def error(self, message: str) -> NoReturn:
+        raise InputError(message)
+
+
+def _positive(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
+    return value
+
+
+def _add_detector_options(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("detector")
+    g.add_argument("--strategy", choices=("skeleton", "centroid", "pca"), default="skeleton")
+    g.add_argument("--paper", action="store_true", help="the paper's literal method")
+    g.add_argument("--gripper-opening-m", type=_positive, help="maximum opening (0.10)")
+    g.add_argument("--finger-width-m", type=_positive, help="finger width (0.025)")
+    g.add_argument("--finger-clearance-m", type=_positive, help="clearance (0.03)")
+    g.add_argument("--radius-m", type=_positive, help="boundary radius (0.02)")
+    g.add_argument("--threshold", type=float, help="boundary threshold (0.35)")
+
+
+def _config_from_args(args: argparse.Namespace):
+    from .config import DetectorConfig
+
+    config = DetectorConfig.paper(args.strategy) if args.paper else DetectorConfig(args.strategy)
+    changes = {
+        "gripper__max_opening_m": args.gripper_opening_m,
+        "gripper__finger_width_m": args.finger_width_m,
+        "selection__finger_clearance_m": args.finger_clearance_m,
+        "boundary__radius_m": args.radius_m,
+        "boundary__threshold": args.threshold,
+    }
+    return config.with_options(**{k: v for k, v in changes.items() if v is not None})
+
+
+def _build_parser() -> _Parser:
+    parser = _Parser(prog="skelgrasp", description=__doc__.splitlines()[0])
+    parser.add_argument("--version", action="version", version=f"skelgrasp {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    demo = sub.add_parser("demo", help="detect grasps in a synthetic cluttered scene")
+    demo.add_argument("--out", type=Path, default=Path("demo_out"), help="output folder")
+    demo.add_argument("--seed", type=int, default=0)
+    _add_detector_options(demo)
+
+    det = sub.add_parser("detect", help="detect grasps in a depth image or a point cloud")
+    src = det.add_mutually_exclusive_group(required=True)
+    src.add_argument("--depth", type=Path, help="depth image: .png (16-bit), .npy, .tiff, .pcd")
+    src.add_argument("--cloud", type=Path, help="unorganized cloud: .pcd, .ply, .npy (N x 3)")
+    det.add_argument("--color", type=Path, help="colour image for the picture")
+    det.add_argument("--intrinsics", type=Path, help="JSON or gqcnn .intr file")
+    for name in ("fx", "fy", "cx", "cy"):
+        det.add_argument(f"--{name}", type=float)
+    det.add_argument("--width", type=int, help="image width for --cloud with --fx...")
+    det.add_argument("--height", type=int, help="image height for --cloud with --fx...")
+    det.add_argument("--depth-scale", type=_positive, default=0.001, help="m per PNG unit")
+    det.add_argument("--depth-kind", choices=("z", "range"), default="z")
+    det.add_argument("--cam-to-base", type=Path, help="4x4 camera pose in the robot base")
+    det.add_argument("--json", type=Path, help="write the result JSON here")
+    det.add_argument("--viz", type=Path, help="write the stages picture (PNG) here")
+    _add_detector_options(det)
+
+    for group, helptext in (("bench", "benchmarks"), ("eval", "evaluation on datasets")):
+        gp = sub.add_parser(group, help=helptext)
+        if group == "eval":
+            _plugin_arguments(gp, "eval", None)
+            continue
+        gsub = gp.add_subparsers(dest="bench_command", required=True, parser_class=_Parser)
+        for name in ("speed", "sim"):
+            _plugin_arguments(gsub.add_parser(name, help=f"{name} benchmark"), group, name)
+    return parser
+
+
+def _plugin_arguments(p: argparse.ArgumentParser, group: str, name: str | None) -> None:
+    try:
+        module = importlib.import_module(_PLUGINS[(group, name)])
+    except ImportError:
+        p.set_defaults(_plugin_missing=f"{group} {name or ''}".strip())
+        return
+    module.add_arguments(p)
+    p.set_defaults(_plugin=module)
+
+
+def _intrinsics_from_args(args: argparse.Namespace, shape: tuple[int, int] | None):
+    from .camera import Intrinsics, load_intrinsics
+
+    if args.intrinsics is not None:
+        return load_intrinsics(args.intrinsics)
+    values = [args.fx, args.fy, args.cx, args.cy]
+    if any(v is None for v in values):
+        raise InputError("give --intrinsics FILE or all of --fx --fy --cx --cy")
+    height, width = shape if shape is not None else (args.height, args.width)
+    if width is None or height is None:
+        raise InputError("--cloud with --fx ... needs --width and --height")
+    return Intrinsics(*values, width=width, height=height)  # type: ignore[misc]
+
+
+def _shape_of(path: Path) -> tuple[int, int]:
+    from .io import load_depth
+
+    return load_depth(path).shape  # type: ignore[return-value]
+
+
+def _check_out(path: Path | None) -> None:
+    if path is not None and not path.parent.is_dir():
+        raise InputError(f"output folder {str(path.parent)!r} does not exist")
+
+
+def _print_grasp(det) -> None:
+    g = det.best
+    if g is None:
+        print(f"no grasp: {det.reason}")
+        return
+    x, y, z = g.position_cam_m
+    print(
+        f"grasp on object {g.object_id} of {len(det.objects)}: (u, v) = ({g.u_px:.1f}, "
+        f"{g.v_px:.1f}) px, angle {g.angle_rad:+.3f} rad, opening {g.opening_m * 100:.1f} cm, "
+        f"camera xyz = ({x:+.3f}, {y:+.3f}, {z:.3f}) m, {det.timings_ms['total']:.0f} ms"
+    )
+
+
+def _write_outputs(det, json_path: Path | None, viz_path: Path | None, color) -> None:
+    from .io import save_json
+    from .viz import save_png, stages_image
+
+    if viz_path is not None:
+        save_png(viz_path, stages_image(det, color))
+    if json_path is not None:
+        save_json(json_path, det.to_dict(version=__version__))
+
+
+def _run_demo(args: argparse.Namespace) -> int:
+    from .detector import detect
+    from .synthetic import demo_scene
+
+    args.out.mkdir(parents=True, exist_ok=True)
+    scene = demo_scene(args.seed)
+    det = detect(
+        scene.depth, scene.intrinsics, config=_config_from_args(args),
+        cam_to_base=scene.cam_to_world,
+    )  # fmt: skip
+    _write_outputs(det, args.out / "grasp.json", args.out / "stages.png", scene.color)
+    _print_grasp(det)
+    print(f"wrote {args.out / 'grasp.json'} and {args.out / 'stages.png'}")
+    return 0
+
+
+def _run_detect(args: argparse.Namespace) -> int:
+    from .detector import detect, detect_cloud
+    from .io import load_cloud, load_color, load_depth, load_transform
+
+    _check_out(args.json)
+    _check_out(args.viz)
+    config = _config_from_args(args)
+    cam_to_base = load_transform(args.cam_to_base) if args.cam_to_base else None
+    if args.depth is not None:
+        needs_shape = args.intrinsics is None
+        intr = _intrinsics_from_args(args, _shape_of(args.depth) if needs_shape else None)
+        depth = load_depth(
+            args.depth, intrinsics=intr, depth_scale=args.depth_scale, depth_kind=args.depth_kind
+        )
+        det = detect(depth, intr, config=config, cam_to_base=cam_to_base)
+    else:
+        intr = _intrinsics_from_args(args, None)
+        det = detect_cloud(load_cloud(args.cloud), intr, config=config, cam_to_base=cam_to_base)
+    color = load_color(args.color, det.depth.shape) if args.color else None
+    _write_outputs(det, args.json, args.viz, color)
+    _print_grasp(det)
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``skelgrasp`` console script; returns the exit code."""
+    try:
+        args = _build_parser().parse_args(argv)
+        if args.command == "demo":
+            return _run_demo(args)
+        if args.command == "detect":
+            return _run_detect(args)
+        missing = getattr(args, "_plugin_missing", None)
+        if missing:
+            raise InputError(f"'{missing}' is not available in this installation")
+        return int(args._plugin.run(args))
+    except InputError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("error: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

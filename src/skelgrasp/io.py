@@ -1,0 +1,241 @@
+"""Reading depth images, clouds, colour images and transforms from files.
+
+Every loader raises :class:`~skelgrasp.errors.InputError` with one readable line on a
+missing, unreadable or malformed file, never a library traceback.
+
+Depth formats
+-------------
+* 16-bit PNG: integer units times ``depth_scale`` metres (default 0.001, i.e. mm);
+* ``.npy``, ``.tif``/``.tiff``: float metres, ``(H, W)`` or ``(H, W, 1)``;
+* organized ``.pcd`` (``height > 1``): the z of each point, in the point cloud's order.
+
+``depth_kind="range"`` converts range (distance to the camera centre, as in Cornell's
+``d.tiff``) to z-depth with the intrinsics.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from .camera import Intrinsics, check_depth, depth_from_range
+from .errors import InputError
+from .transforms import check_transform
+
+__all__ = ["load_cloud", "load_color", "load_depth", "load_transform", "save_json"]
+
+
+def _exists(path: Path, what: str) -> None:
+    if not path.is_file():
+        raise InputError(f"{what} file {str(path)!r} does not exist")
+
+
+def _read_pcd(path: Path):
+    from pypcd4 import PointCloud
+
+    try:
+        pc = PointCloud.from_path(path)
+        xyz = pc.numpy(("x", "y", "z")).astype(np.float64)
+    except Exception as exc:  # pypcd4 raises many types on corrupt files
+        raise InputError(f"cannot read PCD file {str(path)!r}: {exc}") from None
+    return xyz, int(pc.metadata.width), int(pc.metadata.height)
+
+
+def _read_ply(path: Path) -> np.ndarray:
+    """Vertices of an ASCII or binary little-endian PLY with float x, y, z properties."""
+    data = path.read_bytes()
+    end = data.find(b"end_header")
+    if not data.startswith(b"ply") or end < 0:
+        raise InputError(f"{str(path)!r} is not a PLY file")
+    header = data[:end].decode("ascii", "replace").splitlines()
+    body = data[data.index(b"\n", end) + 1 :]
+    fmt = next((ln.split()[1] for ln in header if ln.startswith("format")), "")
+    count, props, in_vertex = 0, [], False
+    for line in header:
+        parts = line.split()
+        if parts[:2] == ["element", "vertex"]:
+            count, in_vertex = int(parts[2]), True
+        elif parts[:1] == ["element"]:
+            in_vertex = False
+        elif parts[:1] == ["property"] and in_vertex:
+            props.append((parts[-1], parts[1]))
+    names = [p[0] for p in props]
+    if not {"x", "y", "z"} <= set(names):
+        raise InputError(f"PLY file {str(path)!r} has no x, y, z vertex properties")
+    kinds = {"float": "f4", "float32": "f4", "double": "f8", "float64": "f8", "uchar": "u1",
+             "uint8": "u1", "char": "i1", "int8": "i1", "short": "i2", "int16": "i2",
+             "ushort": "u2", "uint16": "u2", "int": "i4", "int32": "i4", "uint": "u4",
+             "uint32": "u4"}  # fmt: skip
+    try:
+        if fmt == "ascii":
+            rows = body.decode("ascii").split("\n")[:count]
+            table = np.array([r.split()[: len(names)] for r in rows], dtype=np.float64)
+            cols = [names.index(a) for a in "xyz"]
+            return table[:, cols]
+        if fmt == "binary_little_endian":
+            dtype = np.dtype([(n, "<" + kinds[t]) for n, t in props])
+            arr = np.frombuffer(body, dtype=dtype, count=count)
+            return np.stack([arr[a].astype(np.float64) for a in "xyz"], axis=1)
+    except (ValueError, KeyError) as exc:
+        raise InputError(f"cannot parse PLY file {str(path)!r}: {exc}") from None
+    raise InputError(f"PLY format {fmt!r} of {str(path)!r} is not supported")
+
+
+def _read_npy(path: Path) -> np.ndarray:
+    try:
+        return np.load(path, allow_pickle=False)
+    except (ValueError, OSError, EOFError) as exc:
+        raise InputError(f"cannot read {str(path)!r} as a .npy array: {exc}") from None
+
+
+def load_depth(
+    path: str | Path,
+    *,
+    intrinsics: Intrinsics | None = None,
+    depth_scale: float = 0.001,
+    depth_kind: str = "z",
+) -> np.ndarray:
+    """Load a depth image as float32 z-depth ``(H, W)`` in metres, invalid pixels 0.
+
+    Parameters
+    ----------
+    path : path
+        ``.png`` (16-bit), ``.npy``, ``.tif``/``.tiff``, or organized ``.pcd``.
+    intrinsics : Intrinsics, optional
+        Checked against the image size; needed for ``depth_kind="range"``.
+    depth_scale : float
+        Metres per unit of a 16-bit PNG.
+    depth_kind : {"z", "range"}
+        What the file holds: z-depth or range (distance to the camera centre).
+    """
+    path = Path(path)
+    _exists(path, "depth")
+    if depth_kind not in ("z", "range"):
+        raise InputError(f"depth kind must be 'z' or 'range', got {depth_kind!r}")
+    if not depth_scale > 0:
+        raise InputError(f"depth scale must be positive, got {depth_scale!r}")
+    suffix = path.suffix.lower()
+    if suffix == ".png":
+        raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        if raw is None:
+            raise InputError(f"cannot read {str(path)!r} as a PNG image")
+        if raw.dtype != np.uint16 or raw.ndim != 2:
+            raise InputError(
+                f"a depth PNG must be single-channel 16-bit, got {raw.dtype} with shape "
+                f"{raw.shape}"
+            )
+        depth = raw.astype(np.float32) * np.float32(depth_scale)
+    elif suffix == ".npy":
+        depth = _read_npy(path)
+    elif suffix in (".tif", ".tiff"):
+        import tifffile
+
+        try:
+            depth = tifffile.imread(path)
+        except Exception as exc:  # tifffile raises several types on corrupt files
+            raise InputError(f"cannot read {str(path)!r} as a TIFF image: {exc}") from None
+    elif suffix == ".pcd":
+        xyz, width, height = _read_pcd(path)
+        if height <= 1:
+            raise InputError(
+                f"PCD file {str(path)!r} is unorganized (height 1); pass it with --cloud"
+            )
+        depth = xyz[:, 2].reshape(height, width).astype(np.float32)
+    else:
+        raise InputError(
+            f"unknown depth format {suffix!r} of {str(path)!r}; use .png, .npy, .tiff or .pcd"
+        )
+    if depth.dtype == np.float64 or np.issubdtype(depth.dtype, np.integer):
+        depth = np.asarray(depth, dtype=np.float32)
+    depth = check_depth(depth, intrinsics)
+    if depth_kind == "range":
+        if intrinsics is None:
+            raise InputError("depth kind 'range' needs intrinsics")
+        depth = depth_from_range(depth, intrinsics)
+    return depth
+
+
+def load_cloud(path: str | Path) -> np.ndarray:
+    """Load an unorganized cloud ``points_cam (N, 3)`` float64 from ``.pcd``, ``.ply``
+    or ``.npy``; rows with NaN or inf are dropped."""
+    from .boundary import check_cloud
+
+    path = Path(path)
+    _exists(path, "cloud")
+    suffix = path.suffix.lower()
+    if suffix == ".pcd":
+        xyz = _read_pcd(path)[0]
+    elif suffix == ".ply":
+        xyz = _read_ply(path)
+    elif suffix == ".npy":
+        xyz = _read_npy(path)
+    else:
+        raise InputError(f"unknown cloud format {suffix!r} of {str(path)!r}; use .pcd, .ply or .npy")
+    return check_cloud(xyz)
+
+
+def load_color(path: str | Path, shape: tuple[int, int] | None = None) -> np.ndarray:
+    """Load a colour image (PNG/JPG) as BGR uint8 ``(H, W, 3)``; grey is expanded."""
+    path = Path(path)
+    _exists(path, "colour")
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if img is None:
+        raise InputError(f"cannot read {str(path)!r} as a colour image")
+    if shape is not None and img.shape[:2] != tuple(shape):
+        raise InputError(
+            f"colour image is {img.shape[1]}x{img.shape[0]} but depth is {shape[1]}x{shape[0]}"
+        )
+    return img
+
+
+def load_transform(path: str | Path) -> np.ndarray:
+    """Load a 4x4 rigid transform from JSON (a 4x4 nested list, or ``{"matrix": ...}``),
+    ``.npy``, whitespace text with 16 numbers, or a gqcnn/autolab ``.tf`` file
+    (from-frame, to-frame, translation, then 3 rotation rows)."""
+    path = Path(path)
+    _exists(path, "transform")
+    suffix = path.suffix.lower()
+    try:
+        if suffix == ".npy":
+            matrix = _read_npy(path)
+        elif suffix == ".json":
+            data = json.loads(path.read_text())
+            matrix = np.asarray(data["matrix"] if isinstance(data, dict) else data, dtype=float)
+        else:
+            lines = [ln.split() for ln in path.read_text().splitlines() if ln.strip()]
+            numeric = [ln for ln in lines if _all_float(ln)]
+            if suffix == ".tf" or (len(numeric) == 4 and all(len(r) == 3 for r in numeric)):
+                t = np.asarray(numeric[0], dtype=float)
+                rot = np.asarray(numeric[1:4], dtype=float)
+                matrix = np.eye(4)
+                matrix[:3, :3], matrix[:3, 3] = rot, t
+            else:
+                matrix = np.asarray([float(x) for r in numeric for x in r]).reshape(4, 4)
+    except (ValueError, KeyError, TypeError, IndexError, json.JSONDecodeError) as exc:
+        raise InputError(f"cannot read a 4x4 transform from {str(path)!r}: {exc}") from None
+    return check_transform(matrix, f"transform in {str(path)!r}")
+
+
+def _all_float(tokens: list[str]) -> bool:
+    try:
+        [float(t) for t in tokens]
+    except ValueError:
+        return False
+    return True
+
+
+def save_json(path: str | Path, data: object) -> None:
+    """Write JSON atomically: a temporary file beside ``path``, then rename."""
+    path = Path(path)
+    if not path.parent.is_dir():
+        raise InputError(f"output folder {str(path.parent)!r} does not exist")
+    tmp = path.with_name(f".{path.name}.tmp")
+    try:
+        tmp.write_text(json.dumps(data, indent=2) + "\n")
+        tmp.replace(path)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        raise InputError(f"cannot write {str(path)!r}: {exc.strerror}") from None

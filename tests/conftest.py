@@ -1,0 +1,35 @@
+"""Shared fixtures: small synthetic scenes and the optional ../shared/data folder."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+from hypothesis import settings
+
+settings.register_profile("ci", max_examples=8, deadline=None, derandomize=True)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
+
+SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+
+
+@pytest.fixture(scope="session")
+def shared_data() -> Path:
+    if not SHARED_DATA.is_dir():
+        pytest.skip("../shared/data is not present")
+    return SHARED_DATA
+
+
+@pytest.fixture(scope="session")
+def demo():
+    from skelgrasp.synthetic import demo_scene
+
+    return demo_scene(0)
+
+
+@pytest.fixture(scope="session")
+def demo_detection(demo):
+    from skelgrasp import detect
+
+    return detect(demo.depth, demo.intrinsics, cam_to_base=demo.cam_to_world)

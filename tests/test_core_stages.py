@@ -1,0 +1,253 @@
+"""Per-stage tests on tiny hand-made inputs with exact expectations."""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from skelgrasp import Intrinsics
+from skelgrasp.boundary import boundary_score
+from skelgrasp.candidates import (
+    _local_moments,
+    _local_moments_reference,
+    line_angle_paper,
+    line_angle_tls,
+    skeleton_candidates,
+    wrap_angle,
+)
+from skelgrasp.cleanup import clean_boundary
+from skelgrasp.config import CandidateConfig, CleanupConfig, GripperConfig, SelectionConfig
+from skelgrasp.region import loop_region, region_centroid
+from skelgrasp.result import rectangle_corners
+from skelgrasp.selection import REASONS, evaluate_candidates
+from skelgrasp.skeleton import morphological_skeleton, thin
+
+
+def test_boundary_ring_of_disc_on_plane():
+    # 100x100 camera 1 m above a plane; a disc of radius 3 cm, 5 cm tall, in the middle.
+    intr = Intrinsics(600.0, 600.0, 49.5, 49.5, 100, 100)
+    v, u = np.mgrid[0:100, 0:100]
+    x = (u - 49.5) / 600.0
+    y = (v - 49.5) / 600.0
+    # Top of the disc at z = 0.95; a ray hits it when its xy at z = 0.95 is inside.
+    on_top = np.hypot(x * 0.95, y * 0.95) <= 0.03
+    depth = np.where(on_top, 0.95, 1.0).astype(np.float32)
+    score, count = boundary_score(depth, intr, radius_m=0.02)
+    boundary = score > 0.35
+    rho = np.hypot(x, y) * depth  # radial distance on the surface, metres
+    assert count.min() > 0
+    # Every boundary point lies within the radius of the disc's edge, or of the image
+    # border (beyond which no neighbour exists).
+    border_m = np.minimum.reduce([u, v, 99 - u, 99 - v]) / 600.0 * depth
+    near_edge = np.abs(rho - 0.03) <= 0.02
+    assert np.all(near_edge[boundary] | (border_m[boundary] <= 0.02))
+    # The ring is closed: every 10-degree sector has boundary points near the edge.
+    ring = boundary & near_edge
+    sectors = np.floor((np.arctan2(y, x)[ring] + np.pi) / (np.pi / 18)).astype(int)
+    assert set(sectors % 36) == set(range(36))
+    # The middle of the disc and the plane away from it and the border are interior.
+    assert not boundary[49, 49]
+    assert not boundary[(rho > 0.055) & (border_m > 0.021)].any()
+
+
+def test_cleanup_removes_small_components_only():
+    mask = np.zeros((20, 20), dtype=bool)
+    mask[2, 2] = True  # a noise dot
+    mask[10, 3:18] = True  # a 15-pixel edge
+    out = clean_boundary(mask, CleanupConfig(min_component_px=5))
+    assert not out[2, 2] and out[10, 3:18].all() and out.sum() == 15
+    same = clean_boundary(mask, CleanupConfig(enabled=False))
+    np.testing.assert_array_equal(same, mask)
+
+
+def _l_shape(thick: int = 7) -> np.ndarray:
+    region = np.zeros((60, 60), dtype=bool)
+    region[10:50, 10 : 10 + thick] = True  # vertical arm
+    region[50 - thick : 50, 10:50] = True  # horizontal arm
+    return region
+
+
+def _zhang_suen_reference(img: np.ndarray) -> np.ndarray:
+    """Zhang-Suen written from the 1984 paper, plainly, for comparison."""
+    out = img.astype(np.uint8).copy()
+    out = np.pad(out, 1)
+    changed = True
+    while changed:
+        changed = False
+        for step in (0, 1):
+            marks = []
+            for r in range(1, out.shape[0] - 1):
+                for c in range(1, out.shape[1] - 1):
+                    if not out[r, c]:
+                        continue
+                    p = [out[r - 1, c], out[r - 1, c + 1], out[r, c + 1], out[r + 1, c + 1],
+                         out[r + 1, c], out[r + 1, c - 1], out[r, c - 1], out[r - 1, c - 1]]  # fmt: skip
+                    b = sum(p)
+                    a = sum(p[i] == 0 and p[(i + 1) % 8] == 1 for i in range(8))
+                    p2, p4, p6, p8 = p[0], p[2], p[4], p[6]
+                    if step == 0:
+                        ok = p2 * p4 * p6 == 0 and p4 * p6 * p8 == 0
+                    else:
+                        ok = p2 * p4 * p8 == 0 and p2 * p6 * p8 == 0
+                    if 2 <= b <= 6 and a == 1 and ok:
+                        marks.append((r, c))
+            for r, c in marks:
+                out[r, c] = 0
+            changed |= bool(marks)
+    return out[1:-1, 1:-1].astype(bool)
+
+
+def test_skeleton_of_l_shape():
+    region = _l_shape(7)
+    skel = thin(region)
+    assert (skel <= region).all()
+    n, _ = cv2.connectedComponents(skel.astype(np.uint8), connectivity=8)
+    assert n == 2  # background + one connected skeleton
+    # No 2x2 block: one pixel wide.
+    blocks = skel[:-1, :-1] & skel[1:, :-1] & skel[:-1, 1:] & skel[1:, 1:]
+    assert not blocks.any()
+    # The centre lines of both arms, away from the ends and the corner.
+    assert skel[18:38, 13].all()
+    assert skel[46, 22:42].all()
+    np.testing.assert_array_equal(skel, _zhang_suen_reference(region))
+    morph = morphological_skeleton(region)
+    assert (morph <= region).all() and morph[18:38, 13].all()
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_thinning_matches_reference_on_random_blobs(seed):
+    rng = np.random.default_rng(seed)
+    blob = cv2.GaussianBlur(rng.random((40, 50)), (0, 0), 3) > 0.5
+    np.testing.assert_array_equal(thin(blob), _zhang_suen_reference(blob))
+
+
+def _line_image(angle_rad: float, n: int = 15) -> np.ndarray:
+    img = np.zeros((61, 61), dtype=bool)
+    t = np.arange(-n, n + 1)
+    img[np.rint(30 + t * math.sin(angle_rad)).astype(int),
+        np.rint(30 + t * math.cos(angle_rad)).astype(int)] = True  # fmt: skip
+    return img
+
+
+@pytest.mark.parametrize("deg", [0, 10, 30, 45, 60, 80, 90, 100, 135, 170])
+def test_tls_angle_of_lines(deg):
+    phi = math.radians(deg)
+    centres, angles = skeleton_candidates(_line_image(phi), CandidateConfig(fit_radius_px=10))
+    middle = np.argmin(np.hypot(centres[:, 0] - 30, centres[:, 1] - 30))
+    expected = float(wrap_angle(phi + math.pi / 2))
+    diff = float(wrap_angle(angles[middle] - expected))
+    assert abs(diff) < math.radians(1.0)
+
+
+def test_paper_eq10_is_wrong_off_axis_and_undefined_on_horizontal():
+    # A 30-degree line of 31 pixels: the literal formula drifts to ~45 degrees.
+    t = np.arange(-15, 16, dtype=np.float64)
+    u, v = t * math.cos(math.radians(30)), t * math.sin(math.radians(30))
+    suu, svv, suv = (np.array([x]) for x in ((u - u.mean()) @ (u - u.mean()),
+                                              (v - v.mean()) @ (v - v.mean()),
+                                              (u - u.mean()) @ (v - v.mean())))  # fmt: skip
+    assert abs(math.degrees(line_angle_tls(suu, svv, suv)[0]) - 30) < 1e-6
+    assert abs(math.degrees(line_angle_paper(suu, svv, suv)[0]) - 30) > 10
+    # A horizontal line: sigma_rc = 0 and sigma_r = 0, so eq. (10) is 0 / 0.
+    assert np.isnan(line_angle_paper(np.array([10.0]), np.array([0.0]), np.array([0.0])))[0]
+
+
+def test_local_moments_match_pairwise_reference():
+    rng = np.random.default_rng(3)
+    skel = rng.random((30, 40)) > 0.85
+    rows, cols = np.nonzero(skel)
+    fast = _local_moments(skel, 6.5)
+    slow = _local_moments_reference(np.stack([cols, rows], axis=1), 6.5)
+    for a, b in zip(fast, slow):
+        np.testing.assert_allclose(a, b, atol=1e-9)
+
+
+@pytest.mark.parametrize("angle", [-1.5, -0.3, 0.0, 0.7, 1.2])
+def test_rectangle_round_trip(angle):
+    corners = rectangle_corners(40.0, 25.0, angle, 30.0, 8.0)
+    centre = corners.mean(axis=0)
+    edge = corners[1] - corners[0]
+    np.testing.assert_allclose(centre, [40.0, 25.0], atol=1e-12)
+    assert math.isclose(np.linalg.norm(edge), 30.0)
+    assert math.isclose(np.linalg.norm(corners[2] - corners[1]), 8.0)
+    assert math.isclose(float(wrap_angle(math.atan2(edge[1], edge[0]))), angle, abs_tol=1e-12)
+
+
+def test_region_fill_methods_on_square_loop():
+    depth = np.ones((40, 40), dtype=np.float32)
+    side = np.arange(10, 30)
+    loop = np.concatenate([
+        np.stack([np.full(20, 10), side], 1), np.stack([side, np.full(20, 29)], 1),
+        np.stack([np.full(20, 29), side[::-1]], 1), np.stack([side[::-1], np.full(20, 10)], 1),
+    ])  # fmt: skip
+    from skelgrasp.config import RegionConfig
+
+    enclosed = loop_region(loop, depth, RegionConfig(method="enclosed"))
+    flood = loop_region(loop, depth, RegionConfig(method="flood"))
+    expected = np.zeros_like(enclosed)
+    expected[10:30, 10:30] = True
+    np.testing.assert_array_equal(enclosed, expected)
+    np.testing.assert_array_equal(flood, expected)
+    assert region_centroid(expected) == (19.5, 19.5)
+
+
+class TestSelection:
+    """A 10 cm tall bar, 8 px wide, on a table 1 m away; fx = fy = 500."""
+
+    intr = Intrinsics(500.0, 500.0, 39.5, 29.5, 80, 60)
+
+    def scene(self, neighbour_depth: float | None = None, cols: slice = slice(50, 54)):
+        depth = np.full((60, 80), 1.0, dtype=np.float32)
+        region = np.zeros((60, 80), dtype=bool)
+        region[10:51, 36:44] = True
+        depth[region] = 0.9
+        if neighbour_depth is not None:
+            depth[20:40, cols] = neighbour_depth
+        return region, depth
+
+    def evaluate(self, angles, neighbour_depth=None, cols=slice(50, 54), **selection):
+        region, depth = self.scene(neighbour_depth, cols)
+        n = len(angles)
+        return evaluate_candidates(
+            np.tile([40.0, 30.0], (n, 1)), np.asarray(angles, dtype=float), region=region,
+            depth=depth, intrinsics=self.intr, centroid_uv=region_centroid(region),
+            gripper=GripperConfig(), config=SelectionConfig(**selection),
+        )  # fmt: skip
+
+    def test_across_the_bar_is_valid_and_needs_its_width(self):
+        c = self.evaluate([0.0])
+        assert REASONS[c.reason[0]] == ""
+        # Run from col 36 to 43 (7 px between first and last) plus two 1 cm margins.
+        margin_px = 0.01 * 500 / 0.9
+        assert math.isclose(c.opening_px[0], 7 + 2 * margin_px, rel_tol=1e-6)  # float32 z
+        assert math.isclose(c.opening_m[0], (7 + 2 * margin_px) * 0.9 / 500, rel_tol=1e-6)
+        assert math.isclose(c.length_px[0], 0.10 * 500 / 0.9, rel_tol=1e-6)
+        assert math.isclose(c.breadth_px[0], 0.025 * 500 / 0.9, rel_tol=1e-6)
+        np.testing.assert_allclose(c.centres_uv[0], [39.5, 30.0])  # re-centred on the run
+        assert math.isclose(c.surface_depth_m[0], 0.9, rel_tol=1e-6)
+
+    def test_along_the_bar_is_too_wide(self):
+        c = self.evaluate([math.pi / 2])
+        assert REASONS[c.reason[0]] == "object_wider_than_opening"
+
+    def test_close_neighbour_blocks_a_finger(self):
+        assert REASONS[self.evaluate([0.0], neighbour_depth=0.92).reason[0]] == "finger_collision"
+        # 5 cm below the bar's top leaves room for the fingers.
+        assert REASONS[self.evaluate([0.0], neighbour_depth=0.95).reason[0]] == ""
+
+    def test_paper_placement_checks_the_full_opening(self):
+        # Fingers at the full opening sit 21-28 px from the centre: they pass over a
+        # neighbour 10-14 px away, which blocks an adaptive finger, and hit one 22-26 px away.
+        near, far = slice(50, 54), slice(62, 66)
+        paper = dict(finger_placement="max_opening", clearance_reference="centroid")
+        assert REASONS[self.evaluate([0.0], 0.92, near, **paper).reason[0]] == ""
+        assert REASONS[self.evaluate([0.0], 0.92, far, **paper).reason[0]] == "finger_collision"
+        assert REASONS[self.evaluate([0.0], 0.92, far).reason[0]] == ""
+
+    def test_degenerate_fit_and_ranking(self):
+        c = self.evaluate([np.nan, 0.0, 0.0])
+        assert REASONS[c.reason[0]] == "degenerate_fit"
+        assert c.ranking().tolist() == [1, 2]
