@@ -1,0 +1,269 @@
+"""Batch detection on real frames without grasp labels, scored by proxy metrics.
+
+Layout: a folder (searched recursively) of depth images ``depth_KEY.npy`` or
+``depth_KEY.png`` (16-bit, ``depth_scale`` metres per unit), each with an optional
+``segmask_KEY.png`` (non-zero = object) and ``color_KEY.png`` beside it, as in gqcnn's
+example frames.
+
+Proxy metrics of the top-ranked grasp:
+
+* ``found``: the detector returned a grasp;
+* ``centre_in_mask``: its centre pixel lies on the segmentation mask;
+* ``fingers_outside_mask``: neither finger region touches the mask;
+* ``fingers_free``: every valid depth pixel under both finger regions lies deeper than
+  the grasp surface by more than the detector's ``finger_clearance_m``, so the fingers
+  can descend there (measured on the raw depth, independently of the detector's regions);
+* ``success``: all of the above (mask metrics count only where a mask exists).
+
+The finger regions are placed as the detector places them: at the needed opening for
+``finger_placement="adaptive"``, at the rectangle's ends for ``"max_opening"``.
+"""
+
+from __future__ import annotations
+
+import re
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import cv2
+import numpy as np
+
+from ..camera import Intrinsics
+from ..config import DetectorConfig
+from ..errors import InputError
+from ..result import rectangle_corners
+
+_DEFAULT_CONFIG = DetectorConfig()
+
+__all__ = [
+    "Frame",
+    "FrameResult",
+    "evaluate_frame",
+    "evaluate_frames",
+    "find_frames",
+    "finger_regions",
+    "frames_summary",
+    "load_segmask",
+]
+
+_DEPTH = re.compile(r"^depth_(.+)\.(npy|png)$")
+
+
+class Frame(NamedTuple):
+    """Files of one frame; ``name`` is the depth file's path relative to the root."""
+
+    name: str
+    depth_path: Path
+    segmask_path: Path | None
+    color_path: Path | None
+
+
+def find_frames(root: str | Path) -> list[Frame]:
+    """Find every ``depth_KEY.npy|png`` under ``root`` with its mask and colour image."""
+    root = Path(root)
+    if not root.is_dir():
+        raise InputError(f"frames folder {str(root)!r} does not exist")
+    frames = []
+    for path in sorted(root.rglob("depth_*")):
+        m = _DEPTH.match(path.name)
+        if m is None or not path.is_file():
+            continue
+        key = m.group(1)
+        mask = path.with_name(f"segmask_{key}.png")
+        color = path.with_name(f"color_{key}.png")
+        frames.append(
+            Frame(
+                path.relative_to(root).as_posix(),
+                path,
+                mask if mask.is_file() else None,
+                color if color.is_file() else None,
+            )
+        )
+    if not frames:
+        raise InputError(
+            f"no depth frame in {str(root)!r}: expected files named depth_KEY.npy or "
+            "depth_KEY.png (with optional segmask_KEY.png and color_KEY.png beside)"
+        )
+    frames.sort(key=lambda f: _natural_key(f.name))
+    return frames
+
+
+def _natural_key(name: str) -> list[Any]:
+    return [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", name)]
+
+
+def finger_regions(
+    grasp: Any,
+    shape: tuple[int, int],
+    intrinsics: Intrinsics,
+    *,
+    config: DetectorConfig = _DEFAULT_CONFIG,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Masks ``(H, W)`` bool of the two finger footprints of a grasp.
+
+    Each is a rectangle ``finger_thickness_m`` deep along the closing direction and
+    ``breadth_px`` wide, at the needed opening (adaptive placement) or at the full
+    opening's ends, converted to pixels at the grasp's depth.
+    """
+    from ..selection import focal_along
+
+    z = float(grasp.position_cam_m[2])
+    f_along = float(focal_along(intrinsics, np.array([grasp.angle_rad]))[0])
+    thick_px = config.gripper.finger_thickness_m * f_along / z
+    if config.selection.finger_placement == "adaptive":
+        inner = grasp.opening_px / 2
+    else:
+        inner = grasp.length_px / 2 - thick_px
+    mid = inner + thick_px / 2
+    du, dv = np.cos(grasp.angle_rad), np.sin(grasp.angle_rad)
+    masks = []
+    for side in (-1.0, 1.0):
+        cu, cv = grasp.u_px + side * mid * du, grasp.v_px + side * mid * dv
+        corners = rectangle_corners(cu, cv, grasp.angle_rad, thick_px, grasp.breadth_px)
+        m = np.zeros(shape, dtype=np.uint8)
+        cv2.fillConvexPoly(m, np.round(corners * 16).astype(np.int32), 1, cv2.LINE_8, 4)
+        masks.append(m.astype(bool))
+    return masks[0], masks[1]
+
+
+@dataclass(frozen=True)
+class FrameResult:
+    """Proxy metrics of one frame; mask metrics are None without a mask or a grasp."""
+
+    name: str
+    found: bool
+    centre_in_mask: bool | None
+    fingers_outside_mask: bool | None
+    fingers_free: bool | None
+    reason: str | None
+    grasp: Any
+    fingers: tuple[np.ndarray, np.ndarray] | None
+    n_objects: int
+    time_ms: float
+
+    @property
+    def success(self) -> bool:
+        checks = (self.centre_in_mask, self.fingers_outside_mask, self.fingers_free)
+        return self.found and all(c is not False for c in checks)
+
+    def to_dict(self) -> dict[str, Any]:
+        g = self.grasp
+        out: dict[str, Any] = {
+            "frame": self.name,
+            "found": self.found,
+            "centre_in_mask": self.centre_in_mask,
+            "fingers_outside_mask": self.fingers_outside_mask,
+            "fingers_free": self.fingers_free,
+            "success": self.success,
+            "n_objects": self.n_objects,
+            "reason": self.reason,
+            "time_ms": round(self.time_ms, 1),
+        }
+        if g is not None:
+            out.update(
+                u_px=round(g.u_px, 2),
+                v_px=round(g.v_px, 2),
+                angle_deg=round(float(np.degrees(g.angle_rad)), 2),
+                opening_px=round(g.opening_px, 2),
+                opening_m=round(g.opening_m, 4),
+            )
+        return out
+
+
+def load_segmask(path: Path, shape: tuple[int, int]) -> np.ndarray:
+    """Object mask ``(H, W)`` bool (non-zero pixels) from a grey or colour PNG."""
+    img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    if img is None:
+        raise InputError(f"cannot read {str(path)!r} as a mask image")
+    if img.shape != tuple(shape):
+        raise InputError(
+            f"mask {str(path)!r} is {img.shape[1]}x{img.shape[0]} but depth is "
+            f"{shape[1]}x{shape[0]}"
+        )
+    return img > 0
+
+
+def evaluate_frame(
+    frame: Frame,
+    intrinsics: Intrinsics,
+    *,
+    config: DetectorConfig = _DEFAULT_CONFIG,
+    depth_scale: float = 0.001,
+) -> tuple[FrameResult, Any]:
+    """Detect on one frame; return its metrics and the :class:`~skelgrasp.Detection`."""
+    from ..detector import detect
+    from ..io import load_depth
+
+    depth = load_depth(frame.depth_path, intrinsics=intrinsics, depth_scale=depth_scale)
+    mask = None if frame.segmask_path is None else load_segmask(frame.segmask_path, depth.shape)
+    start = time.perf_counter()
+    det = detect(depth, intrinsics, config=config)
+    ms = (time.perf_counter() - start) * 1e3
+    g = det.best
+    if g is None:
+        result = FrameResult(frame.name, False, None, None, None, det.reason, None, None,
+                             len(det.objects), ms)  # fmt: skip
+        return result, det
+    left, right = finger_regions(g, depth.shape, intrinsics, config=config)
+    fingers = left | right
+    surface_z = float(g.position_cam_m[2])
+    under = depth[fingers]
+    under = under[under > 0]
+    free = bool((under > surface_z + config.selection.finger_clearance_m).all())
+    in_mask = outside = None
+    if mask is not None:
+        h, w = depth.shape
+        vi = min(max(int(round(g.v_px)), 0), h - 1)
+        ui = min(max(int(round(g.u_px)), 0), w - 1)
+        in_mask = bool(mask[vi, ui])
+        outside = not bool((mask & fingers).any())
+    result = FrameResult(frame.name, True, in_mask, outside, free, None, g, (left, right),
+                         len(det.objects), ms)  # fmt: skip
+    return result, det
+
+
+def evaluate_frames(
+    frames: Sequence[Frame],
+    intrinsics: Intrinsics,
+    *,
+    config: DetectorConfig = _DEFAULT_CONFIG,
+    depth_scale: float = 0.001,
+    progress: Any = None,
+) -> list[tuple[FrameResult, Any]]:
+    """Evaluate every frame; ``progress(result)`` is called after each one."""
+    out = []
+    for frame in frames:
+        pair = evaluate_frame(frame, intrinsics, config=config, depth_scale=depth_scale)
+        if progress is not None:
+            progress(pair[0])
+        out.append(pair)
+    return out
+
+
+def _rate(values: Sequence[bool | None]) -> float | None:
+    known = [v for v in values if v is not None]
+    return round(sum(known) / len(known), 4) if known else None
+
+
+def frames_summary(
+    results: Sequence[FrameResult], *, strategy: str, extra: dict[str, Any] | None = None
+) -> dict[str, Any]:
+    """The JSON document of ``skelgrasp eval frames``.
+
+    Rates of the mask metrics are over the frames that have both a grasp and a mask.
+    """
+    doc: dict[str, Any] = {
+        "n": len(results),
+        "strategy": strategy,
+        "found_rate": _rate([r.found for r in results]),
+        "centre_in_mask_rate": _rate([r.centre_in_mask for r in results]),
+        "fingers_outside_mask_rate": _rate([r.fingers_outside_mask for r in results]),
+        "fingers_free_rate": _rate([r.fingers_free for r in results]),
+        "success_rate": _rate([r.success for r in results]),
+    }
+    doc.update(extra or {})
+    doc["per_frame"] = [r.to_dict() for r in results]
+    return doc
