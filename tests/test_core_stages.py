@@ -83,8 +83,9 @@ def _zhang_suen_reference(img: np.ndarray) -> np.ndarray:
                 for c in range(1, out.shape[1] - 1):
                     if not out[r, c]:
                         continue
-                    p = [out[r - 1, c], out[r - 1, c + 1], out[r, c + 1], out[r + 1, c + 1],
-                         out[r + 1, c], out[r + 1, c - 1], out[r, c - 1], out[r - 1, c - 1]]  # fmt: skip
+                    p = [out[r - 1, c], out[r - 1, c + 1], out[r, c + 1],
+                         out[r + 1, c + 1], out[r + 1, c], out[r + 1, c - 1],
+                         out[r, c - 1], out[r - 1, c - 1]]  # fmt: skip
                     b = sum(p)
                     a = sum(p[i] == 0 and p[(i + 1) % 8] == 1 for i in range(8))
                     p2, p4, p6, p8 = p[0], p[2], p[4], p[6]

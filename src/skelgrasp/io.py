@@ -173,7 +173,9 @@ def load_cloud(path: str | Path) -> np.ndarray:
     elif suffix == ".npy":
         xyz = _read_npy(path)
     else:
-        raise InputError(f"unknown cloud format {suffix!r} of {str(path)!r}; use .pcd, .ply or .npy")
+        raise InputError(
+            f"unknown cloud format {suffix!r} of {str(path)!r}; use .pcd, .ply or .npy"
+        )
     return check_cloud(xyz)
 
 

@@ -9,10 +9,11 @@ splits into the object part and two finger regions. A candidate is valid when
    more than ``finger_clearance_m`` (the fingers can descend there).
 
 Where the paper measures clearance from the centroid's depth, the default measures it
-from the object's top between the fingers (the fingers descend that far below the top): on a tilted or stepped object the centroid
-depth says little about the grasp at hand. With ``finger_placement="adaptive"`` each
-finger region sits ``finger_margin_m`` outside the object run instead of at the gripper's
-full opening, and the needed opening is reported.
+from the object's top between the fingers (the fingers descend that far below the top):
+on a tilted or stepped object the centroid depth says little about the grasp at hand.
+With ``finger_placement="adaptive"`` each finger region sits ``finger_margin_m`` outside
+the object run instead of at the gripper's full opening, and the needed opening is
+reported.
 
 Rectangle sizes come from metres and the depth at the candidate:
 ``length_px = max_opening_m * f / z`` along the closing direction, with ``f`` the focal

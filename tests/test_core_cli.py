@@ -1,0 +1,125 @@
+"""The command line: results, and one ``error:`` line with exit code 2 on bad input."""
+
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+from skelgrasp.cli import main
+
+INTR = {"fx": 525.0, "fy": 525.0, "cx": 319.5, "cy": 239.5, "width": 640, "height": 480}
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory, demo):
+    d = tmp_path_factory.mktemp("inputs")
+    np.save(d / "depth.npy", demo.depth)
+    cv2.imwrite(str(d / "depth.png"), np.round(demo.depth * 1000).astype(np.uint16))
+    cv2.imwrite(str(d / "color.png"), demo.color)
+    (d / "cam.json").write_text(json.dumps(INTR))
+    (d / "tf.json").write_text(json.dumps(demo.cam_to_world.tolist()))
+    return d
+
+
+def _error_line(capsys) -> str:
+    err = capsys.readouterr().err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: "), err
+    assert "Traceback" not in err
+    return lines[0]
+
+
+def test_detect_writes_json_and_picture(files, tmp_path, capsys):
+    out, viz = tmp_path / "g.json", tmp_path / "s.png"
+    rc = main(["detect", "--depth", str(files / "depth.png"), "--intrinsics",
+               str(files / "cam.json"), "--color", str(files / "color.png"),
+               "--cam-to-base", str(files / "tf.json"), "--json", str(out),
+               "--viz", str(viz)])  # fmt: skip
+    assert rc == 0
+    doc = json.loads(out.read_text())
+    assert doc["objects"] >= 4 and doc["grasps"]
+    g = doc["grasps"][0]
+    for key in ("u_px", "v_px", "angle_rad", "length_px", "breadth_px", "position_cam_m",
+                "opening_m", "object_id", "position_base_m"):  # fmt: skip
+        assert key in g
+    assert -np.pi / 2 <= g["angle_rad"] < np.pi / 2
+    assert set(doc["timing_ms"]) >= {"boundary", "loops", "total"}
+    assert cv2.imread(str(viz)).shape == (480, 4 * 640, 3)
+    assert "grasp on object" in capsys.readouterr().out
+
+
+def test_detect_with_fx_options_equals_intrinsics_file(files, tmp_path):
+    a, b = tmp_path / "a.json", tmp_path / "b.json"
+    main(["detect", "--depth", str(files / "depth.npy"), "--intrinsics", str(files / "cam.json"),
+          "--json", str(a)])  # fmt: skip
+    main(["detect", "--depth", str(files / "depth.npy"), "--fx", "525", "--fy", "525",
+          "--cx", "319.5", "--cy", "239.5", "--json", str(b)])  # fmt: skip
+    da, db = json.loads(a.read_text()), json.loads(b.read_text())
+    assert da["grasps"] == db["grasps"]
+
+
+def test_demo(tmp_path, capsys):
+    assert main(["demo", "--out", str(tmp_path)]) == 0
+    assert json.loads((tmp_path / "grasp.json").read_text())["grasps"]
+    assert (tmp_path / "stages.png").is_file()
+
+
+def _bad_inputs(files, tmp_path):
+    corrupt = tmp_path / "corrupt.npy"
+    corrupt.write_bytes(b"\x93NUMPY garbage")
+    wrong = tmp_path / "wrong.npy"
+    np.save(wrong, np.ones((4, 4, 3), dtype=np.float32))
+    invalid = tmp_path / "nan.npy"
+    np.save(invalid, np.full((480, 640), np.nan, dtype=np.float32))
+    neg = tmp_path / "neg.json"
+    neg.write_text(json.dumps({**INTR, "fx": -1}))
+    badtf = tmp_path / "badtf.json"
+    badtf.write_text(json.dumps(np.ones((4, 4)).tolist()))
+    depth = str(files / "depth.npy")
+    intr = ["--intrinsics", str(files / "cam.json")]
+    return {
+        "missing file": (["--depth", str(tmp_path / "nope.npy"), *intr], "does not exist"),
+        "corrupt file": (["--depth", str(corrupt), *intr], "cannot read"),
+        "wrong shape": (["--depth", str(wrong), *intr], "shape"),
+        "no valid pixel": (["--depth", str(invalid), *intr], "no valid pixel"),
+        "no intrinsics": (["--depth", depth], "--intrinsics"),
+        "negative fx": (["--depth", depth, "--intrinsics", str(neg)], "fx"),
+        "size mismatch": (["--depth", depth, "--fx", "1", "--fy", "1", "--cx", "1", "--cy", "1",
+                           "--intrinsics", str(files / "cam.json"), "--depth-kind", "range",
+                           "--depth-scale", "-1"], "depth-scale"),  # fmt: skip
+        "unknown strategy": (["--depth", depth, *intr, "--strategy", "magic"], "strategy"),
+        "bad transform": (["--depth", depth, *intr, "--cam-to-base", str(badtf)], "transform"),
+        "bad colour": (["--depth", depth, *intr, "--color", str(corrupt)], "colour"),
+        "bad opening": (["--depth", depth, *intr, "--gripper-opening-m", "0"], "opening"),
+        "bad threshold": (["--depth", depth, *intr, "--threshold", "2"], "threshold"),
+    }
+
+
+@pytest.mark.parametrize("case", [
+    "missing file", "corrupt file", "wrong shape", "no valid pixel", "no intrinsics",
+    "negative fx", "size mismatch", "unknown strategy", "bad transform", "bad colour",
+    "bad opening", "bad threshold",
+])  # fmt: skip
+def test_bad_input_is_one_error_line_and_no_output(case, files, tmp_path, capsys):
+    argv, needle = _bad_inputs(files, tmp_path)[case]
+    out = tmp_path / "out.json"
+    viz = tmp_path / "out.png"
+    rc = main(["detect", *argv, "--json", str(out), "--viz", str(viz)])
+    assert rc == 2
+    assert needle in _error_line(capsys)
+    assert not out.exists() and not viz.exists()
+    assert not list(tmp_path.glob(".*tmp*"))
+
+
+def test_missing_output_folder_is_an_error(files, tmp_path, capsys):
+    rc = main(["detect", "--depth", str(files / "depth.npy"), "--intrinsics",
+               str(files / "cam.json"), "--json", str(tmp_path / "no" / "g.json")])  # fmt: skip
+    assert rc == 2 and "does not exist" in _error_line(capsys)
+
+
+def test_unknown_command_is_an_error(capsys):
+    assert main(["frobnicate"]) == 2
+    _error_line(capsys)

@@ -1,0 +1,111 @@
+"""End-to-end detection on synthetic scenes: correctness, invariants, determinism."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from hypothesis import given
+from hypothesis import strategies as st
+
+from skelgrasp import DetectorConfig, detect, detect_cloud
+from skelgrasp.candidates import wrap_angle
+from skelgrasp.synthetic import NoiseModel, SceneObject, render_scene
+
+CLEAN = NoiseModel(enabled=False)
+
+
+def _finger_points(g, gripper_thickness_m=0.012, margin_m=0.01):
+    """Pixel centres (u, v) of both adaptive finger regions of a grasp."""
+    f = g.opening_px / 2 + (gripper_thickness_m / 2) * g.length_px / 0.10
+    d = np.array([math.cos(g.angle_rad), math.sin(g.angle_rad)])
+    c = np.array([g.u_px, g.v_px])
+    return c - f * d, c + f * d
+
+
+def test_demo_grasps_lie_on_objects_with_free_fingers(demo, demo_detection):
+    det = demo_detection
+    assert len(det.grasps) >= 4
+    h, w = demo.depth.shape
+    for g in det.grasps:
+        r, c = int(round(g.v_px)), int(round(g.u_px))
+        assert demo.labels[r, c] >= 0, "grasp centre is not on an object"
+        for fu, fv in _finger_points(g):
+            fr, fc = int(round(fv)), int(round(fu))
+            if 0 <= fr < h and 0 <= fc < w and demo.depth[fr, fc] > 0:
+                assert demo.depth[fr, fc] > g.position_cam_m[2] + 0.03
+        # Base frame: the table is z = 0 in the demo's world, the grasp above it.
+        assert 0.0 < g.position_base_m[2] < 0.2
+        np.testing.assert_allclose(g.pose_base[:3, 2], [0, 0, -1], atol=1e-9)
+
+
+def test_first_grasp_is_on_the_object_nearest_the_camera(demo_detection):
+    det = demo_detection
+    starts = [det.objects[g.object_id].loop.start_depth_m for g in det.grasps]
+    assert starts == sorted(starts)
+
+
+def test_detection_is_deterministic(demo):
+    a = detect(demo.depth, demo.intrinsics).to_dict(version="x")
+    b = detect(demo.depth.copy(), demo.intrinsics).to_dict(version="x")
+    for doc in (a, b):
+        doc.pop("timing_ms")
+    assert a == b
+
+
+def _single_box_scene(yaw: float, rotation: float):
+    box = SceneObject("box", 0.05, 0.02, yaw, (0.12, 0.05, 0.06))
+    return render_scene([box.rotated_about_origin(rotation)], noise=CLEAN)
+
+
+@given(st.sampled_from([0.35, 0.8, 1.3, 2.2, -0.6, -1.9]))
+def test_rotating_the_scene_rotates_the_grasp(theta):
+    base = _single_box_scene(0.2, 0.0)
+    turned = _single_box_scene(0.2, theta)
+    g0 = detect(base.depth, base.intrinsics).best
+    g1 = detect(turned.depth, turned.intrinsics).best
+    assert g0 is not None and g1 is not None
+    cx, cy = base.intrinsics.cx, base.intrinsics.cy
+    c, s = math.cos(theta), math.sin(theta)
+    du, dv = g0.u_px - cx, g0.v_px - cy
+    expected = (cx + c * du - s * dv, cy + s * du + c * dv)
+    assert math.hypot(g1.u_px - expected[0], g1.v_px - expected[1]) <= 1.5
+    assert abs(float(wrap_angle(g1.angle_rad - g0.angle_rad - theta))) <= math.radians(1.0)
+
+
+def test_box_is_grasped_across_its_short_side():
+    scene = _single_box_scene(0.0, 0.0)  # long side along u
+    g = detect(scene.depth, scene.intrinsics).best
+    assert g is not None
+    assert abs(float(wrap_angle(g.angle_rad - math.pi / 2))) < math.radians(3)
+    assert 0.05 < g.opening_m < 0.08  # 5 cm box plus margins
+
+
+def test_all_strategies_and_the_paper_variant_run(demo):
+    for strategy in ("skeleton", "centroid", "pca"):
+        for config in (DetectorConfig(strategy), DetectorConfig.paper(strategy)):
+            det = detect(demo.depth, demo.intrinsics, config=config)
+            assert det.strategy == strategy
+            assert det.objects, "every strategy sees the same objects"
+            assert det.grasps or det.reason
+
+
+def test_no_object_is_a_result_not_an_error():
+    scene = render_scene([], noise=CLEAN)
+    det = detect(scene.depth, scene.intrinsics)
+    assert det.grasps == () and det.reason
+    assert det.to_dict(version="x")["grasps"] == []
+
+
+def test_cloud_path_finds_the_box():
+    scene = _single_box_scene(0.3, 0.0)
+    from skelgrasp.camera import points_from_depth
+
+    pts = points_from_depth(scene.depth, scene.intrinsics).reshape(-1, 3)
+    pts = pts[pts[:, 2] > 0][::3]  # unorganized, sparser than the image
+    rng = np.random.default_rng(0)
+    pts = pts[rng.permutation(len(pts))]
+    det = detect_cloud(pts, scene.intrinsics)
+    g = det.best
+    assert g is not None
+    assert scene.labels[int(round(g.v_px)), int(round(g.u_px))] == 0
