@@ -252,3 +252,28 @@ class TestSelection:
         c = self.evaluate([np.nan, 0.0, 0.0])
         assert REASONS[c.reason[0]] == "degenerate_fit"
         assert c.ranking().tolist() == [1, 2]
+
+
+@pytest.mark.parametrize("placement", ["adaptive", "max_opening"])
+@pytest.mark.parametrize("reference_point", ["surface", "centroid"])
+def test_selection_kernel_matches_numpy_reference(demo, demo_detection, placement,
+                                                  reference_point):  # fmt: skip
+    config = SelectionConfig(finger_placement=placement, clearance_reference=reference_point)
+    for obj in demo_detection.objects[:4]:
+        rng = np.random.default_rng(obj.object_id)
+        rows, cols = np.nonzero(obj.region)
+        pick = rng.choice(len(rows), size=min(60, len(rows)), replace=False)
+        centres = np.stack([cols[pick], rows[pick]], axis=1) + rng.uniform(
+            -0.5, 0.5, (len(pick), 2)
+        )
+        angles = rng.uniform(-np.pi / 2, np.pi / 2, len(pick))
+        angles[0] = np.nan
+        kwargs = dict(region=obj.region, depth=demo.depth, intrinsics=demo.intrinsics,
+                      centroid_uv=obj.centroid_uv, gripper=GripperConfig(), config=config)  # fmt: skip
+        fast = evaluate_candidates(centres, angles, **kwargs)
+        slow = evaluate_candidates(centres, angles, reference=True, **kwargs)
+        np.testing.assert_array_equal(fast.reason, slow.reason)
+        ok = fast.valid
+        assert ok.any() or (fast.reason > 0).all()
+        for name in ("centres_uv", "opening_px", "opening_m", "surface_depth_m"):
+            np.testing.assert_allclose(getattr(fast, name)[ok], getattr(slow, name)[ok])

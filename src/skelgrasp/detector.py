@@ -11,9 +11,8 @@ Stages, in the paper's order (Fig. 3), each in its own module:
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from typing import Iterator
 
 import numpy as np
 

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import numba as nb
 import numpy as np
 
 from .camera import Intrinsics
@@ -112,6 +113,7 @@ def evaluate_candidates(
     centroid_uv: tuple[float, float],
     gripper: GripperConfig = GripperConfig(),
     config: SelectionConfig = SelectionConfig(),
+    reference: bool = False,
 ) -> CandidateSet:
     """Test every candidate of one object and measure what it needs.
 
@@ -130,6 +132,8 @@ def evaluate_candidates(
         Object centroid ``(u, v)``.
     gripper, config
         Gripper geometry and selection settings.
+    reference : bool
+        Use the vectorized numpy implementation instead of the numba kernel (tests).
     """
     centres = np.asarray(centres_uv, dtype=np.float64).reshape(-1, 2)
     angles = np.asarray(angles_rad, dtype=np.float64).reshape(-1)
@@ -161,8 +165,49 @@ def evaluate_candidates(
     thick_px = np.where(no_depth, 0.0, thick_px)
     margin_px = np.where(no_depth, 0.0, margin_px)
 
+    if config.clearance_reference == "centroid":
+        cu, cv = int(round(centroid_uv[0])), int(round(centroid_uv[1]))
+        zc = float(depth[min(max(cv, 0), h - 1), min(max(cu, 0), w - 1)])
+        centroid_z = zc if zc > 0 else fallback_z
+    else:
+        centroid_z = np.nan  # measure from each candidate's own surface
+    test = _test_rectangles_reference if reference else _test_rectangles
+    reason, run_lo, run_hi, surface_z = test(
+        centres, angles, reason, z0, length_px, breadth_px, thick_px, margin_px,
+        np.ascontiguousarray(region, dtype=np.bool_), np.ascontiguousarray(depth, np.float32),
+        config.finger_placement == "adaptive", float(config.finger_clearance_m), centroid_z,
+    )  # fmt: skip
+
+    needed_px = np.minimum(run_hi - run_lo + 2 * margin_px, length_px)
+    if config.finger_placement == "adaptive":
+        shift = (run_lo + run_hi) / 2
+        centres = centres + shift[:, None] * np.stack([np.cos(angles), np.sin(angles)], axis=1)
+    with np.errstate(invalid="ignore"):
+        opening_m = needed_px * surface_z / f_along
+    dist = np.hypot(centres[:, 0] - centroid_uv[0], centres[:, 1] - centroid_uv[1])
+    return CandidateSet(
+        centres_uv=centres,
+        angles_rad=angles,
+        length_px=length_px,
+        breadth_px=breadth_px,
+        opening_px=needed_px,
+        opening_m=opening_m,
+        surface_depth_m=surface_z,
+        reason=reason,
+        centroid_distance_px=dist,
+    )
+
+
+def _test_rectangles_reference(
+    centres, angles, reason, z0, length_px, breadth_px, thick_px, margin_px,
+    region, depth, adaptive, clearance_m, centroid_z,
+):  # fmt: skip
+    """Vectorized numpy version of :func:`_test_rectangles`: slow, plainly written."""
+    reason = reason.copy()
+    n = len(centres)
+    h, w = depth.shape
     # One-pixel sample grid: t along the closing direction, s across it.
-    half_t = int(np.ceil(np.max(length_px, initial=0.0) / 2)) + 1
+    half_t = int(np.ceil(np.max(length_px, initial=0.0))) + 1  # runs past L are too wide
     half_s = int(np.ceil(np.max(breadth_px, initial=0.0) / 2))
     t = np.arange(-half_t, half_t + 1, dtype=np.float64)
     s = np.arange(-half_s, half_s + 1, dtype=np.float64)
@@ -187,7 +232,7 @@ def evaluate_candidates(
     run_hi = (n_right - 1).astype(np.float64)
 
     half_len = length_px / 2
-    if config.finger_placement == "adaptive":
+    if adaptive:
         inner_lo = run_lo - margin_px
         inner_hi = run_hi + margin_px
         outer_lo = inner_lo - thick_px
@@ -214,32 +259,133 @@ def evaluate_candidates(
     surface = np.where(between & (sample_depth > 0), sample_depth, np.inf)
     surface_z = surface.reshape(n, -1).min(axis=1) if n else np.zeros(0)
     surface_z = np.where(np.isfinite(surface_z), surface_z, z0)
-    if config.clearance_reference == "centroid":
-        cu, cv = int(round(centroid_uv[0])), int(round(centroid_uv[1]))
-        zc = float(depth[min(max(cv, 0), h - 1), min(max(cu, 0), w - 1)])
-        ref_z = np.full(n, zc if zc > 0 else fallback_z)
-    else:
-        ref_z = surface_z
+    ref_z = surface_z if np.isnan(centroid_z) else np.full(n, centroid_z)
     finger_valid = finger_in & (sample_depth > 0)
-    too_shallow = sample_depth <= (ref_z + config.finger_clearance_m)[:, None, None]
+    too_shallow = sample_depth <= (ref_z + clearance_m)[:, None, None]
     collision = (finger_valid & too_shallow).any(axis=(1, 2))
     reason[(reason == 0) & collision] = REASONS.index("finger_collision")
 
-    needed_px = np.minimum(run_hi - run_lo + 2 * margin_px, length_px)
-    if config.finger_placement == "adaptive":
-        shift = (run_lo + run_hi) / 2
-        centres = centres + shift[:, None] * np.stack([np.cos(angles), np.sin(angles)], axis=1)
-    with np.errstate(invalid="ignore"):
-        opening_m = needed_px * surface_z / f_along
-    dist = np.hypot(centres[:, 0] - centroid_uv[0], centres[:, 1] - centroid_uv[1])
-    return CandidateSet(
-        centres_uv=centres,
-        angles_rad=angles,
-        length_px=length_px,
-        breadth_px=breadth_px,
-        opening_px=needed_px,
-        opening_m=opening_m,
-        surface_depth_m=surface_z,
-        reason=reason,
-        centroid_distance_px=dist,
-    )
+    return reason, run_lo, run_hi, surface_z
+
+
+_CENTER_OFF = REASONS.index("center_off_object")
+_TOO_WIDE = REASONS.index("object_wider_than_opening")
+_OUTSIDE = REASONS.index("outside_image")
+_COLLISION = REASONS.index("finger_collision")
+
+
+@nb.njit(cache=True)
+def _test_rectangles(
+    centres, angles, reason_in, z0, length_px, breadth_px, thick_px, margin_px,
+    region, depth, adaptive, clearance_m, centroid_z,
+):  # fmt: skip
+    """Test each candidate's rectangle on a one-pixel grid (t along, s across).
+
+    Returns ``(reason, run_lo, run_hi, surface_z)``: the first rejection reason, the
+    object run along the closing line (first and last t, px) and the top's z-depth.
+    """
+    n = centres.shape[0]
+    h, w = depth.shape
+    reason = reason_in.copy()
+    run_lo = np.zeros(n)
+    run_hi = np.zeros(n)
+    surface_z = z0.copy()
+    center_off = _CENTER_OFF
+    too_wide = _TOO_WIDE
+    outside = _OUTSIDE
+    collision = _COLLISION
+    for i in range(n):
+        if reason[i] != 0:
+            continue
+        half_t = int(np.ceil(length_px[i])) + 1
+        half_s = int(np.ceil(breadth_px[i] / 2))
+        ca, sa = np.cos(angles[i]), np.sin(angles[i])
+        cu, cv = centres[i, 0], centres[i, 1]
+        occupied = np.zeros(2 * half_t + 1, dtype=np.bool_)
+        for ti in range(2 * half_t + 1):
+            t = ti - half_t
+            for si in range(-half_s, half_s + 1):
+                if abs(si) > breadth_px[i] / 2:
+                    continue
+                uu = int(np.rint(cu + t * ca - si * sa))
+                vv = int(np.rint(cv + t * sa + si * ca))
+                if 0 <= uu < w and 0 <= vv < h and region[vv, uu]:
+                    occupied[ti] = True
+                    break
+        if not occupied[half_t]:
+            reason[i] = center_off
+        n_right = 0
+        while half_t + n_right <= 2 * half_t and occupied[half_t + n_right]:
+            n_right += 1
+        n_left = 0
+        while half_t - n_left >= 0 and occupied[half_t - n_left]:
+            n_left += 1
+        lo = -(n_left - 1.0)
+        hi = n_right - 1.0
+        run_lo[i] = lo
+        run_hi[i] = hi
+        if adaptive:
+            inner_lo = lo - margin_px[i]
+            inner_hi = hi + margin_px[i]
+            outer_lo = inner_lo - thick_px[i]
+            outer_hi = inner_hi + thick_px[i]
+            wide = (outer_hi - outer_lo) > length_px[i] + 1e-9
+        else:
+            outer_lo = -length_px[i] / 2
+            outer_hi = length_px[i] / 2
+            inner_lo = outer_lo + thick_px[i]
+            inner_hi = outer_hi - thick_px[i]
+            wide = lo < inner_lo or hi > inner_hi
+        if reason[i] == 0 and wide:
+            reason[i] = too_wide
+        top = np.inf
+        left_in = False
+        right_in = False
+        hit = False
+        ref = centroid_z
+        for ti in range(2 * half_t + 1):
+            t = float(ti - half_t)
+            in_finger = (outer_lo <= t < inner_lo) or (inner_hi < t <= outer_hi)
+            between = lo <= t <= hi
+            if not (in_finger or between):
+                continue
+            for si in range(-half_s, half_s + 1):
+                if abs(si) > breadth_px[i] / 2:
+                    continue
+                uu = int(np.rint(cu + t * ca - si * sa))
+                vv = int(np.rint(cv + t * sa + si * ca))
+                if not (0 <= uu < w and 0 <= vv < h):
+                    continue
+                z = depth[vv, uu]
+                if between and region[vv, uu] and z > 0 and z < top:
+                    top = z
+                if in_finger:
+                    if t < 0:
+                        left_in = True
+                    else:
+                        right_in = True
+        if np.isfinite(top):
+            surface_z[i] = top
+        if np.isnan(ref):
+            ref = surface_z[i]
+        if reason[i] != 0:
+            continue
+        if not (left_in and right_in):
+            reason[i] = outside
+            continue
+        for ti in range(2 * half_t + 1):
+            t = float(ti - half_t)
+            if not ((outer_lo <= t < inner_lo) or (inner_hi < t <= outer_hi)):
+                continue
+            for si in range(-half_s, half_s + 1):
+                if abs(si) > breadth_px[i] / 2:
+                    continue
+                uu = int(np.rint(cu + t * ca - si * sa))
+                vv = int(np.rint(cv + t * sa + si * ca))
+                if 0 <= uu < w and 0 <= vv < h:
+                    z = depth[vv, uu]
+                    if z > 0 and z <= ref + clearance_m:
+                        hit = True
+        if hit:
+            reason[i] = collision
+    return reason, run_lo, run_hi, surface_z
