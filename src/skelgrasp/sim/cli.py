@@ -1,0 +1,127 @@
+"""``skelgrasp bench sim``: the simulated pick-and-place benchmark from the shell.
+
+Imports only argparse and pathlib at import time; MuJoCo and the rest load in :func:`run`.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+__all__ = ["add_arguments", "main", "run"]
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the options of ``bench sim`` to ``parser`` (validated in :func:`run`)."""
+    parser.add_argument("--scenario", default="isolated", help="isolated or clutter")
+    parser.add_argument(
+        "--objects", default="builtin", help="builtin, pybullet-random, or a folder of URDFs"
+    )
+    parser.add_argument("--rounds", default="10", help="number of rounds")
+    parser.add_argument("--objects-per-round", default="5", help="K objects per clutter round")
+    parser.add_argument("--strategy", default="all", help="skeleton, centroid, pca or all")
+    parser.add_argument("--seed", default="0", help="seed of the scenes")
+    parser.add_argument("--workers", default="1", help="local worker processes")
+    parser.add_argument("--ray", default=None, metavar="ADDRESS", help="run on a Ray cluster")
+    parser.add_argument("--no-noise", action="store_true", help="exact depth, no Kinect noise")
+    parser.add_argument("--out", default=None, help="output folder (required)")
+    parser.add_argument("--resume", action="store_true", help="continue a run in --out")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def _int(args: argparse.Namespace, name: str, *, minimum: int) -> int:
+    from ..errors import InputError
+
+    raw = getattr(args, name)
+    flag = "--" + name.replace("_", "-")
+    try:
+        value = int(raw)
+    except (TypeError, ValueError):
+        raise InputError(f"{flag} must be an integer, got {raw!r}") from None
+    if value < minimum:
+        raise InputError(f"{flag} must be at least {minimum}, got {value}")
+    return value
+
+
+def _urdfs(objects: str) -> tuple[str, ...]:
+    from ..errors import InputError
+
+    if objects == "builtin":
+        return ()
+    if objects == "pybullet-random":
+        try:
+            import pybullet_data
+        except ImportError:
+            raise InputError(
+                "--objects pybullet-random needs the pybullet wheel's data: "
+                "pip install 'skelgrasp[sim,pybullet-data]'"
+            ) from None
+        folder = Path(pybullet_data.getDataPath()) / "random_urdfs"
+    else:
+        folder = Path(objects)
+    from .urdf import find_urdfs
+
+    return tuple(str(p) for p in find_urdfs(folder))
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the benchmark described by ``args``; raises InputError on bad input."""
+    import json
+
+    from ..errors import InputError
+    from ._mujoco import import_mujoco
+
+    if args.out is None:
+        raise InputError("--out DIR is required")
+    rounds = _int(args, "rounds", minimum=1)
+    k = _int(args, "objects_per_round", minimum=1)
+    seed = _int(args, "seed", minimum=0)
+    workers = _int(args, "workers", minimum=1)
+    strategies = ("skeleton", "centroid", "pca") if args.strategy == "all" else (args.strategy,)
+    import_mujoco()
+    from .runner import BenchSpec, run_benchmark
+
+    spec = BenchSpec(
+        args.scenario, args.objects, rounds, k, strategies, seed, _urdfs(args.objects),
+        noise=not args.no_noise,
+    )  # fmt: skip
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out {str(out)!r} is not a folder")
+    doc = run_benchmark(
+        spec, out, workers=workers, ray_address=args.ray, resume=args.resume,
+        progress=not args.quiet,
+    )  # fmt: skip
+    for name, v in doc["strategies"].items():
+        print(
+            f"{name:9s} grasp success {100 * v['grasp_success_rate']:5.1f} % "
+            f"({v['successes']}/{v['attempts']})  cleared {v['percent_cleared']:5.1f} % "
+            f"({v['cleared']}/{v['objects']})  rounds {v['rounds']}"
+        )
+    r = doc["run"]
+    print(
+        f"{r['attempts']} attempts in {r['wall_s']:.1f} s: {r['attempts_per_min']:.1f} attempts per minute"
+    )  # noqa: E501
+    print(f"wrote {out / 'results.json'}, {out / 'grasps.csv'}, {out / 'report.md'}")
+    del json
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Stand-alone entry (``python -m skelgrasp.sim.cli``) until the core CLI dispatches."""
+    import sys
+
+    from ..errors import InputError
+
+    parser = argparse.ArgumentParser(prog="skelgrasp bench sim")
+    add_arguments(parser)
+    args = parser.parse_args(argv)
+    try:
+        return run(args)
+    except InputError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,186 @@
+"""Frozen settings of the simulated benchmark: camera, gripper, motion, protocol.
+
+World frame: origin on the table top below the camera, z up. The tote stands on the
+table beside the camera's view. Every length is in metres, every time in seconds of
+simulated time, every force in newtons.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from ..camera import Intrinsics
+from ..errors import InputError
+
+__all__ = [
+    "SCENARIOS",
+    "CameraConfig",
+    "HandConfig",
+    "MotionConfig",
+    "SceneConfig",
+    "SimConfig",
+]
+
+SCENARIOS = ("isolated", "clutter")
+
+
+def _positive(obj: object, *names: str) -> None:
+    for name in names:
+        value = getattr(obj, name)
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
+            raise InputError(f"{name} must be a positive number, got {value!r}")
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    """The fixed top-down camera at the view pose (Kinect-like, paper Sec. IV).
+
+    ``noise`` switches the Kinect noise model on (see :mod:`skelgrasp.sim.noise`).
+    """
+
+    height_m: float = 0.8
+    width_px: int = 640
+    height_px: int = 480
+    focal_px: float = 525.0
+    noise: bool = True
+    baseline_m: float = 0.075
+    disparity_step_px: float = 0.125
+    edge_dropout: float = 0.5
+
+    def __post_init__(self) -> None:
+        _positive(self, "height_m", "width_px", "height_px", "focal_px", "baseline_m")
+
+    @property
+    def intrinsics(self) -> Intrinsics:
+        return Intrinsics(
+            self.focal_px,
+            self.focal_px,
+            (self.width_px - 1) / 2,
+            (self.height_px - 1) / 2,
+            self.width_px,
+            self.height_px,
+        )
+
+    @property
+    def fovy_deg(self) -> float:
+        return math.degrees(2 * math.atan(self.height_px / 2 / self.focal_px))
+
+    @property
+    def cam_to_world(self) -> np.ndarray:
+        """Optical frame (x right, y down, z forward) in the world: looking straight down,
+        image +u along world +x, image +v along world -y."""
+        pose = np.diag([1.0, -1.0, -1.0, 1.0])
+        pose[2, 3] = self.height_m
+        return pose
+
+
+@dataclass(frozen=True)
+class HandConfig:
+    """A WSG-50-like parallel-jaw hand moved as a floating body (the arm is not modelled).
+
+    Attributes
+    ----------
+    max_opening_m : float
+        Distance between the inner finger faces when fully open.
+    finger_width_m, finger_thickness_m, finger_length_m : float
+        Finger size across the closing direction, along it, and along the approach.
+    force_limit_n : float
+        Largest squeezing force of each finger (the WSG-50 reaches 80 N).
+    friction : float
+        Sliding friction of the finger pads.
+    """
+
+    max_opening_m: float = 0.10
+    finger_width_m: float = 0.025
+    finger_thickness_m: float = 0.01
+    finger_length_m: float = 0.06
+    force_limit_n: float = 40.0
+    friction: float = 1.0
+
+    def __post_init__(self) -> None:
+        _positive(
+            self,
+            "max_opening_m",
+            "finger_width_m",
+            "finger_thickness_m",
+            "finger_length_m",
+            "force_limit_n",
+            "friction",
+        )
+
+
+@dataclass(frozen=True)
+class MotionConfig:
+    """The paper's motion cycle: view pose, pre-grasp, descend, close, lift, tote, open.
+
+    Attributes
+    ----------
+    pregrasp_height_m : float
+        Pre-grasp point this far above the grasp point on the surface.
+    grasp_depth_m : float
+        Fingertips go at most this far below the grasp point on the top surface...
+    grasp_depth_fraction : float
+        ...and at most this fraction of the object's height there (surface above table).
+    table_clearance_m : float
+        Fingertips stay at least this high above the table.
+    opening_margin_m : float
+        Fingers open to the detector's opening plus this, capped at the hand's maximum.
+    lift_height_m : float
+        Lift above the grasp height (the issue asks >= 0.15 m).
+    held_rise_m : float
+        The target counts as held when it rose at least this much during the lift.
+    blocked_tolerance_m : float
+        A descent that ends higher than this above its goal was blocked.
+    """
+
+    pregrasp_height_m: float = 0.10
+    grasp_depth_m: float = 0.03
+    grasp_depth_fraction: float = 0.5
+    table_clearance_m: float = 0.004
+    opening_margin_m: float = 0.01
+    lift_height_m: float = 0.20
+    held_rise_m: float = 0.15
+    blocked_tolerance_m: float = 0.01
+    descend_s: float = 0.5
+    close_s: float = 0.4
+    lift_s: float = 0.6
+    transport_s: float = 0.8
+    release_s: float = 0.5
+    settle_max_s: float = 1.5
+    settle_speed_m_s: float = 0.01
+
+    def __post_init__(self) -> None:
+        _positive(self, "pregrasp_height_m", "grasp_depth_m", "lift_height_m", "held_rise_m")
+        if self.held_rise_m > self.lift_height_m:
+            raise InputError("held_rise_m must not exceed lift_height_m")
+
+
+@dataclass(frozen=True)
+class SceneConfig:
+    """Table, tote and where objects are dropped."""
+
+    table_half_m: tuple[float, float] = (1.0, 0.6)
+    tote_center_m: tuple[float, float] = (0.70, 0.0)
+    tote_inner_half_m: float = 0.18
+    tote_wall_height_m: float = 0.08
+    workspace_half_m: float = 0.12
+    pile_radius_m: float = 0.06
+    drop_height_m: float = 0.12
+    timestep_s: float = 0.002
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Everything one benchmark run needs besides the detector config."""
+
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    hand: HandConfig = field(default_factory=HandConfig)
+    motion: MotionConfig = field(default_factory=MotionConfig)
+    scene: SceneConfig = field(default_factory=SceneConfig)
+    max_consecutive_failures: int = 2
+
+    def to_dict(self) -> dict:
+        return asdict(self)

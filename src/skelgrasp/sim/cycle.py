@@ -1,0 +1,183 @@
+"""One pick-and-place attempt: the paper's motion control (Sec. IV-B) in simulation.
+
+View pose -> vision -> pre-grasp point above the grasp -> descend -> close -> lift ->
+move over the tote -> open -> view pose. Only the hand is simulated; it jumps from the
+view pose to the pre-grasp point (free-space arm motion is not measured) and moves
+physically from there on.
+
+Grasp depth (ours; the detector gives a point on the object's top surface): the
+fingertips go ``min(grasp_depth_m, grasp_depth_fraction * h)`` below the surface, where
+``h`` is the surface's height above the table, and never closer than
+``table_clearance_m`` to the table. So a flat object is held at half its height and a
+tall one 3 cm below its top.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .config import SimConfig
+from .scene import SimScene
+
+__all__ = ["FAILURES", "AttemptOutcome", "execute_grasp", "grasp_tip_z"]
+
+FAILURES = (
+    "pre-grasp pose in collision",
+    "blocked on descent",
+    "empty grasp",
+    "closed on another object",
+    "slipped during lift",
+    "dropped in transport",
+    "missed the tote",
+)
+
+
+@dataclass(frozen=True)
+class AttemptOutcome:
+    """What happened in one attempt.
+
+    ``reason`` is "" on success, else one of :data:`FAILURES`. ``hit`` lists what the
+    hand touched before closing (``object i``, ``table``, ``tote``). ``placed`` and
+    ``fell`` are the objects that ended in the tote or off the table in this attempt.
+    """
+
+    success: bool
+    reason: str
+    target: int | None
+    hit: tuple[str, ...]
+    placed: tuple[int, ...]
+    fell: tuple[int, ...]
+    tip_z_m: float
+    opening_m: float
+    snapshot: np.ndarray | None = field(default=None, repr=False, compare=False)
+
+
+def grasp_tip_z(surface_z_m: float, cfg: SimConfig) -> float:
+    """Fingertip height for a grasp whose top-surface point is ``surface_z_m`` above the table."""
+    m = cfg.motion
+    height = max(surface_z_m, 0.0)
+    below = min(m.grasp_depth_m, m.grasp_depth_fraction * height)
+    return max(surface_z_m - below, m.table_clearance_m)
+
+
+def _in_tote(pos: np.ndarray, cfg: SimConfig) -> bool:
+    s = cfg.scene
+    tx, ty = s.tote_center_m
+    half = s.tote_inner_half_m
+    return bool(
+        abs(pos[0] - tx) < half and abs(pos[1] - ty) < half and pos[2] < s.tote_wall_height_m
+    )
+
+
+def _off_table(pos: np.ndarray, cfg: SimConfig) -> bool:
+    """Below the table top, or outside the camera's view of it."""
+    cam = cfg.camera
+    half_x = cam.height_m * (cam.width_px / 2) / cam.focal_px - 0.03
+    half_y = cam.height_m * (cam.height_px / 2) / cam.focal_px - 0.03
+    return bool(pos[2] < -0.03 or abs(pos[0]) > half_x or abs(pos[1]) > half_y)
+
+
+def _nearest_object(scene: SimScene, xy: np.ndarray) -> int | None:
+    best, best_d = None, np.inf
+    for i in scene.active():
+        d = float(np.linalg.norm(scene.object_pos(i)[:2] - xy))
+        if d < best_d:
+            best, best_d = i, d
+    return best
+
+
+def sweep(scene: SimScene, cfg: SimConfig) -> tuple[tuple[int, ...], tuple[int, ...]]:
+    """Remove objects in the tote (placed) and off the table (fell); return both."""
+    placed, fell = [], []
+    for i in scene.active():
+        pos = scene.object_com(i)
+        if _in_tote(pos, cfg):
+            placed.append(i)
+            scene.remove(i)
+        elif _off_table(pos, cfg):
+            fell.append(i)
+            scene.remove(i)
+    return tuple(placed), tuple(fell)
+
+
+def execute_grasp(
+    scene: SimScene,
+    position_world_m: np.ndarray,
+    yaw_rad: float,
+    opening_m: float,
+    cfg: SimConfig,
+    *,
+    snapshot: bool = False,
+) -> AttemptOutcome:
+    """Run the motion cycle for a grasp at ``position_world_m`` (on the top surface).
+
+    The hand ends at the view pose and the scene is settled, with placed and fallen
+    objects removed. With ``snapshot``, a failed attempt carries the view camera's RGB
+    picture of the moment it failed.
+    """
+    m, h = cfg.motion, cfg.hand
+    pos = np.asarray(position_world_m, dtype=np.float64)
+    tip_z = grasp_tip_z(float(pos[2]), cfg)
+    open_m = float(min(h.max_opening_m, opening_m + m.opening_margin_m))
+    target = scene.ray_object(pos)
+    if target is None:
+        target = _nearest_object(scene, pos[:2])
+    hit: set[str] = set()
+
+    def record_hits() -> None:
+        for _, other in scene.hand_contacts():
+            hit.add(scene.geom_label(other))
+
+    def finish(success: bool, reason: str) -> AttemptOutcome:
+        picture = scene.render_rgb() if snapshot and not success else None
+        scene.move(0.2, opening_m=h.max_opening_m)
+        scene.park()
+        scene.settle(m.settle_max_s, m.settle_speed_m_s)
+        placed, fell = sweep(scene, cfg)
+        if success and target not in placed:
+            success, reason = False, "missed the tote"
+        if picture is None and snapshot and not success:
+            picture = scene.render_rgb()
+        return AttemptOutcome(
+            success, reason, target, tuple(sorted(hit)), placed, fell, tip_z, open_m, picture
+        )
+
+    pre = np.array([pos[0], pos[1], pos[2] + m.pregrasp_height_m])
+    scene.teleport_hand(pre, yaw_rad, open_m)
+    record_hits()
+    if hit:
+        return finish(False, "pre-grasp pose in collision")
+
+    grasp = np.array([pos[0], pos[1], tip_z])
+    scene.move(m.descend_s, xyz=grasp, on_step=record_hits)
+    scene.step(0.1, on_step=record_hits)
+    if scene.hand_state()[2] - tip_z > m.blocked_tolerance_m:
+        return finish(False, "blocked on descent")
+
+    z0 = scene.object_com(target)[2] if target is not None else 0.0
+    scene.move(m.close_s, opening_m=0.0)
+    scene.step(0.1)
+    between = scene.objects_between_fingers()
+    if not between:
+        return finish(False, "empty grasp")
+    if target not in between:
+        return finish(False, "closed on another object")
+
+    lift = grasp + [0, 0, m.lift_height_m]
+    scene.move(m.lift_s, xyz=lift)
+    scene.step(0.2)
+    rise = scene.object_com(target)[2] - z0
+    if rise < m.held_rise_m or target not in scene.objects_between_fingers():
+        return finish(False, "slipped during lift")
+
+    tx, ty = cfg.scene.tote_center_m
+    carry_z = max(lift[2], cfg.scene.tote_wall_height_m + 0.1)
+    scene.move(m.transport_s, xyz=(tx, ty, carry_z))
+    scene.step(0.1)
+    if target not in scene.objects_between_fingers():
+        return finish(False, "dropped in transport")
+    scene.move(0.2, opening_m=h.max_opening_m)
+    scene.step(m.release_s)
+    return finish(True, "")

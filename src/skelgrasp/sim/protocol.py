@@ -1,0 +1,256 @@
+"""The clutter-removal protocol (VGN, Breyer et al. 2020, experiments/clutter_removal.py).
+
+A round spawns objects (one in ``isolated``, K dropped as a pile in ``clutter``) and
+repeats view -> detect -> pick-and-place until the table is empty, the detector finds no
+grasp, or ``max_consecutive_failures`` attempts in a row failed. Everything is a pure
+function of ``(seed, round)``: the scene never depends on the strategy, so every
+strategy meets the same scenes, and a round gives the same result in any process.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .. import DetectorConfig, detect
+from .config import SimConfig
+from .cycle import execute_grasp, sweep
+from .noise import kinect_noise
+from .objects import BUILTIN_KINDS, ObjectModel, builtin_object
+from .scene import Placement, SimScene, random_quat_yaw
+
+__all__ = ["AttemptRecord", "ObjectSource", "RoundResult", "round_objects", "run_round"]
+
+
+@dataclass(frozen=True)
+class ObjectSource:
+    """Where objects come from: ``"builtin"`` or a sorted list of URDF paths."""
+
+    name: str
+    urdfs: tuple[str, ...] = ()
+
+    def sample(self, rng: np.random.Generator, k: int) -> list[ObjectModel]:
+        if not self.urdfs:
+            kinds = rng.choice(len(BUILTIN_KINDS), size=k)
+            return [builtin_object(BUILTIN_KINDS[int(i)], rng) for i in kinds]
+        from .urdf import load_urdf
+
+        picks = rng.choice(len(self.urdfs), size=k, replace=len(self.urdfs) < k)
+        return [load_urdf(self.urdfs[int(i)]) for i in picks]
+
+
+@dataclass(frozen=True)
+class AttemptRecord:
+    """One row of ``grasps.csv``."""
+
+    round: int
+    attempt: int
+    strategy: str
+    object: str
+    success: bool
+    reason: str
+    hit: str
+    u_px: float
+    v_px: float
+    angle_rad: float
+    opening_m: float
+    x_m: float
+    y_m: float
+    z_m: float
+    yaw_rad: float
+    detect_ms: float
+    picture: str = ""
+
+
+@dataclass(frozen=True)
+class RoundResult:
+    """The outcome of one (round, strategy)."""
+
+    round: int
+    strategy: str
+    spawned: int
+    cleared: int
+    end: str
+    attempts: tuple[AttemptRecord, ...]
+    objects: tuple[str, ...] = field(default=())
+    wall_s: float = 0.0
+    pictures: dict = field(default_factory=dict, repr=False)
+
+    def to_dict(self) -> dict:
+        d = {k: getattr(self, k) for k in ("round", "strategy", "spawned", "cleared", "end")}
+        d["objects"] = list(self.objects)
+        d["wall_s"] = round(self.wall_s, 3)
+        d["attempts"] = [a.__dict__ for a in self.attempts]
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> RoundResult:
+        return cls(
+            d["round"], d["strategy"], d["spawned"], d["cleared"], d["end"],
+            tuple(AttemptRecord(**a) for a in d["attempts"]), tuple(d["objects"]),
+            d.get("wall_s", 0.0),
+        )  # fmt: skip
+
+
+def _round_rng(seed: int, round_index: int) -> np.random.Generator:
+    return np.random.default_rng(np.random.SeedSequence([seed, round_index, 0x5C3E]))
+
+
+def _bottom_z(obj: ObjectModel) -> float:
+    """Lowest point of the object's collision parts in its own frame (rough for rotations)."""
+    low = 0.0
+    for p in obj.parts:
+        if p.type == "mesh":
+            mesh = next(m for m in obj.meshes if m.name == p.mesh)
+            low = min(low, float(mesh.vertices[:, 2].min()))
+        else:
+            low = min(low, p.pos[2] - max(p.size))
+    return low
+
+
+def _radius(obj: ObjectModel) -> float:
+    r = 0.0
+    for p in obj.parts:
+        if p.type == "mesh":
+            mesh = next(m for m in obj.meshes if m.name == p.mesh)
+            r = max(r, float(np.linalg.norm(mesh.vertices, axis=1).max()))
+        else:
+            r = max(r, float(np.linalg.norm(p.pos)) + 2 * max(p.size))
+    return r
+
+
+def round_objects(
+    scenario: str, source: ObjectSource, seed: int, round_index: int, k: int
+) -> tuple[list[ObjectModel], list[tuple[float, float, float, tuple]]]:
+    """The objects of a round and their drop poses ``(x, y, z_lift, quat)``."""
+    rng = _round_rng(seed, round_index)
+    n = 1 if scenario == "isolated" else k
+    objs = source.sample(rng, n)
+    poses = []
+    centre = rng.uniform(-0.05, 0.05, size=2)
+    for _ in objs:
+        if scenario == "isolated":
+            xy = rng.uniform(-0.1, 0.1, size=2)
+            quat = random_quat_yaw(rng)
+        else:
+            r, a = 0.06 * math.sqrt(rng.uniform()), rng.uniform(-math.pi, math.pi)
+            xy = centre + r * np.array([math.cos(a), math.sin(a)])
+            quat = random_quat_yaw(rng, tilt_rad=0.5)
+        poses.append((float(xy[0]), float(xy[1]), float(rng.uniform(0.0, 0.02)), quat))
+    return objs, poses
+
+
+def build_round_scene(
+    scenario: str, source: ObjectSource, seed: int, round_index: int, k: int, cfg: SimConfig
+) -> SimScene:
+    """The settled scene of a round; objects that fell off the table are removed."""
+    objs, poses = round_objects(scenario, source, seed, round_index, k)
+    storage = [Placement((5.0 + 0.5 * i, 5.0, 1.0)) for i in range(len(objs))]
+    scene = SimScene(cfg, objs, storage)
+    for i in range(len(objs)):
+        scene.remove(i)
+    pile_top = 0.0
+    for i, (x, y, lift, quat) in enumerate(poses):
+        z = pile_top - _bottom_z(objs[i]) + 0.005 + lift
+        scene.restore(i, (x, y, z), quat)
+        if scenario == "clutter":
+            pile_top = max(pile_top, z + _radius(objs[i]) * 0.5)
+    scene.settle(2.0 if scenario == "clutter" else 1.0, cfg.motion.settle_speed_m_s)
+    sweep(scene, cfg)
+    return scene
+
+
+def run_round(
+    scenario: str,
+    source: ObjectSource,
+    strategy: str,
+    round_index: int,
+    *,
+    seed: int,
+    k: int,
+    cfg: SimConfig,
+    detector: DetectorConfig | None = None,
+    max_pictures: int = 2,
+) -> RoundResult:
+    """Run one round for one strategy; deterministic in ``(seed, round_index)``."""
+    import time
+
+    start = time.perf_counter()
+    detector = detector or DetectorConfig(strategy=strategy)
+    scene = build_round_scene(scenario, source, seed, round_index, k, cfg)
+    spawned = len(scene.active())
+    names = tuple(o.kind for o in scene.objects)
+    attempts: list[AttemptRecord] = []
+    consecutive, cleared, end = 0, 0, "table empty"
+    cam = cfg.camera
+    intr = cam.intrinsics
+    max_attempts = 2 * max(spawned, 1) + 2
+    pictures: dict[str, bytes] = {}
+    while scene.active():
+        if len(attempts) >= max_attempts:
+            end = "attempt limit"
+            break
+        exact = scene.render_depth()
+        noise_seed = int(
+            np.random.SeedSequence([seed, round_index, len(attempts), 7]).generate_state(1)[0]
+        )  # noqa: E501
+        depth = kinect_noise(exact, cam, noise_seed)
+        det = detect(depth, intr, config=detector, cam_to_base=cam.cam_to_world)
+        if not det.grasps:
+            end = f"no grasp: {det.reason}"
+            break
+        g = det.grasps[0]
+        outcome = execute_grasp(
+            scene, g.position_base_m, g.yaw_base_rad, g.opening_m, cfg,
+            snapshot=len(pictures) < max_pictures,
+        )  # fmt: skip
+        cleared += len(outcome.placed)
+        picture = ""
+        if not outcome.success and len(pictures) < max_pictures:
+            picture = f"r{round_index:04d}_{strategy}_a{len(attempts)}.png"
+            pictures[picture] = failure_picture(det, scene, g, outcome)
+        obj = names[outcome.target] if outcome.target is not None else "-"
+        attempts.append(
+            AttemptRecord(
+                round_index, len(attempts), strategy, obj, outcome.success, outcome.reason,
+                ";".join(outcome.hit), round(g.u_px, 2), round(g.v_px, 2),
+                round(g.angle_rad, 4), round(g.opening_m, 4),
+                *(round(float(v), 4) for v in g.position_base_m),
+                round(float(g.yaw_base_rad), 4), round(det.timings_ms.get("total", 0.0), 1),
+                picture,
+            )
+        )  # fmt: skip
+        consecutive = 0 if outcome.success else consecutive + 1
+        if consecutive >= cfg.max_consecutive_failures:
+            end = f"{consecutive} failures in a row"
+            break
+    scene.close()
+    return RoundResult(
+        round_index, strategy, spawned, cleared, end, tuple(attempts), names,
+        time.perf_counter() - start, pictures,
+    )  # fmt: skip
+
+
+def failure_picture(det, scene, grasp, outcome) -> bytes:
+    """PNG: the detector's four stages beside the view camera's picture of the failure
+    moment (hand in place), with the grasp drawn and what the hand touched written on it."""
+    import cv2
+
+    from ..viz import draw_grasp, stages_image
+
+    rgb = outcome.snapshot if outcome.snapshot is not None else scene.render_rgb()
+    bgr = np.ascontiguousarray(rgb[:, :, ::-1])
+    panels = stages_image(det)
+    after = bgr.copy()
+    draw_grasp(after, grasp.u_px, grasp.v_px, grasp.angle_rad, grasp.opening_px,
+               grasp.breadth_px, (0, 0, 255), 2)  # fmt: skip
+    cv2.rectangle(after, (0, 0), (after.shape[1], 44), (0, 0, 0), -1)
+    cv2.putText(after, f"5 after: {outcome.reason}", (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.5,
+                (255, 255, 255), 1)  # fmt: skip
+    hit = ", ".join(outcome.hit) or "nothing"
+    cv2.putText(after, f"hand touched: {hit}", (6, 36), cv2.FONT_HERSHEY_SIMPLEX, 0.5,
+                (255, 255, 255), 1)  # fmt: skip
+    ok, png = cv2.imencode(".png", np.concatenate([panels, after], axis=1))
+    return png.tobytes() if ok else b""

@@ -1,0 +1,143 @@
+"""results.json, grasps.csv and report.md (with PNG plots) from the finished rounds."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+from pathlib import Path
+
+from .protocol import RoundResult
+
+__all__ = ["CSV_FIELDS", "write_outputs"]
+
+CSV_FIELDS = (
+    "round", "attempt", "strategy", "object", "success", "reason", "hit",
+    "u_px", "v_px", "angle_rad", "opening_m", "x_m", "y_m", "z_m", "yaw_rad", "picture",
+)  # fmt: skip
+
+
+def _write(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def _csv(results: list[RoundResult]) -> str:
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(CSV_FIELDS)
+    rows = sorted(
+        (a for r in results for a in r.attempts), key=lambda a: (a.round, a.strategy, a.attempt)
+    )
+    for a in rows:
+        w.writerow([getattr(a, f) for f in CSV_FIELDS])
+    return buf.getvalue()
+
+
+def _plots(out: Path, strategies: dict) -> list[str]:
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return []
+    names = list(strategies)
+    made = []
+    fig, ax = plt.subplots(figsize=(5, 3))
+    rates = [100 * strategies[s]["grasp_success_rate"] for s in names]
+    cleared = [strategies[s]["percent_cleared"] for s in names]
+    x = range(len(names))
+    ax.bar([i - 0.2 for i in x], rates, 0.4, label="grasp success %")
+    ax.bar([i + 0.2 for i in x], cleared, 0.4, label="% cleared")
+    ax.set_xticks(list(x), names)
+    ax.set_ylim(0, 100)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / "success_per_strategy.png", dpi=100)
+    plt.close(fig)
+    made.append("success_per_strategy.png")
+
+    kinds = sorted({k for s in names for k in strategies[s]["per_object"]})
+    totals = {
+        k: sum(strategies[s]["per_object"].get(k, {}).get("attempts", 0) for s in names)
+        for k in kinds
+    }  # noqa: E501
+    kinds = sorted(kinds, key=lambda k: -totals[k])[:20]
+    if kinds:
+        fig, ax = plt.subplots(figsize=(max(5, 0.5 * len(kinds) * len(names)), 3))
+        width = 0.8 / len(names)
+        for j, s in enumerate(names):
+            po = strategies[s]["per_object"]
+            vals = [
+                100 * po[k]["successes"] / po[k]["attempts"] if k in po and po[k]["attempts"] else 0
+                for k in kinds
+            ]  # noqa: E501
+            ax.bar([i + j * width for i in range(len(kinds))], vals, width, label=s)
+        ax.set_xticks(
+            [i + 0.4 - width / 2 for i in range(len(kinds))], kinds, rotation=45, fontsize=7
+        )  # noqa: E501
+        ax.set_ylabel("grasp success %")
+        ax.set_ylim(0, 100)
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        fig.savefig(out / "success_per_object.png", dpi=100)
+        plt.close(fig)
+        made.append("success_per_object.png")
+    return made
+
+
+def _markdown(spec, strategies: dict, results: list[RoundResult], plots: list[str]) -> str:
+    lines = [
+        f"# Simulated pick-and-place: {spec.scenario}, objects {spec.objects}",
+        "",
+        f"{spec.rounds} rounds, {spec.objects_per_round if spec.scenario == 'clutter' else 1} "
+        f"object(s) per round, seed {spec.seed}, depth noise {'on' if spec.noise else 'off'}.",
+        "",
+        "| strategy | rounds | attempts | successes | grasp success | objects | cleared | % cleared |",  # noqa: E501
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for s, v in strategies.items():
+        lines.append(
+            f"| {s} | {v['rounds']} | {v['attempts']} | {v['successes']} | "
+            f"{100 * v['grasp_success_rate']:.1f} % | {v['objects']} | {v['cleared']} | "
+            f"{v['percent_cleared']:.1f} % |"
+        )
+    lines += ["", "## Failures and round ends", ""]
+    for s, v in strategies.items():
+        reasons = ", ".join(f"{k}: {n}" for k, n in v["failure_reasons"].items()) or "none"
+        ends = ", ".join(f"{k}: {n}" for k, n in v["round_ends"].items())
+        lines.append(f"- **{s}**: failures {reasons}; rounds ended by {ends}")
+    wall = sum(r.wall_s for r in results)
+    n_att = sum(len(r.attempts) for r in results)
+    if wall > 0:
+        lines += ["", f"Compute: {n_att} attempts in {wall:.0f} s of task time "
+                  f"({n_att / wall * 60:.1f} attempts per minute per worker)."]  # fmt: skip
+    lines += [""] + [f"![{p}]({p})" for p in plots]
+    pics = sorted(
+        ((a.picture, a) for r in results for a in r.attempts if a.picture), key=lambda t: t[0]
+    )[:8]
+    if pics:
+        lines += ["", "## Some failed attempts", "",
+                  "Panels: boundary and loops, regions and skeletons, candidates, chosen grasp, "
+                  "and the view camera at the moment of failure (hand in place).", ""]  # fmt: skip
+        for name, a in pics:
+            lines += [f"### round {a.round}, {a.strategy}, attempt {a.attempt}: {a.object}, "
+                      f"{a.reason} (hand touched: {a.hit or 'nothing'})", "",
+                      f"![{name}](failures/{name})", ""]  # fmt: skip
+    return "\n".join(lines) + "\n"
+
+
+def write_outputs(spec, out: Path, results: list[RoundResult]) -> dict:
+    """Write results.json, grasps.csv, report.md and plots; return results.json's document."""
+    from .runner import aggregate
+
+    strategies = aggregate(results, spec.strategies)
+    doc = {"strategies": strategies, "config": json.loads((out / "config.json").read_text())}
+    _write(out / "results.json", json.dumps(doc, indent=1, sort_keys=False))
+    _write(out / "grasps.csv", _csv(results))
+    plots = _plots(out, strategies)
+    _write(out / "report.md", _markdown(spec, strategies, results, plots))
+    return doc

@@ -1,0 +1,271 @@
+"""Run a benchmark: many independent (round, strategy) tasks, on disk as they finish.
+
+Layout of an output folder::
+
+    OUT/config.json            what was asked (checked again by --resume)
+    OUT/rounds/rNNNN_<strategy>.json   one finished (round, strategy) each, written atomically
+    OUT/failures/*.png         pictures of a few failed attempts
+    OUT/results.json, grasps.csv, report.md, *.png   rebuilt from rounds/ at the end
+
+A task's result depends only on the config, the round index and the strategy, so runs
+in one process, in ``--workers`` processes or on a Ray cluster give the same files
+(wall-clock timings aside, which stay in rounds/*.json and report.md only).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+from collections.abc import Iterable, Iterator
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+from ..errors import InputError
+from .config import SCENARIOS, SimConfig
+from .protocol import ObjectSource, RoundResult
+
+__all__ = ["BenchSpec", "aggregate", "pending_tasks", "run_benchmark", "run_task"]
+
+STRATEGY_CHOICES = ("skeleton", "centroid", "pca")
+
+
+@dataclass(frozen=True)
+class BenchSpec:
+    """What a benchmark run computes (not how it is executed)."""
+
+    scenario: str
+    objects: str
+    rounds: int
+    objects_per_round: int
+    strategies: tuple[str, ...]
+    seed: int
+    urdfs: tuple[str, ...] = ()
+    noise: bool = True
+    max_pictures_per_round: int = 1
+
+    def __post_init__(self) -> None:
+        if self.scenario not in SCENARIOS:
+            raise InputError(
+                f"--scenario must be one of {', '.join(SCENARIOS)}; got {self.scenario!r}"
+            )  # noqa: E501
+        if self.rounds < 1:
+            raise InputError(f"--rounds must be at least 1, got {self.rounds}")
+        if self.objects_per_round < 1:
+            raise InputError(
+                f"--objects-per-round must be at least 1, got {self.objects_per_round}"
+            )  # noqa: E501
+        for s in self.strategies:
+            if s not in STRATEGY_CHOICES:
+                raise InputError(
+                    f"unknown strategy {s!r}; choose from {', '.join(STRATEGY_CHOICES)}, all"
+                )  # noqa: E501
+
+    @property
+    def source(self) -> ObjectSource:
+        return ObjectSource(self.objects, self.urdfs)
+
+    @property
+    def sim_config(self) -> SimConfig:
+        from dataclasses import replace
+
+        cfg = SimConfig()
+        return replace(cfg, camera=replace(cfg.camera, noise=self.noise))
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["strategies"] = list(self.strategies)
+        d["urdfs"] = len(self.urdfs)
+        d["sim"] = self.sim_config.to_dict()
+        from .. import DetectorConfig, __version__
+
+        d["detector"] = {s: DetectorConfig(strategy=s).to_dict() for s in self.strategies}
+        d["skelgrasp_version"] = __version__
+        return d
+
+
+def task_name(round_index: int, strategy: str) -> str:
+    return f"r{round_index:04d}_{strategy}"
+
+
+def run_task(spec: BenchSpec, round_index: int, strategy: str) -> dict:
+    """One (round, strategy), as the JSON-ready dict written to rounds/ (pictures as hex)."""
+    from .protocol import run_round
+
+    k = spec.objects_per_round
+    res = run_round(
+        spec.scenario, spec.source, strategy, round_index, seed=spec.seed, k=k,
+        cfg=spec.sim_config, max_pictures=spec.max_pictures_per_round,
+    )  # fmt: skip
+    out = res.to_dict()
+    out["pictures"] = {name: png.hex() for name, png in res.pictures.items()}
+    return out
+
+
+def _star(args: tuple) -> dict:
+    return run_task(*args)
+
+
+def _write_atomic(path: Path, text: str | bytes) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    if isinstance(text, bytes):
+        tmp.write_bytes(text)
+    else:
+        tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def pending_tasks(spec: BenchSpec, out: Path) -> list[tuple[int, str]]:
+    done = {p.stem for p in (out / "rounds").glob("r*.json")}
+    return [
+        (r, s) for r in range(spec.rounds) for s in spec.strategies
+        if task_name(r, s) not in done
+    ]  # fmt: skip
+
+
+def _prepare(spec: BenchSpec, out: Path, resume: bool) -> None:
+    config_path = out / "config.json"
+    wanted = json.loads(json.dumps(spec.to_dict()))
+    if config_path.exists():
+        if not resume:
+            raise InputError(f"{str(out)!r} already holds a run; pass --resume or another --out")
+        have = json.loads(config_path.read_text())
+        if have != wanted:
+            diff = sorted(k for k in set(have) | set(wanted) if have.get(k) != wanted.get(k))
+            raise InputError(
+                f"--resume: {str(out)!r} was started with other settings ({', '.join(diff)})"
+            )  # noqa: E501
+    (out / "rounds").mkdir(parents=True, exist_ok=True)
+    (out / "failures").mkdir(exist_ok=True)
+    if not config_path.exists():
+        _write_atomic(config_path, json.dumps(wanted, indent=1, sort_keys=True))
+
+
+def _execute(
+    spec: BenchSpec, tasks: list[tuple[int, str]], workers: int, ray_address: str | None
+) -> Iterator[dict]:
+    if ray_address is not None:
+        yield from _execute_ray(spec, tasks, ray_address)
+    elif workers <= 1:
+        for r, s in tasks:
+            yield run_task(spec, r, s)
+    else:
+        import multiprocessing as mp
+
+        ctx = mp.get_context("spawn")
+        with ctx.Pool(workers) as pool:
+            yield from pool.imap_unordered(_star, [(spec, r, s) for r, s in tasks])
+
+
+def _execute_ray(spec: BenchSpec, tasks: list[tuple[int, str]], address: str) -> Iterator[dict]:
+    try:
+        import ray
+    except ImportError:
+        raise InputError("--ray needs Ray: pip install 'skelgrasp[ray]'") from None
+    if not ray.is_initialized():
+        ray.init(address=address, log_to_driver=False)
+    remote = ray.remote(run_task)
+    pending = [remote.remote(spec, r, s) for r, s in tasks]
+    while pending:
+        done, pending = ray.wait(pending, num_returns=1)
+        yield ray.get(done[0])
+
+
+def _progress(total: int, initial: int) -> object:
+    try:
+        from tqdm import tqdm
+    except ImportError:  # pragma: no cover - tqdm is part of the [sim] extra
+        return None
+    return tqdm(total=total, initial=initial, unit="round", file=sys.stderr, dynamic_ncols=True)
+
+
+def run_benchmark(
+    spec: BenchSpec,
+    out: str | Path,
+    *,
+    workers: int = 1,
+    ray_address: str | None = None,
+    resume: bool = False,
+    progress: bool = True,
+) -> dict:
+    """Run every pending task of ``spec`` into ``out`` and write the results; return
+    ``results.json``'s document plus ``"run"`` (attempts, wall seconds, attempts per minute
+    of this invocation)."""
+    out = Path(out)
+    _prepare(spec, out, resume)
+    tasks = pending_tasks(spec, out)
+    total = spec.rounds * len(spec.strategies)
+    bar = _progress(total, total - len(tasks)) if progress else None
+    start = time.perf_counter()
+    attempts = 0
+    for result in _execute(spec, tasks, workers, ray_address):
+        for name, png in result.pop("pictures", {}).items():
+            _write_atomic(out / "failures" / name, bytes.fromhex(png))
+        name = task_name(result["round"], result["strategy"])
+        _write_atomic(out / "rounds" / f"{name}.json", json.dumps(result, sort_keys=True))
+        attempts += len(result["attempts"])
+        if bar is not None:
+            bar.update(1)  # type: ignore[attr-defined]
+            wall = time.perf_counter() - start
+            bar.set_postfix(attempts_per_min=f"{attempts / max(wall, 1e-9) * 60:.1f}")  # type: ignore[attr-defined]  # noqa: E501
+    if bar is not None:
+        bar.close()  # type: ignore[attr-defined]
+    wall = time.perf_counter() - start
+    from .report import write_outputs
+
+    doc = write_outputs(spec, out, load_rounds(out, spec))
+    doc["run"] = {
+        "attempts": attempts,
+        "wall_s": round(wall, 2),
+        "attempts_per_min": round(attempts / wall * 60, 2) if wall > 0 and attempts else 0.0,
+    }
+    return doc
+
+
+def load_rounds(out: Path, spec: BenchSpec) -> list[RoundResult]:
+    results = []
+    for r in range(spec.rounds):
+        for s in spec.strategies:
+            path = out / "rounds" / f"{task_name(r, s)}.json"
+            if path.exists():
+                results.append(RoundResult.from_dict(json.loads(path.read_text())))
+    return results
+
+
+def aggregate(results: Iterable[RoundResult], strategies: Iterable[str]) -> dict:
+    """The ``strategies`` block of results.json."""
+    out: dict = {}
+    results = list(results)
+    for s in strategies:
+        mine = [r for r in results if r.strategy == s]
+        atts = [a for r in mine for a in r.attempts]
+        succ = sum(a.success for a in atts)
+        spawned = sum(r.spawned for r in mine)
+        cleared = sum(r.cleared for r in mine)
+        per_object: dict[str, dict[str, int]] = {}
+        for a in atts:
+            row = per_object.setdefault(a.object, {"attempts": 0, "successes": 0})
+            row["attempts"] += 1
+            row["successes"] += int(a.success)
+        reasons: dict[str, int] = {}
+        for a in atts:
+            if not a.success:
+                reasons[a.reason] = reasons.get(a.reason, 0) + 1
+        ends: dict[str, int] = {}
+        for r in mine:
+            key = "no grasp" if r.end.startswith("no grasp") else r.end
+            ends[key] = ends.get(key, 0) + 1
+        out[s] = {
+            "attempts": len(atts),
+            "successes": succ,
+            "grasp_success_rate": round(succ / len(atts), 4) if atts else 0.0,
+            "objects": spawned,
+            "cleared": cleared,
+            "percent_cleared": round(100 * cleared / spawned, 2) if spawned else 0.0,
+            "rounds": len(mine),
+            "failure_reasons": dict(sorted(reasons.items(), key=lambda kv: -kv[1])),
+            "round_ends": dict(sorted(ends.items(), key=lambda kv: -kv[1])),
+            "per_object": dict(sorted(per_object.items())),
+        }
+    return out

@@ -1,0 +1,486 @@
+"""The MuJoCo scene: table, tote, top-down camera, floating WSG-50-like hand, objects.
+
+:func:`scene_xml` writes the MJCF; :class:`SimScene` compiles it and offers the few
+operations the motion cycle needs (render, move the hand, step, remove objects).
+
+Contacts: elliptic friction cones with ``condim=4`` (sliding + torsional friction) on the
+fingers. Measured on a 100 g box: with pyramidal cones the box slides out of the closed
+fingers during the lift; with elliptic cones and condim 4 it stays (see docs/sim.md).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ._mujoco import import_mujoco
+from .config import SimConfig
+from .objects import ObjectModel, part_volume_m3
+
+__all__ = ["Placement", "SimScene", "scene_xml"]
+
+_STORAGE_XYZ = (5.0, 5.0, 1.0)
+
+
+@dataclass(frozen=True)
+class Placement:
+    """Where an object starts: position of its frame's origin and a unit quaternion (w, x, y, z)."""
+
+    pos: tuple[float, float, float]
+    quat: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
+
+
+def _f(values) -> str:
+    return " ".join(f"{float(v):.6g}" for v in values)
+
+
+def _mesh_assets(obj: ObjectModel, prefix: str) -> list[str]:
+    out = []
+    for mesh in obj.meshes:
+        out.append(
+            f'<mesh name="{prefix}{mesh.name}" vertex="{_f(mesh.vertices.ravel())}" '
+            f'face="{" ".join(str(int(i)) for i in mesh.faces.ravel())}"/>'
+        )
+    return out
+
+
+def _object_body(obj: ObjectModel, index: int, place: Placement) -> str:
+    prefix = f"obj{index}_"
+    collide = [p for p in obj.parts if not p.visual]
+    has_visual = any(p.visual for p in obj.parts)
+    lines = [f'<body name="obj{index}" pos="{_f(place.pos)}" quat="{_f(place.quat)}">']
+    lines.append(f'<freejoint name="obj{index}_joint"/>')
+    if obj.inertial is not None:
+        inertial = obj.inertial
+        attrs = f'mass="{inertial.mass_kg:.6g}" pos="{_f(inertial.pos)}"'
+        if inertial.full_inertia is not None:
+            attrs += f' fullinertia="{_f(inertial.full_inertia)}"'
+        else:
+            lines.append("")  # mass only: MuJoCo needs inertia, use geoms below
+        if inertial.full_inertia is not None:
+            lines.append(f"<inertial {attrs}/>")
+    masses: list[float | None] = [None] * len(collide)
+    if (
+        obj.inertial is not None
+        and obj.inertial.full_inertia is None
+        or (obj.inertial is None and obj.mass_kg is not None)
+    ):
+        total = obj.inertial.mass_kg if obj.inertial is not None else obj.mass_kg
+        vols = np.array([max(part_volume_m3(p, obj.meshes), 1e-9) for p in collide])
+        masses = list(total * vols / vols.sum())
+    rgba = _f(obj.rgba)
+    for k, part in enumerate(collide):
+        attrs = _geom_attrs(part, prefix)
+        if masses[k] is not None:
+            attrs += f' mass="{masses[k]:.6g}"'
+        elif obj.inertial is None:
+            attrs += f' density="{obj.density_kg_m3:.6g}"'
+        group = 3 if has_visual else 0
+        lines.append(f'<geom name="{prefix}c{k}" {attrs} rgba="{rgba}" group="{group}"/>')
+    for k, part in enumerate(p for p in obj.parts if p.visual):
+        lines.append(
+            f'<geom name="{prefix}v{k}" {_geom_attrs(part, prefix)} contype="0" '
+            f'conaffinity="0" density="0" mass="0" rgba="{rgba}" group="0"/>'
+        )
+    lines.append("</body>")
+    return "\n".join(line for line in lines if line)
+
+
+def _geom_attrs(part, prefix: str) -> str:
+    attrs = f'type="{part.type}" pos="{_f(part.pos)}" quat="{_f(part.quat)}"'
+    if part.type == "mesh":
+        attrs += f' mesh="{prefix}{part.mesh}"'
+    else:
+        attrs += f' size="{_f(part.size)}"'
+    return attrs
+
+
+def _hand_xml(cfg: SimConfig) -> tuple[str, str]:
+    h = cfg.hand
+    half_open, t, w, length = (
+        h.max_opening_m / 2,
+        h.finger_thickness_m,
+        h.finger_width_m,
+        h.finger_length_m,
+    )
+    palm_half = (half_open + t + 0.01, 0.025, 0.02)
+    finger = (
+        f'type="box" size="{_f((t / 2, w / 2, length / 2))}" condim="4" '
+        f'friction="{h.friction:.6g} 0.005 0.0001" rgba="0.3 0.3 0.35 1" mass="0.05"'
+    )
+    kp_f = h.force_limit_n / 0.005
+    body = f"""
+<body name="hand" gravcomp="1">
+  <joint name="hand_x" type="slide" axis="1 0 0" damping="5"/>
+  <joint name="hand_y" type="slide" axis="0 1 0" damping="5"/>
+  <joint name="hand_z" type="slide" axis="0 0 1" damping="5"/>
+  <joint name="hand_yaw" type="hinge" axis="0 0 1" damping="0.05"/>
+  <geom name="palm" type="box" size="{_f(palm_half)}" pos="0 0 {length + 0.02:.6g}"
+        mass="0.5" rgba="0.55 0.55 0.6 1"/>
+  <body name="finger_l" pos="{-(half_open + t / 2):.6g} 0 {length / 2:.6g}" gravcomp="1">
+    <joint name="finger_l" type="slide" axis="1 0 0" range="0 {half_open - 0.0005:.6g}"
+           damping="2"/>
+    <geom name="finger_l" {finger}/>
+  </body>
+  <body name="finger_r" pos="{half_open + t / 2:.6g} 0 {length / 2:.6g}" gravcomp="1">
+    <joint name="finger_r" type="slide" axis="-1 0 0" range="0 {half_open - 0.0005:.6g}"
+           damping="2"/>
+    <geom name="finger_r" {finger}/>
+  </body>
+</body>"""
+    actuators = f"""
+<position name="hand_x" joint="hand_x" kp="4000" kv="120" forcerange="-200 200"/>
+<position name="hand_y" joint="hand_y" kp="4000" kv="120" forcerange="-200 200"/>
+<position name="hand_z" joint="hand_z" kp="4000" kv="120" forcerange="-200 200"/>
+<position name="hand_yaw" joint="hand_yaw" kp="40" kv="2" forcerange="-20 20"/>
+<position name="finger_l" joint="finger_l" kp="{kp_f:.6g}" kv="4"
+          forcerange="{-h.force_limit_n:.6g} {h.force_limit_n:.6g}"/>
+<position name="finger_r" joint="finger_r" kp="{kp_f:.6g}" kv="4"
+          forcerange="{-h.force_limit_n:.6g} {h.force_limit_n:.6g}"/>"""
+    return body, actuators
+
+
+def scene_xml(
+    cfg: SimConfig,
+    objects: list[ObjectModel],
+    placements: list[Placement],
+    *,
+    cone: str = "elliptic",
+) -> str:
+    """The MJCF of the scene with ``objects`` at ``placements``."""
+    s, cam = cfg.scene, cfg.camera
+    tx, ty = s.tote_center_m
+    half, wall_h, wall_t = s.tote_inner_half_m, s.tote_wall_height_m, 0.01
+    tote = [
+        f'<geom name="tote_floor" type="box" size="{half + wall_t:.6g} {half + wall_t:.6g} 0.005" pos="{tx:.6g} {ty:.6g} 0.005" rgba="0.2 0.4 0.8 1"/>'
+    ]  # noqa: E501
+    for k, (dx, dy, sx, sy) in enumerate(
+        [(half + wall_t / 2, 0, wall_t / 2, half + wall_t), (-half - wall_t / 2, 0, wall_t / 2, half + wall_t),
+         (0, half + wall_t / 2, half + wall_t, wall_t / 2), (0, -half - wall_t / 2, half + wall_t, wall_t / 2)]
+    ):  # fmt: skip
+        tote.append(
+            f'<geom name="tote_wall{k}" type="box" size="{sx:.6g} {sy:.6g} {wall_h / 2:.6g}" '
+            f'pos="{tx + dx:.6g} {ty + dy:.6g} {wall_h / 2:.6g}" rgba="0.2 0.4 0.8 1"/>'
+        )
+    hand_body, hand_act = _hand_xml(cfg)
+    assets = [a for i, o in enumerate(objects) for a in _mesh_assets(o, f"obj{i}_")]
+    bodies = [_object_body(o, i, p) for i, (o, p) in enumerate(zip(objects, placements))]
+    tx_half, ty_half = s.table_half_m
+    return f"""<mujoco model="skelgrasp_sim">
+<compiler angle="radian" autolimits="true"/>
+<option timestep="{s.timestep_s:.6g}" cone="{cone}" impratio="10" integrator="implicitfast"/>
+<statistic extent="2" center="0 0 0.3"/>
+<visual><global offwidth="{cam.width_px}" offheight="{cam.height_px}"/>
+  <map znear="0.01" zfar="5"/><headlight ambient="0.25 0.25 0.25" diffuse="0.3 0.3 0.3" specular="0 0 0"/></visual>
+<default><geom friction="0.8 0.005 0.0001" solref="0.004 1"/></default>
+<asset>
+{chr(10).join(assets)}
+</asset>
+<worldbody>
+<light pos="0.3 0.3 2" dir="-0.15 -0.15 -1" directional="true" diffuse="0.45 0.45 0.45" specular="0.1 0.1 0.1"/>
+<geom name="floor" type="plane" size="3 3 0.1" pos="0 0 -0.75" rgba="0.3 0.3 0.3 1"/>
+<geom name="table" type="box" size="{tx_half:.6g} {ty_half:.6g} 0.02" pos="0 0 -0.02" rgba="0.85 0.8 0.7 1"/>
+{chr(10).join(tote)}
+<camera name="view" pos="0 0 {cam.height_m:.6g}" fovy="{cam.fovy_deg:.6g}" xyaxes="1 0 0 0 1 0"/>
+{hand_body}
+{chr(10).join(bodies)}
+</worldbody>
+<actuator>{hand_act}
+</actuator>
+</mujoco>"""
+
+
+class SimScene:
+    """A compiled scene with the hand and the objects of one round.
+
+    Parameters
+    ----------
+    cfg : SimConfig
+    objects, placements : lists of the same length
+    cone : "elliptic" or "pyramidal"
+        Friction cone; pyramidal only for the measurement that justifies elliptic.
+    """
+
+    def __init__(
+        self,
+        cfg: SimConfig,
+        objects: list[ObjectModel],
+        placements: list[Placement],
+        *,
+        cone: str = "elliptic",
+    ) -> None:
+        mj = import_mujoco()
+        self.mj = mj
+        self.cfg = cfg
+        self.objects = list(objects)
+        self.model = mj.MjModel.from_xml_string(scene_xml(cfg, objects, placements, cone=cone))
+        self.data = mj.MjData(self.model)
+        m = self.model
+        name = lambda kind, n: mj.mj_name2id(m, kind, n)  # noqa: E731
+        self._act = {
+            a: name(mj.mjtObj.mjOBJ_ACTUATOR, a)
+            for a in ("hand_x", "hand_y", "hand_z", "hand_yaw", "finger_l", "finger_r")
+        }
+        self._qadr = {
+            j: int(m.jnt_qposadr[name(mj.mjtObj.mjOBJ_JOINT, j)])
+            for j in ("hand_x", "hand_y", "hand_z", "hand_yaw", "finger_l", "finger_r")
+        }
+        self._dadr = {j: int(m.jnt_dofadr[name(mj.mjtObj.mjOBJ_JOINT, j)]) for j in self._qadr}
+        self.obj_body = [name(mj.mjtObj.mjOBJ_BODY, f"obj{i}") for i in range(len(objects))]
+        self._obj_qadr = [
+            int(m.jnt_qposadr[name(mj.mjtObj.mjOBJ_JOINT, f"obj{i}_joint")])
+            for i in range(len(objects))
+        ]
+        self._obj_dadr = [
+            int(m.jnt_dofadr[name(mj.mjtObj.mjOBJ_JOINT, f"obj{i}_joint")])
+            for i in range(len(objects))
+        ]
+        self.finger_geoms = {
+            name(mj.mjtObj.mjOBJ_GEOM, "finger_l"),
+            name(mj.mjtObj.mjOBJ_GEOM, "finger_r"),
+        }
+        self.hand_geoms = self.finger_geoms | {name(mj.mjtObj.mjOBJ_GEOM, "palm")}
+        self.removed = [False] * len(objects)
+        self._target = np.zeros(6)
+        self._renderer = None
+        self.park()
+        mj.mj_forward(m, self.data)
+
+    # ---- hand ---------------------------------------------------------------------------
+    @property
+    def park_xyz(self) -> tuple[float, float, float]:
+        tx, ty = self.cfg.scene.tote_center_m
+        return (tx, ty, 0.4)
+
+    def _opening_q(self, opening_m: float) -> float:
+        half = self.cfg.hand.max_opening_m / 2
+        return float(np.clip(half - opening_m / 2, 0.0, half - 0.0005))
+
+    def teleport_hand(self, xyz, yaw_rad: float, opening_m: float) -> None:
+        """Put the hand at ``xyz`` (fingertip centre, world) with zero speed: the arm's
+        free-space motion is not simulated."""
+        q = self._opening_q(opening_m)
+        goal = np.array([*xyz, yaw_rad, q, q], dtype=np.float64)
+        for k, j in enumerate(self._qadr):
+            self.data.qpos[self._qadr[j]] = goal[k]
+            self.data.qvel[self._dadr[j]] = 0.0
+        self._target = goal
+        self._apply_target()
+        self.mj.mj_forward(self.model, self.data)
+
+    def park(self) -> None:
+        """The view pose: hand above the tote, out of the camera's view, fingers open."""
+        self.teleport_hand(self.park_xyz, 0.0, self.cfg.hand.max_opening_m)
+
+    def _apply_target(self) -> None:
+        for k, a in enumerate(self._act):
+            self.data.ctrl[self._act[a]] = self._target[k]
+
+    def hand_state(self) -> np.ndarray:
+        """Current (x, y, z, yaw, q_left, q_right)."""
+        return np.array([self.data.qpos[self._qadr[j]] for j in self._qadr])
+
+    def opening_m(self) -> float:
+        s = self.hand_state()
+        return float(self.cfg.hand.max_opening_m - s[4] - s[5])
+
+    def move(
+        self,
+        duration_s: float,
+        *,
+        xyz=None,
+        yaw_rad: float | None = None,
+        opening_m: float | None = None,
+        on_step=None,
+    ) -> None:
+        """Move the hand's set-points smoothly (cubic ease) to the goal over ``duration_s``."""
+        start = self._target.copy()
+        goal = start.copy()
+        if xyz is not None:
+            goal[:3] = xyz
+        if yaw_rad is not None:
+            goal[3] = yaw_rad
+        if opening_m is not None:
+            goal[4] = goal[5] = self._opening_q(opening_m)
+        chunk = 5
+        n = max(1, int(round(duration_s / (self.cfg.scene.timestep_s * chunk))))
+        for i in range(1, n + 1):
+            s = i / n
+            s = s * s * (3 - 2 * s)
+            self._target = start + (goal - start) * s
+            self._apply_target()
+            self.mj.mj_step(self.model, self.data, chunk)
+            if on_step is not None:
+                on_step()
+
+    def step(self, duration_s: float, *, on_step=None) -> None:
+        self.move(duration_s, on_step=on_step)
+
+    # ---- objects ------------------------------------------------------------------------
+    def object_pos(self, i: int) -> np.ndarray:
+        return self.data.xpos[self.obj_body[i]].copy()
+
+    def object_com(self, i: int) -> np.ndarray:
+        return self.data.xipos[self.obj_body[i]].copy()
+
+    def active(self) -> list[int]:
+        return [i for i, r in enumerate(self.removed) if not r]
+
+    def remove(self, i: int) -> None:
+        """Take an object out of the scene: park it far away, floating, colliding with nothing."""
+        m, d = self.model, self.data
+        body = self.obj_body[i]
+        for g in range(m.ngeom):
+            if m.geom_bodyid[g] == body:
+                m.geom_contype[g] = 0
+                m.geom_conaffinity[g] = 0
+        m.body_gravcomp[body] = 1.0
+        a = self._obj_qadr[i]
+        d.qpos[a : a + 3] = (_STORAGE_XYZ[0] + 0.5 * i, _STORAGE_XYZ[1], _STORAGE_XYZ[2])
+        d.qpos[a + 3 : a + 7] = (1, 0, 0, 0)
+        d.qvel[self._obj_dadr[i] : self._obj_dadr[i] + 6] = 0
+        self.removed[i] = True
+        self.mj.mj_forward(m, d)
+
+    def restore(self, i: int, pos, quat) -> None:
+        """Put a removed object back at ``pos`` with orientation ``quat`` (w, x, y, z)."""
+        m, d = self.model, self.data
+        body = self.obj_body[i]
+        for g in range(m.ngeom):
+            if (
+                m.geom_bodyid[g] == body
+                and m.geom_group[g] != 0
+                or (m.geom_bodyid[g] == body and not self._has_visual(i))
+            ):
+                m.geom_contype[g] = 1
+                m.geom_conaffinity[g] = 1
+        m.body_gravcomp[body] = 0.0
+        a = self._obj_qadr[i]
+        d.qpos[a : a + 3] = pos
+        d.qpos[a + 3 : a + 7] = quat
+        d.qvel[self._obj_dadr[i] : self._obj_dadr[i] + 6] = 0
+        self.removed[i] = False
+        self.mj.mj_forward(m, d)
+
+    def _has_visual(self, i: int) -> bool:
+        return any(p.visual for p in self.objects[i].parts)
+
+    def max_object_speed(self) -> float:
+        speeds = [
+            float(np.linalg.norm(self.data.qvel[self._obj_dadr[i] : self._obj_dadr[i] + 3]))
+            for i in self.active()
+        ]
+        return max(speeds, default=0.0)
+
+    def settle(self, max_s: float, speed_m_s: float) -> float:
+        """Step until every object moves slower than ``speed_m_s``; return the time spent."""
+        spent = 0.0
+        while spent < max_s:
+            self.step(0.05)
+            spent += 0.05
+            if spent >= 0.2 and self.max_object_speed() < speed_m_s:
+                break
+        return spent
+
+    def body_of_geom(self, g: int) -> int:
+        return int(self.model.geom_bodyid[g])
+
+    def object_of_body(self, body: int) -> int | None:
+        try:
+            return self.obj_body.index(body)
+        except ValueError:
+            return None
+
+    def geom_label(self, g: int) -> str:
+        """What a geom belongs to: ``object i``, ``table``, ``tote`` or its name."""
+        obj = self.object_of_body(self.body_of_geom(g))
+        if obj is not None:
+            return f"object {obj}"
+        name = self.mj.mj_id2name(self.model, self.mj.mjtObj.mjOBJ_GEOM, g) or f"geom {g}"
+        return "tote" if name.startswith("tote") else name
+
+    def hand_contacts(self, *, fingers_only: bool = False) -> list[tuple[int, int]]:
+        """(hand geom, other geom) for every active contact of the hand."""
+        mine = self.finger_geoms if fingers_only else self.hand_geoms
+        out = []
+        for c in self.data.contact[: self.data.ncon]:
+            g1, g2 = int(c.geom1), int(c.geom2)
+            if g1 in mine and g2 not in self.hand_geoms:
+                out.append((g1, g2))
+            elif g2 in mine and g1 not in self.hand_geoms:
+                out.append((g2, g1))
+        return out
+
+    def objects_between_fingers(self) -> set[int]:
+        """Objects touched by both fingers."""
+        touched: dict[int, set[int]] = {}
+        for hand_g, other in self.hand_contacts(fingers_only=True):
+            obj = self.object_of_body(self.body_of_geom(other))
+            if obj is not None:
+                touched.setdefault(obj, set()).add(hand_g)
+        return {o for o, fingers in touched.items() if len(fingers) == 2}
+
+    def ray_object(self, xyz, *, height_m: float = 0.05) -> int | None:
+        """The object right below ``xyz`` (ray cast down from ``height_m`` above it)."""
+        mj = self.mj
+        start = np.array(xyz, dtype=np.float64) + [0, 0, height_m]
+        geomid = np.zeros(1, dtype=np.int32)
+        hand_body = mj.mj_name2id(self.model, mj.mjtObj.mjOBJ_BODY, "hand")
+        dist = mj.mj_ray(
+            self.model, self.data, start, np.array([0, 0, -1.0]), None, 1, hand_body, geomid
+        )
+        if dist < 0:
+            return None
+        return self.object_of_body(self.body_of_geom(int(geomid[0])))
+
+    # ---- camera -------------------------------------------------------------------------
+    def _get_renderer(self):
+        if self._renderer is None:
+            cam = self.cfg.camera
+            self._renderer = self.mj.Renderer(self.model, cam.height_px, cam.width_px)
+        return self._renderer
+
+    def render_depth(self) -> np.ndarray:
+        """Exact z-depth ``(H, W)`` float32 metres of the view camera (0 beyond the far plane)."""
+        r = self._get_renderer()
+        r.enable_depth_rendering()
+        r.update_scene(self.data, "view")
+        depth = r.render().astype(np.float32)
+        r.disable_depth_rendering()
+        depth[depth >= 4.9] = 0.0
+        return depth
+
+    def render_rgb(self) -> np.ndarray:
+        """Colour image ``(H, W, 3)`` uint8 RGB of the view camera."""
+        r = self._get_renderer()
+        r.update_scene(self.data, "view")
+        return r.render().copy()
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+
+def random_quat_yaw(rng: np.random.Generator, tilt_rad: float = 0.0) -> tuple[float, ...]:
+    """Random yaw, plus a random tilt up to ``tilt_rad`` about a horizontal axis."""
+    yaw = rng.uniform(-math.pi, math.pi)
+    qz = np.array([math.cos(yaw / 2), 0, 0, math.sin(yaw / 2)])
+    if tilt_rad <= 0:
+        return tuple(qz)
+    a = rng.uniform(0, tilt_rad)
+    d = rng.uniform(-math.pi, math.pi)
+    qt = np.array(
+        [math.cos(a / 2), math.sin(a / 2) * math.cos(d), math.sin(a / 2) * math.sin(d), 0]
+    )
+    w1, x1, y1, z1 = qt
+    w2, x2, y2, z2 = qz
+    q = np.array([
+        w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+        w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+        w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+        w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+    ])  # fmt: skip
+    return tuple(q / np.linalg.norm(q))
