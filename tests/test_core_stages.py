@@ -248,6 +248,19 @@ class TestSelection:
         assert REASONS[self.evaluate([0.0], 0.92, far, **paper).reason[0]] == "finger_collision"
         assert REASONS[self.evaluate([0.0], 0.92, far).reason[0]] == ""
 
+    def test_low_object_needs_the_adaptive_clearance(self):
+        region, depth = self.scene()
+        depth[region] = 0.985  # a 1.5 cm tall bar
+        kwargs = dict(region=region, depth=depth, intrinsics=self.intr,
+                      centroid_uv=region_centroid(region), gripper=GripperConfig())  # fmt: skip
+        centre = np.array([[40.0, 30.0]])
+        ours = evaluate_candidates(centre, np.zeros(1), config=SelectionConfig(), **kwargs)
+        assert REASONS[ours.reason[0]] == ""
+        assert math.isclose(ours.grasp_depth_m[0], 0.015 - 0.005, rel_tol=1e-5)
+        fixed = SelectionConfig(min_finger_clearance_m=0.03)
+        paper = evaluate_candidates(centre, np.zeros(1), config=fixed, **kwargs)
+        assert REASONS[paper.reason[0]] == "finger_collision"
+
     def test_degenerate_fit_and_ranking(self):
         c = self.evaluate([np.nan, 0.0, 0.0])
         assert REASONS[c.reason[0]] == "degenerate_fit"
@@ -275,5 +288,6 @@ def test_selection_kernel_matches_numpy_reference(demo, demo_detection, placemen
         np.testing.assert_array_equal(fast.reason, slow.reason)
         ok = fast.valid
         assert ok.any() or (fast.reason > 0).all()
-        for name in ("centres_uv", "opening_px", "opening_m", "surface_depth_m"):
+        for name in ("centres_uv", "opening_px", "opening_m", "surface_depth_m",
+                     "grasp_depth_m"):  # fmt: skip
             np.testing.assert_allclose(getattr(fast, name)[ok], getattr(slow, name)[ok])

@@ -177,9 +177,7 @@ class RegionConfig:
 
     def __post_init__(self) -> None:
         _check_choice("region method", self.method, ("enclosed", "flood"))
-        _check_positive(
-            self, "min_region_px", "max_region_fraction", "max_overlap", "hole_depth_m"
-        )
+        _check_positive(self, "min_region_px", "max_region_fraction", "max_overlap", "hole_depth_m")
 
 
 @dataclass(frozen=True)
@@ -241,15 +239,30 @@ class SelectionConfig:
         along the closing line, so that a neighbour 4 cm away does not block a 2 cm grasp.
     finger_margin_m : float
         Gap between the object and an adaptive finger, and added to the needed opening.
+    min_finger_clearance_m : float
+        Ours: the clearance may shrink to what the floor under the fingers allows (the
+        fingers' floor minus ``floor_margin_m`` below the top), but not below this. Equal
+        to ``finger_clearance_m`` it is the paper's fixed clearance.
+    floor_margin_m : float
+        Height above the floor at which the fingertips stop.
     """
 
     finger_clearance_m: float = 0.03
+    min_finger_clearance_m: float = 0.01
+    floor_margin_m: float = 0.005
     clearance_reference: Literal["surface", "centroid"] = "surface"
     finger_placement: Literal["adaptive", "max_opening"] = "adaptive"
     finger_margin_m: float = 0.01
 
     def __post_init__(self) -> None:
-        _check_positive(self, "finger_clearance_m", "finger_margin_m")
+        _check_positive(self, "finger_clearance_m", "finger_margin_m", "min_finger_clearance_m")
+        if self.min_finger_clearance_m > self.finger_clearance_m:
+            raise InputError(
+                f"min_finger_clearance_m={self.min_finger_clearance_m} exceeds "
+                f"finger_clearance_m={self.finger_clearance_m}"
+            )
+        if self.floor_margin_m < 0:
+            raise InputError(f"floor_margin_m must be >= 0, got {self.floor_margin_m!r}")
         _check_choice("clearance_reference", self.clearance_reference, ("surface", "centroid"))
         _check_choice("finger_placement", self.finger_placement, ("adaptive", "max_opening"))
 
@@ -282,7 +295,9 @@ class DetectorConfig:
             skeleton=SkeletonConfig(method="morphological"),
             candidates=CandidateConfig(line_fit="paper"),
             selection=SelectionConfig(
-                clearance_reference="centroid", finger_placement="max_opening"
+                clearance_reference="centroid",
+                finger_placement="max_opening",
+                min_finger_clearance_m=0.03,
             ),
         )
 

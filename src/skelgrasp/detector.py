@@ -249,6 +249,7 @@ def _make_grasp(
         opening_px=float(c.opening_px[i]),
         opening_m=float(c.opening_m[i]),
         position_cam_m=position,
+        grasp_depth_m=float(c.grasp_depth_m[i]),
         closing_cam=closing,
         approach_cam=approach,
         yaw_cam_rad=float(np.arctan2(closing[1], closing[0])),

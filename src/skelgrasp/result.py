@@ -38,7 +38,10 @@ class Grasp:
     opening_px, opening_m : float
         Opening the grasp needs: object width along the closing line plus margins.
     position_cam_m : (3,) float64
-        Grasp point on the object's surface, camera frame.
+        Grasp point on the object's top surface, camera frame.
+    grasp_depth_m : float
+        How far below ``position_cam_m``, along the approach, the fingertips may go: the
+        clearance the finger regions passed with.
     closing_cam, approach_cam : (3,) float64
         Unit closing and approach directions, camera frame.
     yaw_cam_rad : float
@@ -61,6 +64,7 @@ class Grasp:
     opening_px: float
     opening_m: float
     position_cam_m: np.ndarray
+    grasp_depth_m: float
     closing_cam: np.ndarray
     approach_cam: np.ndarray
     yaw_cam_rad: float
@@ -86,6 +90,7 @@ class Grasp:
             "opening_px": round(self.opening_px, 3),
             "opening_m": round(self.opening_m, 6),
             "position_cam_m": _list(self.position_cam_m),
+            "grasp_depth_m": round(self.grasp_depth_m, 6),
             "closing_cam": _list(self.closing_cam),
             "approach_cam": _list(self.approach_cam),
             "yaw_cam_rad": round(self.yaw_cam_rad, 6),

@@ -6,7 +6,10 @@ splits into the object part and two finger regions. A candidate is valid when
 1. the object lies between the two finger regions: the object run along the closing line,
    through the centre, ends before the finger regions; and
 2. every valid depth pixel in both finger regions is deeper than the reference surface by
-   more than ``finger_clearance_m`` (the fingers can descend there).
+   more than the clearance (the fingers can descend there). The paper's clearance is a
+   fixed ``finger_clearance_m``; by default it shrinks, down to ``min_finger_clearance_m``,
+   to what the floor under the fingers allows, so that objects lower than 3 cm stay
+   graspable while a neighbour between the fingers' floor and the top still blocks.
 
 Where the paper measures clearance from the centroid's depth, the default measures it
 from the object's top between the fingers (the fingers descend that far below the top):
@@ -59,6 +62,9 @@ class CandidateSet(NamedTuple):
     surface_depth_m : (N,) float64
         z-depth of the grasp surface: the object's top between the fingers (its nearest
         valid pixel; flying pixels at edges lie deeper, so the minimum is robust).
+    grasp_depth_m : (N,) float64
+        How far below the surface the fingers can close: the clearance the candidate was
+        tested with (see :class:`~skelgrasp.config.SelectionConfig`).
     reason : (N,) int8
         Index into :data:`REASONS`; 0 means valid.
     centroid_distance_px : (N,) float64
@@ -72,6 +78,7 @@ class CandidateSet(NamedTuple):
     opening_px: np.ndarray
     opening_m: np.ndarray
     surface_depth_m: np.ndarray
+    grasp_depth_m: np.ndarray
     reason: np.ndarray
     centroid_distance_px: np.ndarray
 
@@ -172,10 +179,13 @@ def evaluate_candidates(
     else:
         centroid_z = np.nan  # measure from each candidate's own surface
     test = _test_rectangles_reference if reference else _test_rectangles
-    reason, run_lo, run_hi, surface_z = test(
+    clearance = np.array(
+        [config.min_finger_clearance_m, config.finger_clearance_m, config.floor_margin_m]
+    )
+    reason, run_lo, run_hi, surface_z, grasp_depth = test(
         centres, angles, reason, z0, length_px, breadth_px, thick_px, margin_px,
         np.ascontiguousarray(region, dtype=np.bool_), np.ascontiguousarray(depth, np.float32),
-        config.finger_placement == "adaptive", float(config.finger_clearance_m), centroid_z,
+        config.finger_placement == "adaptive", clearance, centroid_z,
     )  # fmt: skip
 
     needed_px = np.minimum(run_hi - run_lo + 2 * margin_px, length_px)
@@ -193,6 +203,7 @@ def evaluate_candidates(
         opening_px=needed_px,
         opening_m=opening_m,
         surface_depth_m=surface_z,
+        grasp_depth_m=grasp_depth,
         reason=reason,
         centroid_distance_px=dist,
     )
@@ -200,7 +211,7 @@ def evaluate_candidates(
 
 def _test_rectangles_reference(
     centres, angles, reason, z0, length_px, breadth_px, thick_px, margin_px,
-    region, depth, adaptive, clearance_m, centroid_z,
+    region, depth, adaptive, clearance, centroid_z,
 ):  # fmt: skip
     """Vectorized numpy version of :func:`_test_rectangles`: slow, plainly written."""
     reason = reason.copy()
@@ -261,11 +272,16 @@ def _test_rectangles_reference(
     surface_z = np.where(np.isfinite(surface_z), surface_z, z0)
     ref_z = surface_z if np.isnan(centroid_z) else np.full(n, centroid_z)
     finger_valid = finger_in & (sample_depth > 0)
-    too_shallow = sample_depth <= (ref_z + clearance_m)[:, None, None]
+    floor_depth = np.where(finger_valid, sample_depth, -np.inf)
+    floor_left = floor_depth[:, (t < 0)].reshape(n, -1).max(axis=1) if n else ref_z
+    floor_right = floor_depth[:, (t >= 0)].reshape(n, -1).max(axis=1) if n else ref_z
+    floor = np.minimum(floor_left, floor_right)
+    clear = np.clip(floor - ref_z - clearance[2], clearance[0], clearance[1])
+    clear = np.where(np.isfinite(clear), clear, clearance[1])
+    too_shallow = sample_depth <= (ref_z + clear)[:, None, None]
     collision = (finger_valid & too_shallow).any(axis=(1, 2))
     reason[(reason == 0) & collision] = REASONS.index("finger_collision")
-
-    return reason, run_lo, run_hi, surface_z
+    return reason, run_lo, run_hi, surface_z, clear
 
 
 _CENTER_OFF = REASONS.index("center_off_object")
@@ -277,12 +293,17 @@ _COLLISION = REASONS.index("finger_collision")
 @nb.njit(cache=True)
 def _test_rectangles(
     centres, angles, reason_in, z0, length_px, breadth_px, thick_px, margin_px,
-    region, depth, adaptive, clearance_m, centroid_z,
+    region, depth, adaptive, clearance, centroid_z,
 ):  # fmt: skip
     """Test each candidate's rectangle on a one-pixel grid (t along, s across).
 
-    Returns ``(reason, run_lo, run_hi, surface_z)``: the first rejection reason, the
-    object run along the closing line (first and last t, px) and the top's z-depth.
+    ``clearance`` is ``(min, max, floor_margin)`` in metres: the fingers must clear the
+    top by ``clip(floor - top - floor_margin, min, max)``, where ``floor`` is the
+    shallower of the two finger regions' deepest pixels.
+
+    Returns ``(reason, run_lo, run_hi, surface_z, clearance_used)``: the first rejection
+    reason, the object run along the closing line (first and last t, px), the top's
+    z-depth, and the clearance each candidate was tested with.
     """
     n = centres.shape[0]
     h, w = depth.shape
@@ -290,6 +311,7 @@ def _test_rectangles(
     run_lo = np.zeros(n)
     run_hi = np.zeros(n)
     surface_z = z0.copy()
+    used = np.full(n, clearance[1])
     center_off = _CENTER_OFF
     too_wide = _TOO_WIDE
     outside = _OUTSIDE
@@ -341,6 +363,8 @@ def _test_rectangles(
         top = np.inf
         left_in = False
         right_in = False
+        floor_l = -np.inf
+        floor_r = -np.inf
         hit = False
         ref = centroid_z
         for ti in range(2 * half_t + 1):
@@ -362,8 +386,12 @@ def _test_rectangles(
                 if in_finger:
                     if t < 0:
                         left_in = True
+                        if z > 0:
+                            floor_l = max(floor_l, z)
                     else:
                         right_in = True
+                        if z > 0:
+                            floor_r = max(floor_r, z)
         if np.isfinite(top):
             surface_z[i] = top
         if np.isnan(ref):
@@ -373,6 +401,11 @@ def _test_rectangles(
         if not (left_in and right_in):
             reason[i] = outside
             continue
+        clear = min(floor_l, floor_r) - ref - clearance[2]
+        clear = (
+            clearance[1] if not np.isfinite(clear) else min(max(clear, clearance[0]), clearance[1])
+        )
+        used[i] = clear
         for ti in range(2 * half_t + 1):
             t = float(ti - half_t)
             if not ((outer_lo <= t < inner_lo) or (inner_hi < t <= outer_hi)):
@@ -384,8 +417,8 @@ def _test_rectangles(
                 vv = int(np.rint(cv + t * sa + si * ca))
                 if 0 <= uu < w and 0 <= vv < h:
                     z = depth[vv, uu]
-                    if z > 0 and z <= ref + clearance_m:
+                    if z > 0 and z <= ref + clear:
                         hit = True
         if hit:
             reason[i] = collision
-    return reason, run_lo, run_hi, surface_z
+    return reason, run_lo, run_hi, surface_z, used
