@@ -28,8 +28,12 @@ def test_demo_grasps_lie_on_objects_with_free_fingers(demo, demo_detection):
     assert len(det.grasps) >= 4
     h, w = demo.depth.shape
     for g in det.grasps:
-        r, c = int(round(g.v_px)), int(round(g.u_px))
-        assert demo.labels[r, c] >= 0, "grasp centre is not on an object"
+        # The closing segment between the fingers crosses an object (a ring may be
+        # grasped across its whole diameter, with the centre over its hole).
+        t = np.linspace(-g.opening_px / 2, g.opening_px / 2, 25)
+        us = np.rint(g.u_px + t * math.cos(g.angle_rad)).astype(int)
+        vs = np.rint(g.v_px + t * math.sin(g.angle_rad)).astype(int)
+        assert (demo.labels[vs, us] >= 0).any(), "grasp does not cross an object"
         for fu, fv in _finger_points(g):
             fr, fc = int(round(fv)), int(round(fu))
             if 0 <= fr < h and 0 <= fc < w and demo.depth[fr, fc] > 0:
