@@ -95,6 +95,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     c.add_argument("--intrinsics", type=Path, help="JSON or gqcnn .intr file")
     for name, default in (("fx", 525.0), ("fy", 525.0), ("cx", 319.5), ("cy", 239.5)):
         c.add_argument(f"--{name}", type=float, help=f"default {default} (Kinect colour)")
+    c.add_argument("--width", type=int, help="image width (default 640)")
+    c.add_argument("--height", type=int, help="image height (default 480)")
     c.add_argument("--focal-scale", type=_positive, default=1.0,
                    help="multiply fx and fy, for sensitivity runs (default 1)")  # fmt: skip
     c.add_argument("--length", choices=("opening", "max"), default="opening",
@@ -131,7 +133,7 @@ def _cornell_intrinsics(args: argparse.Namespace) -> Any:
         intr = load_intrinsics(args.intrinsics)
     else:
         base: dict[str, object] = dict(CORNELL_INTRINSICS.to_dict())
-        for name in ("fx", "fy", "cx", "cy"):
+        for name in ("fx", "fy", "cx", "cy", "width", "height"):
             if getattr(args, name) is not None:
                 base[name] = getattr(args, name)
         intr = type(CORNELL_INTRINSICS).from_dict(base)

@@ -162,14 +162,13 @@ class FrameResult:
             "reason": self.reason,
             "time_ms": round(self.time_ms, 1),
         }
-        if g is not None:
-            out.update(
-                u_px=round(g.u_px, 2),
-                v_px=round(g.v_px, 2),
-                angle_deg=round(float(np.degrees(g.angle_rad)), 2),
-                opening_px=round(g.opening_px, 2),
-                opening_m=round(g.opening_m, 4),
-            )
+        out.update(
+            u_px=None if g is None else round(g.u_px, 2),
+            v_px=None if g is None else round(g.v_px, 2),
+            angle_deg=None if g is None else round(float(np.degrees(g.angle_rad)), 2),
+            opening_px=None if g is None else round(g.opening_px, 2),
+            opening_m=None if g is None else round(g.opening_m, 4),
+        )
         return out
 
 

@@ -25,11 +25,12 @@ __all__ = ["cornell_gallery", "frames_gallery", "write_csv"]
 
 
 def write_csv(path: str | Path, rows: Sequence[dict[str, Any]]) -> None:
-    """Write dict rows as CSV (columns of the first row) atomically."""
+    """Write dict rows as CSV atomically; columns in order of first appearance."""
     path = Path(path)
     buf = io.StringIO()
     if rows:
-        writer = csv.DictWriter(buf, fieldnames=list(rows[0]), lineterminator="\n")
+        names = list(dict.fromkeys(k for row in rows for k in row))
+        writer = csv.DictWriter(buf, fieldnames=names, lineterminator="\n")
         writer.writeheader()
         writer.writerows(rows)
     tmp = path.with_name(f".{path.name}.tmp")
