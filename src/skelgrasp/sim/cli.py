@@ -66,8 +66,6 @@ def _urdfs(objects: str) -> tuple[str, ...]:
 
 def run(args: argparse.Namespace) -> int:
     """Run the benchmark described by ``args``; raises InputError on bad input."""
-    import json
-
     from ..errors import InputError
     from ._mujoco import import_mujoco
 
@@ -99,11 +97,9 @@ def run(args: argparse.Namespace) -> int:
             f"({v['cleared']}/{v['objects']})  rounds {v['rounds']}"
         )
     r = doc["run"]
-    print(
-        f"{r['attempts']} attempts in {r['wall_s']:.1f} s: {r['attempts_per_min']:.1f} attempts per minute"
-    )  # noqa: E501
+    rate = r["attempts_per_min"]
+    print(f"{r['attempts']} attempts in {r['wall_s']:.1f} s: {rate:.1f} attempts per minute")
     print(f"wrote {out / 'results.json'}, {out / 'grasps.csv'}, {out / 'report.md'}")
-    del json
     return 0
 
 

@@ -3,9 +3,10 @@
 :func:`scene_xml` writes the MJCF; :class:`SimScene` compiles it and offers the few
 operations the motion cycle needs (render, move the hand, step, remove objects).
 
-Contacts: elliptic friction cones with ``condim=4`` (sliding + torsional friction) on the
-fingers. Measured on a 100 g box: with pyramidal cones the box slides out of the closed
-fingers during the lift; with elliptic cones and condim 4 it stays (see docs/sim.md).
+Contacts: elliptic friction cones, ``impratio=10`` and ``condim=4`` (sliding plus
+torsional friction) on the fingers, so a held object neither slides nor spins out. In our
+straight box lifts the cone type made no measurable difference (docs/sim.md has the
+table); torsional friction is what keeps an off-centre grasp from swinging.
 """
 
 from __future__ import annotations
@@ -52,22 +53,17 @@ def _object_body(obj: ObjectModel, index: int, place: Placement) -> str:
     has_visual = any(p.visual for p in obj.parts)
     lines = [f'<body name="obj{index}" pos="{_f(place.pos)}" quat="{_f(place.quat)}">']
     lines.append(f'<freejoint name="obj{index}_joint"/>')
-    if obj.inertial is not None:
-        inertial = obj.inertial
-        attrs = f'mass="{inertial.mass_kg:.6g}" pos="{_f(inertial.pos)}"'
-        if inertial.full_inertia is not None:
-            attrs += f' fullinertia="{_f(inertial.full_inertia)}"'
-        else:
-            lines.append("")  # mass only: MuJoCo needs inertia, use geoms below
-        if inertial.full_inertia is not None:
-            lines.append(f"<inertial {attrs}/>")
+    inertial = obj.inertial
+    if inertial is not None and inertial.full_inertia is not None:
+        lines.append(
+            f'<inertial mass="{inertial.mass_kg:.6g}" pos="{_f(inertial.pos)}" '
+            f'fullinertia="{_f(inertial.full_inertia)}"/>'
+        )
+    # Without a usable inertia, the known total mass is spread over the collision parts
+    # by volume and MuJoCo derives the centre of mass and inertia from them.
+    total = inertial.mass_kg if inertial is not None else obj.mass_kg
     masses: list[float | None] = [None] * len(collide)
-    if (
-        obj.inertial is not None
-        and obj.inertial.full_inertia is None
-        or (obj.inertial is None and obj.mass_kg is not None)
-    ):
-        total = obj.inertial.mass_kg if obj.inertial is not None else obj.mass_kg
+    if total is not None and (inertial is None or inertial.full_inertia is None):
         vols = np.array([max(part_volume_m3(p, obj.meshes), 1e-9) for p in collide])
         masses = list(total * vols / vols.sum())
     rgba = _f(obj.rgba)
@@ -153,16 +149,23 @@ def scene_xml(
     s, cam = cfg.scene, cfg.camera
     tx, ty = s.tote_center_m
     half, wall_h, wall_t = s.tote_inner_half_m, s.tote_wall_height_m, 0.01
+    blue = 'rgba="0.2 0.4 0.8 1"'
+    outer = half + wall_t
     tote = [
-        f'<geom name="tote_floor" type="box" size="{half + wall_t:.6g} {half + wall_t:.6g} 0.005" pos="{tx:.6g} {ty:.6g} 0.005" rgba="0.2 0.4 0.8 1"/>'
-    ]  # noqa: E501
-    for k, (dx, dy, sx, sy) in enumerate(
-        [(half + wall_t / 2, 0, wall_t / 2, half + wall_t), (-half - wall_t / 2, 0, wall_t / 2, half + wall_t),
-         (0, half + wall_t / 2, half + wall_t, wall_t / 2), (0, -half - wall_t / 2, half + wall_t, wall_t / 2)]
-    ):  # fmt: skip
+        f'<geom name="tote_floor" type="box" size="{outer:.6g} {outer:.6g} 0.005" '
+        f'pos="{tx:.6g} {ty:.6g} 0.005" {blue}/>'
+    ]
+    mid = half + wall_t / 2
+    walls = [
+        (mid, 0, wall_t / 2, outer),
+        (-mid, 0, wall_t / 2, outer),
+        (0, mid, outer, wall_t / 2),
+        (0, -mid, outer, wall_t / 2),
+    ]
+    for k, (dx, dy, sx, sy) in enumerate(walls):
         tote.append(
             f'<geom name="tote_wall{k}" type="box" size="{sx:.6g} {sy:.6g} {wall_h / 2:.6g}" '
-            f'pos="{tx + dx:.6g} {ty + dy:.6g} {wall_h / 2:.6g}" rgba="0.2 0.4 0.8 1"/>'
+            f'pos="{tx + dx:.6g} {ty + dy:.6g} {wall_h / 2:.6g}" {blue}/>'
         )
     hand_body, hand_act = _hand_xml(cfg)
     assets = [a for i, o in enumerate(objects) for a in _mesh_assets(o, f"obj{i}_")]
@@ -173,15 +176,19 @@ def scene_xml(
 <option timestep="{s.timestep_s:.6g}" cone="{cone}" impratio="10" integrator="implicitfast"/>
 <statistic extent="2" center="0 0 0.3"/>
 <visual><global offwidth="{cam.width_px}" offheight="{cam.height_px}"/>
-  <map znear="0.01" zfar="5"/><headlight ambient="0.25 0.25 0.25" diffuse="0.3 0.3 0.3" specular="0 0 0"/></visual>
+  <map znear="0.01" zfar="5"/>
+  <headlight ambient="0.25 0.25 0.25" diffuse="0.3 0.3 0.3" specular="0 0 0"/>
+</visual>
 <default><geom friction="0.8 0.005 0.0001" solref="0.004 1"/></default>
 <asset>
 {chr(10).join(assets)}
 </asset>
 <worldbody>
-<light pos="0.3 0.3 2" dir="-0.15 -0.15 -1" directional="true" diffuse="0.45 0.45 0.45" specular="0.1 0.1 0.1"/>
+<light pos="0.3 0.3 2" dir="-0.15 -0.15 -1" directional="true" diffuse="0.45 0.45 0.45"
+       specular="0.1 0.1 0.1"/>
 <geom name="floor" type="plane" size="3 3 0.1" pos="0 0 -0.75" rgba="0.3 0.3 0.3 1"/>
-<geom name="table" type="box" size="{tx_half:.6g} {ty_half:.6g} 0.02" pos="0 0 -0.02" rgba="0.85 0.8 0.7 1"/>
+<geom name="table" type="box" size="{tx_half:.6g} {ty_half:.6g} 0.02" pos="0 0 -0.02"
+      rgba="0.85 0.8 0.7 1"/>
 {chr(10).join(tote)}
 <camera name="view" pos="0 0 {cam.height_m:.6g}" fovy="{cam.fovy_deg:.6g}" xyaxes="1 0 0 0 1 0"/>
 {hand_body}
