@@ -115,7 +115,7 @@ def execute_grasp(
 
     The hand ends at the view pose and the scene is settled, with placed and fallen
     objects removed. With ``snapshot``, a failed attempt carries the view camera's RGB
-    picture of the moment it failed.
+    picture of the hand at the grasp, just after closing (or where it got stuck).
     """
     m, h = cfg.motion, cfg.hand
     pos = np.asarray(position_world_m, dtype=np.float64)
@@ -130,16 +130,23 @@ def execute_grasp(
         for _, other in scene.hand_contacts():
             hit.add(scene.geom_label(other))
 
+    shot: list[np.ndarray] = []
+
+    def take_snapshot() -> None:
+        # Rendering does not touch the physics state, so results do not depend on it.
+        if snapshot:
+            shot[:] = [scene.render_rgb()]
+
     def finish(success: bool, reason: str) -> AttemptOutcome:
-        picture = scene.render_rgb() if snapshot and not success else None
+        if not shot:
+            take_snapshot()
+        picture = shot[0] if shot and not success else None
         scene.move(0.2, opening_m=h.max_opening_m)
         scene.park()
         scene.settle(m.settle_max_s, m.settle_speed_m_s)
         placed, fell = sweep(scene, cfg)
         if success and target not in placed:
             success, reason = False, "missed the tote"
-        if picture is None and snapshot and not success:
-            picture = scene.render_rgb()
         return AttemptOutcome(
             success, reason, target, tuple(sorted(hit)), placed, fell, tip_z, open_m, picture
         )
@@ -159,6 +166,7 @@ def execute_grasp(
     z0 = scene.object_com(target)[2] if target is not None else 0.0
     scene.move(m.close_s, opening_m=0.0)
     scene.step(0.1)
+    take_snapshot()
     between = scene.objects_between_fingers()
     if not between:
         return finish(False, "empty grasp")

@@ -234,8 +234,9 @@ def run_round(
 
 
 def failure_picture(det, scene, grasp, outcome) -> bytes:
-    """PNG: the detector's four stages beside the view camera's picture of the failure
-    moment (hand in place), with the grasp drawn and what the hand touched written on it."""
+    """PNG: the detector's four stages beside the view camera's picture of the hand at the
+    grasp (just after closing, or where it got stuck), with the grasp drawn and what the
+    hand touched written on it."""
     import cv2
 
     from ..viz import draw_grasp, stages_image
@@ -247,7 +248,7 @@ def failure_picture(det, scene, grasp, outcome) -> bytes:
     draw_grasp(after, grasp.u_px, grasp.v_px, grasp.angle_rad, grasp.opening_px,
                grasp.breadth_px, (0, 0, 255), 2)  # fmt: skip
     cv2.rectangle(after, (0, 0), (after.shape[1], 44), (0, 0, 0), -1)
-    cv2.putText(after, f"5 after: {outcome.reason}", (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.5,
+    cv2.putText(after, f"5 hand at grasp: {outcome.reason}", (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.5,
                 (255, 255, 255), 1)  # fmt: skip
     hit = ", ".join(outcome.hit) or "nothing"
     cv2.putText(after, f"hand touched: {hit}", (6, 36), cv2.FONT_HERSHEY_SIMPLEX, 0.5,

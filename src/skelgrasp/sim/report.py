@@ -122,7 +122,7 @@ def _markdown(spec, strategies: dict, results: list[RoundResult], plots: list[st
     if pics:
         lines += ["", "## Some failed attempts", "",
                   "Panels: boundary and loops, regions and skeletons, candidates, chosen grasp, "
-                  "and the view camera at the moment of failure (hand in place).", ""]  # fmt: skip
+                  "and the view camera with the hand at the grasp, after closing.", ""]  # fmt: skip
         for name, a in pics:
             lines += [f"### round {a.round}, {a.strategy}, attempt {a.attempt}: {a.object}, "
                       f"{a.reason} (hand touched: {a.hit or 'nothing'})", "",
