@@ -185,8 +185,17 @@ def test_urdf_loader_honours_mass_inertia_origin_scale(tmp_path):
     assert depth.min() == pytest.approx(CFG.camera.height_m - 0.04, abs=2e-3)
 
 
-def test_urdf_without_visual_draws_collision(tmp_path):
-    obj = load_urdf(_make_urdf(tmp_path, visual=False))
+@pytest.mark.parametrize("case", ["no visual", "visual mesh missing"])
+def test_urdf_without_visual_draws_collision(tmp_path, case):
+    path = _make_urdf(tmp_path, visual=case == "visual mesh missing")
+    if case == "visual mesh missing":
+        text = path.read_text().replace(
+            '<visual><origin xyz="0 0 0.01"/><geometry>\n      <mesh filename="ell.obj"',
+            '<visual><origin xyz="0 0 0.01"/><geometry>\n      <mesh filename="gone.obj"',
+        )  # noqa: E501
+        assert "gone.obj" in text
+        path.write_text(text)
+    obj = load_urdf(path)
     assert not any(p.visual for p in obj.parts)
     scene = SimScene(CFG, [obj], [Placement((0.0, 0.0, -0.01))])
     assert scene.render_depth().min() < CFG.camera.height_m - 0.03
@@ -271,15 +280,22 @@ def test_resume_runs_nothing_twice(isolated_run):
 
 
 def test_resume_after_interruption_matches(isolated_run, tmp_path):
+    import shutil
+
     out = tmp_path / "part"
-    spec = BenchSpec("isolated", "builtin", 1, 5, ("centroid",), 0)
-    run_benchmark(spec, out, progress=False)  # as if killed after round 0
-    cfg = json.loads((out / "config.json").read_text())
-    cfg["rounds"] = 3
-    (out / "config.json").write_text(json.dumps(cfg, indent=1, sort_keys=True))
-    doc = run_benchmark(replace(spec, rounds=3), out, resume=True, progress=False)
-    assert doc["run"]["attempts"] >= 1
+    shutil.copytree(isolated_run, out)
+    # As if killed after two tasks: one round file and the summaries are missing.
+    (out / "rounds" / "r0002_centroid.json").unlink()
+    for name in ("results.json", "grasps.csv", "report.md"):
+        (out / name).unlink()
+    spec = BenchSpec("isolated", "builtin", 3, 5, ("centroid",), 0)
+    doc = run_benchmark(spec, out, resume=True, progress=False)
+    assert sorted(p.name for p in (out / "rounds").iterdir()) == sorted(
+        p.name for p in (isolated_run / "rounds").iterdir()
+    )
     assert _stable(out) == _stable(isolated_run)
+    rerun = json.loads((isolated_run / "rounds" / "r0002_centroid.json").read_text())
+    assert doc["run"]["attempts"] == len(rerun["attempts"])
 
 
 def test_workers_give_the_same_results(isolated_run, tmp_path):

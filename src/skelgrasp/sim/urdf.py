@@ -5,10 +5,10 @@ Follows pybullet's conventions for object folders (``DIR/<name>/*.urdf`` or
 box, cylinder, sphere) with its origin and mesh ``scale``; the links' inertial mass,
 origin and inertia; fixed joint origins (every joint is treated as fixed: objects are
 rigid). A multi-part OBJ (a V-HACD decomposition: one file, many ``o`` groups) becomes
-one convex collision piece per group. A link with no visual uses its collision geometry
-for the picture. An inertia that is not physical (e.g. pybullet's ``random_urdfs`` have
-``izz = 0``) is dropped and MuJoCo computes one from the collision pieces with the URDF
-mass.
+one convex collision piece per group. A link with no visual, or whose visual mesh file
+is missing, is drawn with its collision geometry. An inertia that is not physical (e.g.
+pybullet's ``random_urdfs`` have ``izz = 0``) is dropped and MuJoCo computes one from the
+collision pieces with the URDF mass.
 """
 
 from __future__ import annotations
@@ -176,6 +176,8 @@ def _geometry_parts(
     filename = child.get("filename", "")
     filename = filename.split("://", 1)[-1] if "://" in filename else filename
     scale = _floats(child.get("scale"), 3, 1.0)
+    if visual and not (base / filename).is_file():
+        return []  # a missing visual mesh: the collision geometry is drawn instead
     parts = []
     for verts, faces in load_mesh_groups(base / filename):
         v = (verts * scale) @ pose[:3, :3].T + pose[:3, 3]
