@@ -9,13 +9,23 @@ R̂ · Σ unit(n_j - p) = |Σ unit(n_j - p)|, eq. (4) is exactly
 which needs one pass and no normalization. s is about 0 inside a surface (directions
 cancel) and near 1 at an edge. A point with no neighbour scores 0.
 
-Two exact paths:
+Paths:
 
-* organized (``(H, W)`` depth image): the neighbours of p are searched in the pixel
-  window that bounds the 3-D sphere under perspective, so none is missed;
-* unorganized (``(N, 3)`` cloud): a uniform grid of cells of size ``radius_m``.
+* organized, exact (:func:`boundary_score`): the neighbours of p are searched in the
+  pixel rows that bound the 3-D sphere under perspective, and in each row in the
+  columns that bound the sphere's slice, so none is missed. The kernel runs 16
+  horizontally adjacent centres at once (one SIMD lane each), in float32;
+* organized, pruned (:func:`boundary_score_pruned`): the same exact score, but only at
+  points that a cheap screen on a decimated image cannot rule out. Everything it
+  computes is exact; the screen is an approximation (see its docstring and
+  ``docs/speed.md`` for the measured agreement);
+* unorganized (:func:`boundary_score_cloud`): a uniform grid of cells of size
+  ``radius_m``, exact.
 
-The paper's k-d tree version lives in the tests and the speed benchmark as the reference.
+The paper's k-d tree version (:func:`boundary_score_kdtree`) is the reference for the
+tests and the speed benchmark. Departures: float32 arithmetic, so a neighbour at
+distance r within ~1e-7 relative, and scores within ~1e-5 of the threshold, may differ
+from the float64 reference.
 """
 
 from __future__ import annotations
@@ -25,78 +35,263 @@ import math
 import numba as nb
 import numpy as np
 
-from .camera import Intrinsics, points_from_depth
+from .camera import Intrinsics
 from .errors import InputError
 
-__all__ = ["boundary_score", "boundary_score_cloud", "boundary_score_kdtree"]
+__all__ = [
+    "boundary_score",
+    "boundary_score_cloud",
+    "boundary_score_kdtree",
+    "boundary_score_pruned",
+    "check_cloud",
+]
+
+# Fast-math without "contract": fusing rx * z - x into an FMA would make a point's
+# distance to itself non-zero and count it as its own neighbour.
+_FASTMATH = {"nnan", "ninf", "nsz", "arcp", "afn", "reassoc"}
+_LANES = 16  # centres scored together, one per SIMD lane
+_INVALID = np.float32(1e10)  # depth of invalid pixels: farther than any radius
+_RADIUS_SLACK = 1.0001  # window bounds use a slightly larger radius than the test
+_SCREEN_STRIDE = 3  # decimation of the screen image
+_SCREEN_MARGIN = 0.05  # screen threshold = threshold - margin
+_SCREEN_DILATE_PX = 1  # candidates grow by this many full-resolution pixels
+_SCREEN_MIN_HOT_PX = 2  # screen components smaller than this (decimated pixels) are noise
 
 
 @nb.njit(cache=True, inline="always")
-def _window(
-    centre: float, depth: float, radius: float, focal: float, principal: float, size: int
+def _axis_range(
+    lo_coord: float, hi_coord: float, z_near: float, z_far: float, focal: float, principal: float
 ) -> tuple[int, int]:
-    """Pixel range ``[lo, hi]`` on one axis that holds every point within ``radius``.
+    """Pixel range ``[lo, hi]`` on one axis of points with coordinate in
+    ``[lo_coord, hi_coord]`` and depth in ``[z_near, z_far]``.
 
-    A neighbour has coordinate in ``[centre - r, centre + r]`` and depth in
-    ``[depth - r, depth + r]``; the ratio coordinate/depth (the pixel ray) is extremal at
-    the corners of that box. One pixel of padding absorbs float32 rounding.
+    The ratio coordinate/depth (the pixel ray) is extremal at the corners of that box.
+    One pixel of padding absorbs float32 rounding.
     """
-    z_near = max(depth - radius, 1e-6)
-    z_far = depth + radius
-    lo_coord = centre - radius
-    hi_coord = centre + radius
     ray_lo = min(lo_coord / z_near, lo_coord / z_far)
     ray_hi = max(hi_coord / z_near, hi_coord / z_far)
     lo = int(math.floor(focal * ray_lo + principal)) - 1
     hi = int(math.ceil(focal * ray_hi + principal)) + 1
-    return max(lo, 0), min(hi, size - 1)
+    return lo, hi
 
 
-@nb.njit(cache=True, parallel=True, fastmath=False)
-def _score_organized(
-    points: np.ndarray,
+@nb.njit(cache=True, fastmath=_FASTMATH, error_model="numpy")
+def _score_block(
+    zimg: np.ndarray,
+    rx: np.ndarray,
+    ry: np.ndarray,
+    v: int,
+    us: int,
+    width: int,
     fx: float,
     fy: float,
     cx: float,
     cy: float,
     radius: float,
+    out_score: np.ndarray,
+    out_count: np.ndarray,
+) -> None:
+    """Score the centres ``(v, us .. us + _LANES - 1)``, neighbours vectorized over them.
+
+    ``zimg`` is the depth image with ``_LANES`` columns of padding on the left and
+    ``2 * _LANES`` on the right, invalid pixels at ``_INVALID``; ``rx`` is padded alike.
+    """
+    lanes = _LANES
+    height = zimg.shape[0]
+    r2 = np.float32(radius * radius)
+    rr = radius * _RADIUS_SLACK
+    rr2 = rr * rr
+    # rows 0-2: centre x, y, z; rows 3-6 and 7-10: sums of unit vectors x, y, z, count.
+    st = np.zeros((11, lanes), dtype=np.float32)
+    ry_c = ry[v]
+    v0 = height
+    v1 = -1
+    for i in range(lanes):
+        z = zimg[v, lanes + us + i]
+        st[0, i] = rx[lanes + us + i] * z
+        st[1, i] = ry_c * z
+        st[2, i] = z
+        if z < _INVALID:
+            zd = np.float64(z)
+            y = np.float64(st[1, i])
+            lo, hi = _axis_range(y - rr, y + rr, max(zd - rr, 1e-6), zd + rr, fy, cy)
+            v0 = min(v0, lo)
+            v1 = max(v1, hi)
+    v0 = max(v0, 0)
+    v1 = min(v1, height - 1)
+    # per-lane constants of the row-slice bound below
+    cen = np.empty((6, lanes), dtype=np.float64)  # x, y, z, z_near, 1/z_near, 1/z_far
+    for i in range(lanes):
+        zd = np.float64(st[2, i])
+        valid = zd < _INVALID
+        cen[0, i] = st[0, i]
+        cen[1, i] = st[1, i] if valid else 1e30  # an invalid lane's slice is always empty
+        cen[2, i] = zd if valid else 1.0
+        cen[3, i] = max(zd - rr, 1e-6) if valid else 1.0
+        cen[4, i] = 1.0 / cen[3, i]
+        cen[5, i] = 1.0 / (cen[2, i] + rr)
+    for vv in range(v0, v1 + 1):
+        a = np.float64(ry[vv])
+        inv_a = 1.0 / (a * a + 1.0)
+        d0 = 1 << 30
+        d1 = -(1 << 30)
+        for i in range(lanes):
+            x = cen[0, i]
+            y = cen[1, i]
+            zd = cen[2, i]
+            # Smallest (y, z)-distance m of a point on row vv's ray plane to the centre:
+            # the slice of the sphere left for x has half-width sqrt(r^2 - m).
+            zs = min(max((a * y + zd) * inv_a, cen[3, i]), zd + rr)
+            m = (a * zs - y) ** 2 + (zs - zd) ** 2
+            hx = math.sqrt(max(rr2 - m, 0.0))
+            lo_c = x - hx
+            hi_c = x + hx
+            ray_lo = min(lo_c * cen[4, i], lo_c * cen[5, i])
+            ray_hi = max(hi_c * cen[4, i], hi_c * cen[5, i])
+            lo = int(math.floor(fx * ray_lo + cx)) - 1 - (us + i)
+            hi = int(math.ceil(fx * ray_hi + cx)) + 1 - (us + i)
+            empty = m > rr2
+            d0 = min(d0, (1 << 30) if empty else lo)
+            d1 = max(d1, -(1 << 30) if empty else hi)
+        d0 = max(d0, -us - (lanes - 1))
+        d1 = min(d1, width - 1 - us)
+        if d1 < d0:
+            continue
+        zrow = zimg[vv]
+        ry_v = ry[vv]
+        # Two accumulator sets (even and odd du) halve the loop-carried latency; the
+        # range grows by at most one column, tested like any other.
+        for du in range(d0, d1 + 1, 2):
+            base = lanes + us + du
+            za = zrow[base : base + lanes]
+            ra = rx[base : base + lanes]
+            zb = zrow[base + 1 : base + 1 + lanes]
+            rb = rx[base + 1 : base + 1 + lanes]
+            for i in range(lanes):
+                zz = za[i]
+                dx = ra[i] * zz - st[0, i]
+                dy = ry_v * zz - st[1, i]
+                dz = zz - st[2, i]
+                d2 = dx * dx + dy * dy + dz * dz
+                inside = np.float32((d2 <= r2) & (d2 > np.float32(0.0)))
+                w = inside / np.sqrt(max(d2, np.float32(1e-30)))
+                st[3, i] += dx * w
+                st[4, i] += dy * w
+                st[5, i] += dz * w
+                st[6, i] += inside
+                zz = zb[i]
+                dx = rb[i] * zz - st[0, i]
+                dy = ry_v * zz - st[1, i]
+                dz = zz - st[2, i]
+                d2 = dx * dx + dy * dy + dz * dz
+                inside = np.float32((d2 <= r2) & (d2 > np.float32(0.0)))
+                w = inside / np.sqrt(max(d2, np.float32(1e-30)))
+                st[7, i] += dx * w
+                st[8, i] += dy * w
+                st[9, i] += dz * w
+                st[10, i] += inside
+    for i in range(lanes):
+        u = us + i
+        if u < width and st[2, i] < _INVALID:
+            k = st[6, i] + st[10, i]
+            out_count[v, u] = np.int32(k)
+            if k > 0:
+                sx = st[3, i] + st[7, i]
+                sy = st[4, i] + st[8, i]
+                sz = st[5, i] + st[9, i]
+                out_score[v, u] = math.sqrt(sx * sx + sy * sy + sz * sz) / k
+
+
+@nb.njit(cache=True, parallel=True)
+def _score_blocks(
+    zimg: np.ndarray,
+    rx: np.ndarray,
+    ry: np.ndarray,
+    width: int,
+    fx: float,
+    fy: float,
+    cx: float,
+    cy: float,
+    radius: float,
+    blocks: np.ndarray,
+    out_score: np.ndarray,
+    out_count: np.ndarray,
+) -> None:
+    for b in nb.prange(blocks.shape[0]):
+        _score_block(
+            zimg, rx, ry, blocks[b, 0], blocks[b, 1], width, fx, fy, cx, cy, radius,
+            out_score, out_count,
+        )  # fmt: skip
+
+
+def _padded(depth: np.ndarray, fx: float, cx: float, fy: float, cy: float):
+    """Kernel inputs: padded depth with invalid pixels far away, and the pixel rays."""
+    height, width = depth.shape
+    lanes = _LANES
+    zimg = np.full((height, width + 3 * lanes + 2), _INVALID, dtype=np.float32)
+    zimg[:, lanes : lanes + width] = np.where(depth > 0, depth, _INVALID)
+    rx = np.zeros(width + 3 * lanes + 2, dtype=np.float32)
+    # the same float32 rays as camera.points_from_depth, so x = rx * z agrees bit for bit
+    rx[lanes : lanes + width] = ((np.arange(width, dtype=np.float64) - cx) / fx).astype(np.float32)
+    ry = ((np.arange(height, dtype=np.float64) - cy) / fy).astype(np.float32)
+    return zimg, rx, ry
+
+
+@nb.njit(cache=True)
+def _cover_blocks(mask: np.ndarray) -> np.ndarray:
+    """Blocks ``(row, first col)`` of ``_LANES`` pixels covering every True of ``mask``.
+
+    Each block starts at the first pixel of the row not covered yet, so a run of
+    candidates costs ceil(run / lanes) blocks whatever its alignment.
+    """
+    height, width = mask.shape
+    out = np.empty((height * ((width + _LANES - 1) // _LANES) + height, 2), dtype=np.int64)
+    n = 0
+    for v in range(height):
+        u = 0
+        while u < width:
+            if mask[v, u]:
+                out[n, 0] = v
+                out[n, 1] = u
+                n += 1
+                u += _LANES
+            else:
+                u += 1
+    return out[:n]
+
+
+def _all_blocks(height: int, width: int) -> np.ndarray:
+    v, b = np.mgrid[0:height, 0 : (width + _LANES - 1) // _LANES]
+    return np.stack([v.ravel(), b.ravel() * _LANES], axis=1).astype(np.int64)
+
+
+def _score_image(
+    depth: np.ndarray,
+    fx: float,
+    fy: float,
+    cx: float,
+    cy: float,
+    radius_m: float,
+    blocks: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    height, width = points.shape[0], points.shape[1]
+    height, width = depth.shape
+    zimg, rx, ry = _padded(depth, fx, cx, fy, cy)
     score = np.zeros((height, width), dtype=np.float32)
     count = np.zeros((height, width), dtype=np.int32)
-    r2 = radius * radius
-    for v in nb.prange(height):
-        for u in range(width):
-            z = np.float64(points[v, u, 2])
-            if z <= 0.0:
-                continue
-            x = np.float64(points[v, u, 0])
-            y = np.float64(points[v, u, 1])
-            u0, u1 = _window(x, z, radius, fx, cx, width)
-            v0, v1 = _window(y, z, radius, fy, cy, height)
-            sx = 0.0
-            sy = 0.0
-            sz = 0.0
-            k = 0
-            for vv in range(v0, v1 + 1):
-                for uu in range(u0, u1 + 1):
-                    zz = np.float64(points[vv, uu, 2])
-                    if zz <= 0.0:
-                        continue
-                    dx = np.float64(points[vv, uu, 0]) - x
-                    dy = np.float64(points[vv, uu, 1]) - y
-                    dz = zz - z
-                    d2 = dx * dx + dy * dy + dz * dz
-                    if d2 <= r2 and d2 > 0.0:
-                        inv = 1.0 / math.sqrt(d2)
-                        sx += dx * inv
-                        sy += dy * inv
-                        sz += dz * inv
-                        k += 1
-            if k > 0:
-                score[v, u] = math.sqrt(sx * sx + sy * sy + sz * sz) / k
-            count[v, u] = k
+    if blocks is None:
+        blocks = _all_blocks(height, width)
+    if len(blocks):
+        _score_blocks(
+            zimg, rx, ry, width, float(fx), float(fy), float(cx), float(cy), float(radius_m),
+            blocks, score, count,
+        )  # fmt: skip
     return score, count
+
+
+def _check_radius(radius_m: float) -> float:
+    if not (isinstance(radius_m, (int, float)) and math.isfinite(radius_m) and radius_m > 0):
+        raise InputError(f"radius_m must be a positive number, got {radius_m!r}")
+    return float(radius_m)
 
 
 def boundary_score(
@@ -120,61 +315,139 @@ def boundary_score(
     count : (H, W) int32
         Number of neighbours k of each point.
     """
-    points_cam = points_from_depth(depth, intrinsics)
-    return _score_organized(
-        points_cam,
-        float(intrinsics.fx),
-        float(intrinsics.fy),
-        float(intrinsics.cx),
-        float(intrinsics.cy),
-        float(radius_m),
+    radius_m = _check_radius(radius_m)
+    depth = np.asarray(depth, dtype=np.float32)
+    return _score_image(depth, intrinsics.fx, intrinsics.fy, intrinsics.cx, intrinsics.cy, radius_m)
+
+
+def screen_candidates(
+    depth: np.ndarray,
+    intrinsics: Intrinsics,
+    *,
+    radius_m: float,
+    threshold: float,
+    stride: int = _SCREEN_STRIDE,
+    margin: float = _SCREEN_MARGIN,
+    dilate_px: int = _SCREEN_DILATE_PX,
+    min_hot_px: int = _SCREEN_MIN_HOT_PX,
+) -> np.ndarray:
+    """Pixels whose score may exceed ``threshold``, from the score of a decimated image.
+
+    The depth image is sampled every ``stride`` pixels (rows and columns), which keeps
+    the geometry (the intrinsics scale exactly) but leaves 1/stride^2 of the neighbours.
+    A pixel is a candidate when a sample within ``dilate_px`` pixels plus its own
+    ``stride`` cell scores above ``threshold - margin``. Returns ``(H, W)`` bool.
+    """
+    height, width = depth.shape
+    coarse = np.ascontiguousarray(depth[::stride, ::stride])
+    c_score, _ = _score_image(
+        coarse,
+        intrinsics.fx / stride,
+        intrinsics.fy / stride,
+        intrinsics.cx / stride,
+        intrinsics.cy / stride,
+        radius_m,
     )
+    import cv2
+
+    hot = (c_score > threshold - margin).astype(np.uint8)
+    if min_hot_px > 1:
+        _, labels, stats, _ = cv2.connectedComponentsWithStats(hot, connectivity=8)
+        keep = stats[:, cv2.CC_STAT_AREA] >= min_hot_px
+        keep[0] = False
+        hot = keep[labels].astype(np.uint8)
+    grow = int(math.ceil(dilate_px / stride))
+    if grow > 0:
+        kernel = np.ones((2 * grow + 1, 2 * grow + 1), dtype=np.uint8)
+        hot = cv2.dilate(hot, kernel)
+    full = np.repeat(np.repeat(hot, stride, axis=0), stride, axis=1)[:height, :width]
+    return full.astype(bool) & (depth > 0)
 
 
-@nb.njit(cache=True, parallel=True, fastmath=False)
+def boundary_score_pruned(
+    depth: np.ndarray,
+    intrinsics: Intrinsics,
+    *,
+    radius_m: float = 0.02,
+    threshold: float = 0.35,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Exact score at every pixel that may be a boundary point, 0 elsewhere.
+
+    A drop-in for :func:`boundary_score` when only ``score > threshold`` is used: a
+    screen on a decimated image (:func:`screen_candidates`) picks the candidates, and
+    the exact kernel scores them. A pixel the screen rules out gets score 0 and count
+    -1. The labels agree with the exact score except where the screen misses a
+    boundary point; ``skelgrasp bench speed`` measures the agreement (``docs/speed.md``).
+
+    Returns
+    -------
+    score : (H, W) float32
+    count : (H, W) int32
+        Neighbour count at candidates, -1 at pixels not scored.
+    """
+    radius_m = _check_radius(radius_m)
+    depth = np.asarray(depth, dtype=np.float32)
+    cand = screen_candidates(depth, intrinsics, radius_m=radius_m, threshold=threshold)
+    blocks = _cover_blocks(cand)
+    score, count = _score_image(
+        depth, intrinsics.fx, intrinsics.fy, intrinsics.cx, intrinsics.cy, radius_m, blocks
+    )
+    score[~cand] = 0.0
+    count[~cand] = -1
+    return score, count
+
+
+@nb.njit(cache=True, parallel=True, fastmath=_FASTMATH, error_model="numpy")
 def _score_grid(
-    points: np.ndarray,
-    order: np.ndarray,
+    xs: np.ndarray,
+    ys: np.ndarray,
+    zs: np.ndarray,
     cell_start: np.ndarray,
     cell_of: np.ndarray,
     dims: np.ndarray,
     radius: float,
 ) -> tuple[np.ndarray, np.ndarray]:
-    n = points.shape[0]
-    nx, ny, nz = dims[0], dims[1], dims[2]
+    """Score of cell-sorted points ``(xs, ys, zs)`` (float32, each ``(N,)``).
+
+    Cell ``c`` holds points ``cell_start[c]:cell_start[c + 1]``; cells are numbered
+    ``(a * ny + b) * nz + c``, so the three cells ``(a, b, ck - 1 .. ck + 1)`` are one
+    contiguous run, which the inner loop scans branch-free (it vectorizes).
+    """
+    n = xs.shape[0]
+    ny, nz = dims[1], dims[2]
+    nx = dims[0]
     score = np.zeros(n, dtype=np.float32)
     count = np.zeros(n, dtype=np.int32)
-    r2 = radius * radius
+    r2 = np.float32(radius * radius)
     for i in nb.prange(n):
-        px = points[i, 0]
-        py = points[i, 1]
-        pz = points[i, 2]
+        px = xs[i]
+        py = ys[i]
+        pz = zs[i]
         ci = cell_of[i, 0]
         cj = cell_of[i, 1]
         ck = cell_of[i, 2]
-        sx = 0.0
-        sy = 0.0
-        sz = 0.0
-        k = 0
+        sx = np.float32(0.0)
+        sy = np.float32(0.0)
+        sz = np.float32(0.0)
+        k = np.float32(0.0)
         for a in range(max(ci - 1, 0), min(ci + 2, nx)):
             for b in range(max(cj - 1, 0), min(cj + 2, ny)):
-                for c in range(max(ck - 1, 0), min(ck + 2, nz)):
-                    cell = (a * ny + b) * nz + c
-                    for idx in range(cell_start[cell], cell_start[cell + 1]):
-                        j = order[idx]
-                        dx = points[j, 0] - px
-                        dy = points[j, 1] - py
-                        dz = points[j, 2] - pz
-                        d2 = dx * dx + dy * dy + dz * dz
-                        if d2 <= r2 and d2 > 0.0:
-                            inv = 1.0 / math.sqrt(d2)
-                            sx += dx * inv
-                            sy += dy * inv
-                            sz += dz * inv
-                            k += 1
+                c0 = (a * ny + b) * nz + max(ck - 1, 0)
+                c1 = (a * ny + b) * nz + min(ck + 1, nz - 1)
+                for j in range(cell_start[c0], cell_start[c1 + 1]):
+                    dx = xs[j] - px
+                    dy = ys[j] - py
+                    dz = zs[j] - pz
+                    d2 = dx * dx + dy * dy + dz * dz
+                    inside = np.float32((d2 <= r2) & (d2 > np.float32(0.0)))
+                    w = inside / np.sqrt(max(d2, np.float32(1e-30)))
+                    sx += dx * w
+                    sy += dy * w
+                    sz += dz * w
+                    k += inside
         if k > 0:
             score[i] = math.sqrt(sx * sx + sy * sy + sz * sz) / k
-        count[i] = k
+        count[i] = np.int32(k)
     return score, count
 
 
@@ -199,9 +472,10 @@ def boundary_score_cloud(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Exact boundary score of an unorganized cloud ``(N, 3)`` with a uniform grid.
 
-    Returns ``(score (N,), count (N,))`` like :func:`boundary_score`. Falls back to a
-    k-d tree when the bounding box would need more than 20 M grid cells.
+    Returns ``(score (N,), count (N,))`` like :func:`boundary_score`, in the input order.
+    Falls back to a k-d tree when the bounding box would need more than 20 M grid cells.
     """
+    radius_m = _check_radius(radius_m)
     pts = np.ascontiguousarray(points, dtype=np.float64)
     lo = pts.min(axis=0)
     cell_of = np.floor((pts - lo) / radius_m).astype(np.int64)
@@ -213,7 +487,22 @@ def boundary_score_cloud(
     counts = np.bincount(flat, minlength=int(np.prod(dims)))
     cell_start = np.zeros(len(counts) + 1, dtype=np.int64)
     np.cumsum(counts, out=cell_start[1:])
-    return _score_grid(pts, order, cell_start, cell_of, dims.astype(np.int64), float(radius_m))
+    # float32 offsets from the box corner keep the rounding at the cloud's own scale
+    local = (pts[order] - lo).astype(np.float32)
+    s_sorted, k_sorted = _score_grid(
+        np.ascontiguousarray(local[:, 0]),
+        np.ascontiguousarray(local[:, 1]),
+        np.ascontiguousarray(local[:, 2]),
+        cell_start,
+        np.ascontiguousarray(cell_of[order]),
+        dims.astype(np.int64),
+        radius_m,
+    )
+    score = np.empty_like(s_sorted)
+    count = np.empty_like(k_sorted)
+    score[order] = s_sorted
+    count[order] = k_sorted
+    return score, count
 
 
 def boundary_score_kdtree(
