@@ -202,26 +202,38 @@ def run_round(
             end = f"no grasp: {det.reason}"
             break
         g = det.grasps[0]
+        if g.position_base_m is None or g.yaw_base_rad is None:  # pragma: no cover
+            raise RuntimeError("detect() returned no base-frame pose despite cam_to_base")
+        position, yaw = g.position_base_m, float(g.yaw_base_rad)
         outcome = execute_grasp(
-            scene, g.position_base_m, g.yaw_base_rad, g.opening_m, cfg,
-            snapshot=len(pictures) < max_pictures,
-        )  # fmt: skip
+            scene, position, yaw, g.opening_m, cfg, snapshot=len(pictures) < max_pictures
+        )
         cleared += len(outcome.placed)
         picture = ""
         if not outcome.success and len(pictures) < max_pictures:
             picture = f"r{round_index:04d}_{strategy}_a{len(attempts)}.png"
             pictures[picture] = failure_picture(det, scene, g, outcome)
-        obj = names[outcome.target] if outcome.target is not None else "-"
         attempts.append(
             AttemptRecord(
-                round_index, len(attempts), strategy, obj, outcome.success, outcome.reason,
-                ";".join(outcome.hit), round(g.u_px, 2), round(g.v_px, 2),
-                round(g.angle_rad, 4), round(g.opening_m, 4),
-                *(round(float(v), 4) for v in g.position_base_m),
-                round(float(g.yaw_base_rad), 4), round(det.timings_ms.get("total", 0.0), 1),
-                picture,
+                round=round_index,
+                attempt=len(attempts),
+                strategy=strategy,
+                object=names[outcome.target] if outcome.target is not None else "-",
+                success=outcome.success,
+                reason=outcome.reason,
+                hit=";".join(outcome.hit),
+                u_px=round(g.u_px, 2),
+                v_px=round(g.v_px, 2),
+                angle_rad=round(g.angle_rad, 4),
+                opening_m=round(g.opening_m, 4),
+                x_m=round(float(position[0]), 4),
+                y_m=round(float(position[1]), 4),
+                z_m=round(float(position[2]), 4),
+                yaw_rad=round(yaw, 4),
+                detect_ms=round(det.timings_ms.get("total", 0.0), 1),
+                picture=picture,
             )
-        )  # fmt: skip
+        )
         consecutive = 0 if outcome.success else consecutive + 1
         if consecutive >= cfg.max_consecutive_failures:
             end = f"{consecutive} failures in a row"

@@ -71,6 +71,18 @@ def _origin(elem: ET.Element | None) -> np.ndarray:
     return pose
 
 
+def _vec3(values: np.ndarray) -> tuple[float, float, float]:
+    return (float(values[0]), float(values[1]), float(values[2]))
+
+
+def _child_attr(elem: ET.Element, tag: str, attr: str) -> str:
+    child = elem.find(tag)
+    value = None if child is None else child.get(attr)
+    if value is None:
+        raise InputError(f"URDF element <{elem.tag}> lacks <{tag} {attr}=...>")
+    return value
+
+
 def _quat_from_matrix(rot: np.ndarray) -> tuple[float, float, float, float]:
     from scipy.spatial.transform import Rotation
 
@@ -159,13 +171,12 @@ def _geometry_parts(
     geom: ET.Element, pose: np.ndarray, base: Path, visual: bool, meshes: list[MeshData]
 ) -> list[Part]:
     quat = _quat_from_matrix(pose[:3, :3])
-    pos = tuple(float(v) for v in pose[:3, 3])
+    pos = _vec3(pose[:3, 3])
     child = next(iter(geom), None)
     if child is None:
         return []
     if child.tag == "box":
-        size = tuple(float(v) / 2 for v in _floats(child.get("size"), 3))
-        return [Part("box", size, pos, quat, visual=visual)]
+        return [Part("box", _vec3(_floats(child.get("size"), 3) / 2), pos, quat, visual=visual)]
     if child.tag == "sphere":
         return [Part("sphere", (float(child.get("radius", 0)),), pos, quat, visual=visual)]
     if child.tag == "cylinder":
@@ -196,29 +207,27 @@ def load_urdf(path: str | Path) -> ObjectModel:
         root = ET.parse(path).getroot()
     except (ET.ParseError, OSError) as exc:
         raise InputError(f"cannot read URDF {str(path)!r}: {exc}") from None
-    links = {link.get("name"): link for link in root.findall("link")}
+    links = {str(link.get("name")): link for link in root.findall("link")}
     if not links:
         raise InputError(f"URDF {str(path)!r} has no link")
-    link_pose = {name: None for name in links}
-    children = {
-        j.find("child").get("link"): j for j in root.findall("joint") if j.find("child") is not None
-    }  # noqa: E501
-    roots = [n for n in links if n not in children]
-    for n in roots:
-        link_pose[n] = np.eye(4)
+    parent_joint = {_child_attr(j, "child", "link"): j for j in root.findall("joint")}
+    link_pose: dict[str, np.ndarray] = {}
 
     def pose_of(name: str) -> np.ndarray:
-        if link_pose.get(name) is None:
-            joint = children[name]
-            link_pose[name] = pose_of(joint.find("parent").get("link")) @ _origin(
-                joint.find("origin")
-            )  # noqa: E501
+        if name not in link_pose:
+            joint = parent_joint.get(name)
+            if joint is None:
+                link_pose[name] = np.eye(4)  # a root link
+            else:
+                parent = pose_of(_child_attr(joint, "parent", "link"))
+                link_pose[name] = parent @ _origin(joint.find("origin"))
         return link_pose[name]
 
     meshes: list[MeshData] = []
     collision: list[Part] = []
     visual: list[Part] = []
-    mass, com_sum, inertia_ok, inertia6 = 0.0, np.zeros(3), len(links) == 1, None
+    mass, com_sum, inertia_ok = 0.0, np.zeros(3), len(links) == 1
+    inertia6: tuple[float, float, float, float, float, float] | None = None
     for name, link in links.items():
         base_pose = pose_of(name)
         for elem in link.findall("collision"):
@@ -233,39 +242,35 @@ def load_urdf(path: str | Path) -> ObjectModel:
                 visual += _geometry_parts(geom, pose, path.parent, True, meshes)
         inertial = link.find("inertial")
         if inertial is not None and inertial.find("mass") is not None:
-            m = float(inertial.find("mass").get("value", 0))
+            m = float(_child_attr(inertial, "mass", "value"))
             pose = base_pose @ _origin(inertial.find("origin"))
             mass += m
             com_sum += m * pose[:3, 3]
             el = inertial.find("inertia")
             if el is not None and len(links) == 1:
-                i6 = np.array(
-                    [float(el.get(k, 0)) for k in ("ixx", "iyy", "izz", "ixy", "ixz", "iyz")]
-                )  # noqa: E501
+                keys = ("ixx", "iyy", "izz", "ixy", "ixz", "iyz")
+                i6 = np.array([float(el.get(k, 0)) for k in keys])
                 if np.allclose(pose[:3, :3], np.eye(3)) and _physical_inertia(i6):
-                    inertia6 = tuple(float(v) for v in i6)
+                    ixx, iyy, izz, ixy, ixz, iyz = (float(v) for v in i6)
+                    inertia6 = (ixx, iyy, izz, ixy, ixz, iyz)
                 else:
                     inertia_ok = False
     if not collision:
         raise InputError(f"URDF {str(path)!r} has no collision geometry")
-    if not visual:
-        collision_visible = collision
-    else:
-        collision_visible = collision + visual
     inert = None
     if mass > 0:
-        com = tuple(float(v) for v in com_sum / mass)
-        inert = Inertial(mass, com, inertia6 if inertia_ok else None)
+        inert = Inertial(mass, _vec3(com_sum / mass), inertia6 if inertia_ok else None)
     rgba = (0.5, 0.5, 0.8, 1.0)
     mat = root.find(".//visual/material/color")
     if mat is not None:
-        rgba = tuple(float(v) for v in _floats(mat.get("rgba"), 4, 1.0))  # type: ignore[assignment]
+        r, g, b, a = (float(v) for v in _floats(mat.get("rgba"), 4, 1.0))
+        rgba = (r, g, b, a)
     return ObjectModel(
         root.get("name") or path.stem,
         path.stem,
-        tuple(collision_visible),
+        tuple(collision + visual),
         tuple(meshes),
         inertial=inert,
-        rgba=rgba,  # type: ignore[arg-type]
+        rgba=rgba,
         source=str(path),
     )
