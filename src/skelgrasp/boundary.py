@@ -403,51 +403,60 @@ def _score_grid(
     ys: np.ndarray,
     zs: np.ndarray,
     cell_start: np.ndarray,
-    cell_of: np.ndarray,
+    occupied: np.ndarray,
     dims: np.ndarray,
     radius: float,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Score of cell-sorted points ``(xs, ys, zs)`` (float32, each ``(N,)``).
 
-    Cell ``c`` holds points ``cell_start[c]:cell_start[c + 1]``; cells are numbered
-    ``(a * ny + b) * nz + c``, so the three cells ``(a, b, ck - 1 .. ck + 1)`` are one
-    contiguous run, which the inner loop scans branch-free (it vectorizes).
+    Cell ``c = (a * ny + b) * nz + k`` holds points ``cell_start[c]:cell_start[c + 1]``,
+    so the cells ``(a, b, k - 1 .. k + 1)`` form one contiguous run. The points of one
+    occupied cell share their 27 neighbour cells and are scored ``_LANES`` at a time,
+    one per SIMD lane, against each candidate neighbour in turn.
     """
+    lanes = _LANES
     n = xs.shape[0]
-    ny, nz = dims[1], dims[2]
-    nx = dims[0]
+    nx, ny, nz = dims[0], dims[1], dims[2]
     score = np.zeros(n, dtype=np.float32)
     count = np.zeros(n, dtype=np.int32)
     r2 = np.float32(radius * radius)
-    for i in nb.prange(n):
-        px = xs[i]
-        py = ys[i]
-        pz = zs[i]
-        ci = cell_of[i, 0]
-        cj = cell_of[i, 1]
-        ck = cell_of[i, 2]
-        sx = np.float32(0.0)
-        sy = np.float32(0.0)
-        sz = np.float32(0.0)
-        k = np.float32(0.0)
-        for a in range(max(ci - 1, 0), min(ci + 2, nx)):
-            for b in range(max(cj - 1, 0), min(cj + 2, ny)):
-                c0 = (a * ny + b) * nz + max(ck - 1, 0)
-                c1 = (a * ny + b) * nz + min(ck + 1, nz - 1)
-                for j in range(cell_start[c0], cell_start[c1 + 1]):
-                    dx = xs[j] - px
-                    dy = ys[j] - py
-                    dz = zs[j] - pz
-                    d2 = dx * dx + dy * dy + dz * dz
-                    inside = np.float32((d2 <= r2) & (d2 > np.float32(0.0)))
-                    w = inside / np.sqrt(max(d2, np.float32(1e-30)))
-                    sx += dx * w
-                    sy += dy * w
-                    sz += dz * w
-                    k += inside
-        if k > 0:
-            score[i] = math.sqrt(sx * sx + sy * sy + sz * sz) / k
-        count[i] = np.int32(k)
+    for t in nb.prange(occupied.shape[0]):
+        cell = occupied[t]
+        ci = cell // (ny * nz)
+        cj = (cell // nz) % ny
+        ck = cell % nz
+        for first in range(cell_start[cell], cell_start[cell + 1], lanes):
+            m = min(lanes, cell_start[cell + 1] - first)
+            st = np.zeros((7, lanes), dtype=np.float32)
+            for i in range(lanes):
+                j = first + min(i, m - 1)  # spare lanes repeat the last point
+                st[0, i] = xs[j]
+                st[1, i] = ys[j]
+                st[2, i] = zs[j]
+            for a in range(max(ci - 1, 0), min(ci + 2, nx)):
+                for b in range(max(cj - 1, 0), min(cj + 2, ny)):
+                    c0 = (a * ny + b) * nz + max(ck - 1, 0)
+                    c1 = (a * ny + b) * nz + min(ck + 1, nz - 1)
+                    for j in range(cell_start[c0], cell_start[c1 + 1]):
+                        qx = xs[j]
+                        qy = ys[j]
+                        qz = zs[j]
+                        for i in range(lanes):
+                            dx = qx - st[0, i]
+                            dy = qy - st[1, i]
+                            dz = qz - st[2, i]
+                            d2 = dx * dx + dy * dy + dz * dz
+                            inside = np.float32((d2 <= r2) & (d2 > np.float32(0.0)))
+                            w = inside / np.sqrt(max(d2, np.float32(1e-30)))
+                            st[3, i] += dx * w
+                            st[4, i] += dy * w
+                            st[5, i] += dz * w
+                            st[6, i] += inside
+            for i in range(m):
+                k = st[6, i]
+                count[first + i] = np.int32(k)
+                if k > 0:
+                    score[first + i] = math.sqrt(st[3, i] ** 2 + st[4, i] ** 2 + st[5, i] ** 2) / k
     return score, count
 
 
@@ -494,7 +503,7 @@ def boundary_score_cloud(
         np.ascontiguousarray(local[:, 1]),
         np.ascontiguousarray(local[:, 2]),
         cell_start,
-        np.ascontiguousarray(cell_of[order]),
+        np.flatnonzero(counts).astype(np.int64),
         dims.astype(np.int64),
         radius_m,
     )
