@@ -6,10 +6,12 @@ view pose to the pre-grasp point (free-space arm motion is not measured) and mov
 physically from there on.
 
 Grasp depth (ours; the detector gives a point on the object's top surface): the
-fingertips go ``min(grasp_depth_m, grasp_depth_fraction * h)`` below the surface, where
-``h`` is the surface's height above the table, and never closer than
-``table_clearance_m`` to the table. So a flat object is held at half its height and a
-tall one 3 cm below its top.
+fingertips go ``min(grasp_depth_m, grasp_depth_fraction * h, Grasp.grasp_depth_m)``
+below the surface, where ``h`` is the surface's height above the table and
+``Grasp.grasp_depth_m`` the depth the detector found free under both fingers, and never
+closer than ``table_clearance_m`` to the table. So a flat object is held at half its
+height, a tall one 3 cm below its top, and an object on a pile no deeper than the floor
+the detector saw beside it.
 """
 
 from __future__ import annotations
@@ -54,11 +56,16 @@ class AttemptOutcome:
     snapshot: np.ndarray | None = field(default=None, repr=False, compare=False)
 
 
-def grasp_tip_z(surface_z_m: float, cfg: SimConfig) -> float:
-    """Fingertip height for a grasp whose top-surface point is ``surface_z_m`` above the table."""
+def grasp_tip_z(
+    surface_z_m: float, cfg: SimConfig, *, allowed_below_m: float | None = None
+) -> float:
+    """Fingertip height for a grasp whose top-surface point is ``surface_z_m`` above the
+    table; ``allowed_below_m`` is the detector's ``Grasp.grasp_depth_m`` when it has one."""
     m = cfg.motion
     height = max(surface_z_m, 0.0)
     below = min(m.grasp_depth_m, m.grasp_depth_fraction * height)
+    if allowed_below_m is not None:
+        below = min(below, allowed_below_m)
     return max(surface_z_m - below, m.table_clearance_m)
 
 
@@ -109,6 +116,7 @@ def execute_grasp(
     opening_m: float,
     cfg: SimConfig,
     *,
+    allowed_below_m: float | None = None,
     snapshot: bool = False,
 ) -> AttemptOutcome:
     """Run the motion cycle for a grasp at ``position_world_m`` (on the top surface).
@@ -119,7 +127,7 @@ def execute_grasp(
     """
     m, h = cfg.motion, cfg.hand
     pos = np.asarray(position_world_m, dtype=np.float64)
-    tip_z = grasp_tip_z(float(pos[2]), cfg)
+    tip_z = grasp_tip_z(float(pos[2]), cfg, allowed_below_m=allowed_below_m)
     open_m = float(min(h.max_opening_m, opening_m + m.opening_margin_m))
     target = scene.ray_object(pos)
     if target is None:

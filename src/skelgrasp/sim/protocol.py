@@ -206,7 +206,13 @@ def run_round(
             raise RuntimeError("detect() returned no base-frame pose despite cam_to_base")
         position, yaw = g.position_base_m, float(g.yaw_base_rad)
         outcome = execute_grasp(
-            scene, position, yaw, g.opening_m, cfg, snapshot=len(pictures) < max_pictures
+            scene,
+            position,
+            yaw,
+            g.opening_m,
+            cfg,
+            allowed_below_m=getattr(g, "grasp_depth_m", None),
+            snapshot=len(pictures) < max_pictures,
         )
         cleared += len(outcome.placed)
         picture = ""

@@ -23,6 +23,9 @@ from .objects import ObjectModel, part_volume_m3
 __all__ = ["Placement", "SimScene", "scene_xml"]
 
 _STORAGE_XYZ = (5.0, 5.0, 1.0)
+# Objects get rolling friction (condim 6), as real objects on a real table have: without it
+# balls, dumbbells and fallen cylinders roll out of the workspace after the pile drop.
+_OBJECT_CONTACT = 'condim="6" friction="0.8 0.005 0.005"'
 
 
 @dataclass(frozen=True)
@@ -74,7 +77,9 @@ def _object_body(obj: ObjectModel, index: int, place: Placement) -> str:
         elif obj.inertial is None:
             attrs += f' density="{obj.density_kg_m3:.6g}"'
         group = 3 if has_visual else 0
-        lines.append(f'<geom name="{prefix}c{k}" {attrs} rgba="{rgba}" group="{group}"/>')
+        lines.append(
+            f'<geom name="{prefix}c{k}" {attrs} rgba="{rgba}" group="{group}" {_OBJECT_CONTACT}/>'
+        )
     for k, part in enumerate(p for p in obj.parts if p.visual):
         lines.append(
             f'<geom name="{prefix}v{k}" {_geom_attrs(part, prefix)} contype="0" '
