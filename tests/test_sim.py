@@ -309,7 +309,7 @@ def test_workers_give_the_same_results(isolated_run, tmp_path):
 
 def test_ray_gives_the_same_results(isolated_run, tmp_path):
     ray = pytest.importorskip("ray")
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    ray.init(num_cpus=1, include_dashboard=False, log_to_driver=False)
     try:
         address = ray.get_runtime_context().gcs_address
         out = tmp_path / "ray"

@@ -13,18 +13,27 @@ __all__ = ["add_arguments", "main", "run"]
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the options of ``bench sim`` to ``parser`` (validated in :func:`run`)."""
-    parser.add_argument("--scenario", default="isolated", help="isolated or clutter")
     parser.add_argument(
-        "--objects", default="builtin", help="builtin, pybullet-random, or a folder of URDFs"
+        "--scenario", default="isolated", metavar="isolated|clutter", help="(default isolated)"
     )
-    parser.add_argument("--rounds", default="10", help="number of rounds")
-    parser.add_argument("--objects-per-round", default="5", help="K objects per clutter round")
-    parser.add_argument("--strategy", default="all", help="skeleton, centroid, pca or all")
-    parser.add_argument("--seed", default="0", help="seed of the scenes")
-    parser.add_argument("--workers", default="1", help="local worker processes")
+    parser.add_argument(
+        "--objects",
+        default="builtin",
+        metavar="builtin|pybullet-random|DIR",
+        help="object set; DIR holds DIR/<name>/*.urdf or DIR/*.urdf (default builtin)",
+    )
+    parser.add_argument("--rounds", default="10", metavar="N", help="rounds (default 10)")
+    parser.add_argument(
+        "--objects-per-round", default="5", metavar="K", help="objects per clutter round (5)"
+    )
+    parser.add_argument(
+        "--strategy", default="all", metavar="skeleton|centroid|pca|all", help="(default all)"
+    )
+    parser.add_argument("--seed", default="0", metavar="S", help="seed of the scenes (0)")
+    parser.add_argument("--workers", default="1", metavar="W", help="local processes (1)")
     parser.add_argument("--ray", default=None, metavar="ADDRESS", help="run on a Ray cluster")
     parser.add_argument("--no-noise", action="store_true", help="exact depth, no Kinect noise")
-    parser.add_argument("--out", default=None, help="output folder (required)")
+    parser.add_argument("--out", default=None, metavar="DIR", help="output folder (required)")
     parser.add_argument("--resume", action="store_true", help="continue a run in --out")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
