@@ -355,11 +355,11 @@ def screen_candidates(
         _, labels, stats, _ = cv2.connectedComponentsWithStats(hot, connectivity=8)
         keep = stats[:, cv2.CC_STAT_AREA] >= min_hot_px
         keep[0] = False
-        hot = keep[labels].astype(np.uint8)
+        hot = np.asarray(keep[labels], dtype=np.uint8)
     grow = int(math.ceil(dilate_px / stride))
     if grow > 0:
         kernel = np.ones((2 * grow + 1, 2 * grow + 1), dtype=np.uint8)
-        hot = cv2.dilate(hot, kernel)
+        hot = np.asarray(cv2.dilate(hot, kernel), dtype=np.uint8)
     full = np.repeat(np.repeat(hot, stride, axis=0), stride, axis=1)[:height, :width]
     return full.astype(bool) & (depth > 0)
 

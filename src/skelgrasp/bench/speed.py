@@ -23,7 +23,7 @@ import json
 import math
 import os
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
@@ -182,16 +182,18 @@ def _boundary_method(method: str, threshold: float) -> Iterator[None]:
         return
     original = detector.boundary_score
 
-    def pruned(depth, intrinsics, *, radius_m):  # type: ignore[no-untyped-def]
+    def pruned(
+        depth: np.ndarray, intrinsics: Intrinsics, *, radius_m: float = 0.02
+    ) -> tuple[np.ndarray, np.ndarray]:
         return boundary.boundary_score_pruned(
             depth, intrinsics, radius_m=radius_m, threshold=threshold
         )
 
-    detector.boundary_score = pruned  # type: ignore[assignment]
+    detector.boundary_score = pruned
     try:
         yield
     finally:
-        detector.boundary_score = original  # type: ignore[assignment]
+        detector.boundary_score = original
 
 
 def _detect(frame: Frame, config: DetectorConfig, method: str) -> Detection:
@@ -219,7 +221,7 @@ def _best_key(det: Detection) -> tuple[float, float, float] | None:
     return (round(g.u_px, 6), round(g.v_px, 6), round(g.angle_rad, 6))
 
 
-def _time_ms(fn, n: int) -> list[float]:  # type: ignore[no-untyped-def]
+def _time_ms(fn: Callable[[], object], n: int) -> list[float]:
     out = []
     for _ in range(n):
         start = time.perf_counter()
@@ -289,10 +291,9 @@ def time_frame(
             ref_score, _ = boundary_score_kdtree(pts, radius_m=radius)
             ref_runs.append((time.perf_counter() - start) * 1e3)
         reference_ms = float(np.median(ref_runs))
-        ref_full = np.zeros(depth.size, dtype=np.float32)
-        ref_full[valid] = ref_score
-        ref_full = ref_full.reshape(depth.shape)
-        ref_clean = clean_boundary(ref_full > thr, config.cleanup)
+        ref_flat = np.zeros(depth.size, dtype=np.float32)
+        ref_flat[valid] = ref_score
+        ref_clean = clean_boundary(ref_flat.reshape(depth.shape) > thr, config.cleanup)
         u = int((ref_clean | ref_mask).sum())
         extra["exact_vs_reference_iou"] = 1.0 if u == 0 else float((ref_clean & ref_mask).sum()) / u
         speedup = reference_ms / float(np.median(fast_ms))
