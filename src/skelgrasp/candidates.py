@@ -69,9 +69,7 @@ def _local_moments(skeleton: np.ndarray, radius_px: float) -> tuple[np.ndarray, 
         "uv": disc * du * dv,
     }
     sums = {
-        k: cv2.filter2D(img, cv2.CV_64F, kern, borderType=cv2.BORDER_CONSTANT)[
-            rows - r0, cols - c0
-        ]
+        k: cv2.filter2D(img, cv2.CV_64F, kern, borderType=cv2.BORDER_CONSTANT)[rows - r0, cols - c0]
         for k, kern in maps.items()
     }
     n = sums["n"]

@@ -14,7 +14,25 @@ import numpy as np
 
 from .config import CleanupConfig
 
-__all__ = ["clean_boundary"]
+__all__ = ["clean_boundary", "inside_view"]
+
+
+def inside_view(depth: np.ndarray, fx: float, fy: float, radius_m: float) -> np.ndarray:
+    """Pixels whose neighbourhood sphere of ``radius_m`` projects wholly into the image.
+
+    A point nearer the border than that lacks the neighbours beyond it, and the score
+    would call it a boundary point; such points are left unjudged. ``(H, W)`` bool.
+    """
+    h, w = depth.shape
+    with np.errstate(divide="ignore"):
+        reach_u = np.where(
+            depth > 0, np.ceil(fx * radius_m / np.maximum(depth - radius_m, 1e-6)), w
+        )
+        reach_v = np.where(
+            depth > 0, np.ceil(fy * radius_m / np.maximum(depth - radius_m, 1e-6)), h
+        )
+    rows, cols = np.mgrid[0:h, 0:w]
+    return (cols >= reach_u) & (cols < w - reach_u) & (rows >= reach_v) & (rows < h - reach_v)
 
 
 def clean_boundary(mask: np.ndarray, config: CleanupConfig = CleanupConfig()) -> np.ndarray:

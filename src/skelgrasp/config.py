@@ -23,6 +23,7 @@ __all__ = [
     "SelectionConfig",
     "SkeletonConfig",
     "STRATEGIES",
+    "SupportConfig",
 ]
 
 STRATEGIES = ("skeleton", "centroid", "pca")
@@ -95,7 +96,8 @@ class CleanupConfig:
 
     Depth noise makes single pixels stick out of flat surfaces, and the raw score marks
     them. Real boundaries form long bands, so 8-connected boundary components smaller
-    than ``min_component_px`` pixels are dropped.
+    than ``min_component_px`` pixels are dropped. Points whose neighbourhood sphere
+    reaches beyond the image lack neighbours there and are not judged at all.
     """
 
     enabled: bool = True
@@ -103,6 +105,48 @@ class CleanupConfig:
 
     def __post_init__(self) -> None:
         _check_positive(self, "min_component_px")
+
+
+@dataclass(frozen=True)
+class SupportConfig:
+    """Support plane (table, bin floor) and object footprints (ours; see ``support.py``).
+
+    Attributes
+    ----------
+    method : {"background", "plane"}
+        ``background`` (default): the surface is the grey closing of the depth image
+        over ``background_window_m`` (tilted or curved tables, bins); ``plane``: the
+        dominant plane by RANSAC.
+    background_window_m : float
+        Window of the closing, at the frame's median depth: larger than any object.
+    enabled : bool
+        Add the footprint outline of everything higher than ``min_height_m`` above the
+        dominant plane to the boundary points, and keep object regions above the plane.
+    min_height_m : float
+        Height above the plane from which a point belongs to an object.
+    inlier_m : float
+        RANSAC inlier distance.
+    min_inlier_fraction : float
+        Below this share of inliers there is no support plane and the stage is skipped.
+    iterations, sample_points, seed : int
+        RANSAC trials, size of the evenly spaced sample, and the seed (deterministic).
+    """
+
+    enabled: bool = True
+    method: Literal["background", "plane"] = "background"
+    background_window_m: float = 0.15
+    min_height_m: float = 0.008
+    inlier_m: float = 0.004
+    min_inlier_fraction: float = 0.3
+    iterations: int = 200
+    sample_points: int = 4000
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        _check_positive(
+            self, "min_height_m", "inlier_m", "min_inlier_fraction", "iterations",
+            "sample_points",
+        )  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -133,6 +177,7 @@ class LoopConfig:
     min_loop_points: int = 40
     layer_window_m: float = 0.006
     layer_jump_m: float = 0.01
+    layer_split: Literal["jump", "linked"] = "jump"
     max_objects: int = 20
 
     def __post_init__(self) -> None:
@@ -167,6 +212,10 @@ class RegionConfig:
     hole_depth_m : float
         ``enclosed`` only: enclosed pixels deeper than the loop's deepest point by more
         than this are holes (a ring's middle) and are left out.
+    border_px : int
+        Regions reaching within this many pixels of the image border are dropped: the
+        object is cut by the field of view (often the robot itself), so neither its
+        centroid nor its skeleton is its own. 0 keeps them, as the paper does.
     """
 
     method: Literal["enclosed", "flood"] = "enclosed"
@@ -174,6 +223,7 @@ class RegionConfig:
     max_region_fraction: float = 0.5
     max_overlap: float = 0.5
     hole_depth_m: float = 0.02
+    border_px: int = 2
 
     def __post_init__(self) -> None:
         _check_choice("region method", self.method, ("enclosed", "flood"))
@@ -275,6 +325,7 @@ class DetectorConfig:
     gripper: GripperConfig = field(default_factory=GripperConfig)
     boundary: BoundaryConfig = field(default_factory=BoundaryConfig)
     cleanup: CleanupConfig = field(default_factory=CleanupConfig)
+    support: SupportConfig = field(default_factory=SupportConfig)
     loops: LoopConfig = field(default_factory=LoopConfig)
     region: RegionConfig = field(default_factory=RegionConfig)
     skeleton: SkeletonConfig = field(default_factory=SkeletonConfig)
@@ -291,7 +342,8 @@ class DetectorConfig:
         return cls(
             strategy=strategy,
             cleanup=CleanupConfig(enabled=False),
-            region=RegionConfig(method="flood"),
+            support=SupportConfig(enabled=False),
+            region=RegionConfig(method="flood", border_px=0),
             skeleton=SkeletonConfig(method="morphological"),
             candidates=CandidateConfig(line_fit="paper"),
             selection=SelectionConfig(

@@ -22,11 +22,12 @@ from typing import NamedTuple
 import cv2
 import numba as nb
 import numpy as np
+from scipy import ndimage
 
 from .config import LoopConfig
 from .skeleton import thin
 
-__all__ = ["Loop", "find_loops", "layer_masks"]
+__all__ = ["Loop", "find_loops", "footprint_loops", "layer_masks", "link_components"]
 
 
 class Loop(NamedTuple):
@@ -69,6 +70,59 @@ def layer_masks(
     rim = boundary & valid & deeper
     rest = boundary & valid & ~deeper
     return rim, rest
+
+
+@nb.njit(cache=True)
+def _link_components(mask: np.ndarray, points: np.ndarray, link2: float) -> tuple[np.ndarray, int]:
+    """Label 8-connected mask pixels whose 3-D distance is at most sqrt(link2)."""
+    h, w = mask.shape
+    labels = np.zeros((h, w), dtype=np.int32)
+    stack = np.empty((h * w, 2), dtype=np.int64)
+    n = 0
+    for r0 in range(h):
+        for c0 in range(w):
+            if not mask[r0, c0] or labels[r0, c0] != 0:
+                continue
+            n += 1
+            labels[r0, c0] = n
+            stack[0, 0] = r0
+            stack[0, 1] = c0
+            top = 1
+            while top > 0:
+                top -= 1
+                r = stack[top, 0]
+                c = stack[top, 1]
+                for rr in range(max(r - 1, 0), min(r + 2, h)):
+                    for cc in range(max(c - 1, 0), min(c + 2, w)):
+                        if not mask[rr, cc] or labels[rr, cc] != 0:
+                            continue
+                        d2 = 0.0
+                        for k in range(3):
+                            d = np.float64(points[rr, cc, k]) - np.float64(points[r, c, k])
+                            d2 += d * d
+                        if d2 <= link2:
+                            labels[rr, cc] = n
+                            stack[top, 0] = rr
+                            stack[top, 1] = cc
+                            top += 1
+    return labels, n
+
+
+def link_components(
+    mask: np.ndarray, points_cam: np.ndarray, *, link_radius_m: float
+) -> tuple[np.ndarray, int]:
+    """Label the 3-D connected components of a boundary mask: ``(labels (H, W), n)``."""
+    mask = np.ascontiguousarray(mask, dtype=np.bool_)
+    return _link_components(mask, points_cam, float(link_radius_m) ** 2)
+
+
+def thin_components(labels: np.ndarray, n: int) -> np.ndarray:
+    """Thin every labelled component on its own, so touching layers are not merged."""
+    curves = np.zeros(labels.shape, dtype=bool)
+    for label, window in enumerate(ndimage.find_objects(labels), start=1):
+        if window is not None:
+            curves[window] |= thin(labels[window] == label)
+    return curves
 
 
 @nb.njit(cache=True)
@@ -144,12 +198,61 @@ def _walk_all(
     return out[:n_out], offsets[: n_loops + 1]
 
 
+def _walk_curves(
+    curves: np.ndarray,
+    rim_curves: np.ndarray,
+    points_cam: np.ndarray,
+    config: LoopConfig,
+    limit: int,
+) -> list[Loop]:
+    """All loops the walk closes on one set of curves, each start nearest the camera."""
+    rows, cols = np.nonzero(curves)
+    if len(rows) == 0:
+        return []
+    z = points_cam[rows, cols, 2]
+    order = np.lexsort((cols, rows, z))  # nearest first; ties in raster order
+    starts = np.stack([rows[order], cols[order]], axis=1).astype(np.int64)
+    link2 = float(config.link_radius_m) ** 2
+    flat, offsets = _walk_all(
+        curves, points_cam, starts, link2, config.link_window_px, config.min_loop_points, limit
+    )
+    loops = []
+    for a, b in zip(offsets[:-1], offsets[1:]):
+        pix = flat[a:b]
+        on_rim = float(rim_curves[pix[:, 0], pix[:, 1]].mean())
+        loops.append(Loop(pix, float(points_cam[pix[0, 0], pix[0, 1], 2]), on_rim >= 0.5))
+    return loops
+
+
+def footprint_loops(footprint: np.ndarray, depth: np.ndarray, config: LoopConfig) -> list[Loop]:
+    """The outer contour of every component of a footprint mask, as loops (ours).
+
+    A footprint outline is closed in the image by construction but not in 3-D (it runs
+    along a wall's foot on one side of an object and along its top edge on the other),
+    so it is traced with OpenCV's border following rather than walked.
+    """
+    contours, _ = cv2.findContours(
+        footprint.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE
+    )
+    loops = []
+    for contour in contours:
+        pix = contour[:, 0, ::-1].astype(np.int64)  # (u, v) -> (row, col)
+        if len(pix) < config.min_loop_points:
+            continue
+        z = depth[pix[:, 0], pix[:, 1]]
+        z = z[z > 0]
+        if len(z):
+            loops.append(Loop(pix, float(z.min()), True))
+    return loops
+
+
 def find_loops(
     boundary: np.ndarray,
     points_cam: np.ndarray,
     config: LoopConfig = LoopConfig(),
     *,
     focal_px: float,
+    footprint: np.ndarray | None = None,
     max_loops: int | None = None,
 ) -> tuple[list[Loop], np.ndarray]:
     """Every closed loop of a boundary mask, the nearest to the camera first.
@@ -163,6 +266,9 @@ def find_loops(
     config : LoopConfig
     focal_px : float
         Focal length in pixels, to size the layer window.
+    footprint : (H, W) bool, optional
+        Pixels standing above the support surface (:mod:`skelgrasp.support`); the outer
+        contour of each of its components is a loop too.
     max_loops : int, optional
         Stop after this many loops (default: ``4 * config.max_objects``, since region
         checks drop duplicates later).
@@ -173,27 +279,21 @@ def find_loops(
     curves : (H, W) bool
         The thinned boundary curves the walks ran on.
     """
-    link2 = float(config.link_radius_m) ** 2
     depth = points_cam[:, :, 2]
     valid_z = depth[depth > 0]
     median_z = float(np.median(valid_z)) if len(valid_z) else 1.0
     window_px = max(1, int(np.ceil(focal_px * config.layer_window_m / median_z)))
     rim, rest = layer_masks(boundary, depth, window_px=window_px, jump_m=config.layer_jump_m)
-    rim_curves = thin(rim)
-    curves = rim_curves | thin(rest)
-    rows, cols = np.nonzero(curves)
-    if len(rows) == 0:
-        return [], curves
-    z = points_cam[rows, cols, 2]
-    order = np.lexsort((cols, rows, z))  # nearest first; ties in raster order
-    starts = np.stack([rows[order], cols[order]], axis=1).astype(np.int64)
+    if config.layer_split == "linked":
+        labels, n = link_components(boundary, points_cam, link_radius_m=config.link_radius_m)
+        curves = thin_components(labels, n)
+        rim_curves = curves & rim
+    else:
+        rim_curves = thin(rim)
+        curves = rim_curves | thin(rest)
     limit = 4 * config.max_objects if max_loops is None else max_loops
-    flat, offsets = _walk_all(
-        curves, points_cam, starts, link2, config.link_window_px, config.min_loop_points, limit
-    )
-    loops = []
-    for a, b in zip(offsets[:-1], offsets[1:]):
-        pix = flat[a:b]
-        on_rim = float(rim_curves[pix[:, 0], pix[:, 1]].mean())
-        loops.append(Loop(pix, float(points_cam[pix[0, 0], pix[0, 1], 2]), on_rim >= 0.5))
+    loops = _walk_curves(curves, rim_curves, points_cam, config, limit)
+    if footprint is not None:
+        loops += footprint_loops(footprint, depth, config)
+        loops.sort(key=lambda loop: loop.start_depth_m)
     return loops, curves

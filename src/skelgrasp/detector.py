@@ -19,7 +19,7 @@ import numpy as np
 from .boundary import boundary_score, boundary_score_cloud, check_cloud
 from .camera import Intrinsics, check_depth, points_from_depth
 from .candidates import centroid_candidates, pca_candidates, skeleton_candidates
-from .cleanup import clean_boundary
+from .cleanup import clean_boundary, inside_view
 from .config import DetectorConfig
 from .contour import find_loops
 from .errors import InputError
@@ -28,6 +28,7 @@ from .result import Detection, Grasp, ObjectRegion
 from .selection import REASONS, CandidateSet, evaluate_candidates
 from .skeleton import skeletonize
 from .splat import splat_cloud
+from .support import fit_support_plane, height_above_background
 from .transforms import check_transform, gripper_pose
 
 __all__ = ["detect", "detect_cloud"]
@@ -132,13 +133,26 @@ def _detect_from_score(
     timer: _Timer,
     start: float,
 ) -> Detection:
+    points_cam = points_from_depth(depth, intrinsics)
     with timer.stage("cleanup"):
         raw = score > config.boundary.threshold
+        if config.cleanup.enabled:
+            fx, fy, r = intrinsics.fx, intrinsics.fy, config.boundary.radius_m
+            raw = raw & inside_view(depth, fx, fy, r)
         boundary = clean_boundary(raw, config.cleanup)
-    points_cam = points_from_depth(depth, intrinsics)
+    above = None
+    if config.support.enabled:
+        with timer.stage("support"):
+            height = _support_height(depth, points_cam, intrinsics, config)
+            if height is not None:
+                above = (depth > 0) & (height > config.support.min_height_m)
     with timer.stage("loops"):
         loops, curves = find_loops(
-            boundary, points_cam, config.loops, focal_px=max(intrinsics.fx, intrinsics.fy)
+            boundary,
+            points_cam,
+            config.loops,
+            focal_px=max(intrinsics.fx, intrinsics.fy),
+            footprint=above,
         )
 
     objects: list[ObjectRegion] = []
@@ -155,8 +169,12 @@ def _detect_from_score(
                 is_rim=loop.is_rim,
                 layer_jump_m=config.loops.layer_jump_m,
             )
+            if above is not None and config.region.method == "enclosed":
+                region &= above
             area = int(region.sum())
             if area < config.region.min_region_px or area > max_px:
+                continue
+            if _touches_border(region, config.region.border_px):
                 continue
             if (region & taken).sum() > config.region.max_overlap * area:
                 continue
@@ -197,6 +215,26 @@ def _detect_from_score(
         strategy=config.strategy,
         timings_ms=dict(timer.ms),
         reason=None if grasps else _no_grasp_reason(boundary, loops, objects),
+    )
+
+
+def _support_height(
+    depth: np.ndarray, points_cam: np.ndarray, intrinsics: Intrinsics, config: DetectorConfig
+) -> np.ndarray | None:
+    if config.support.method == "plane":
+        plane = fit_support_plane(points_cam, config.support)
+        return None if plane is None else plane.height_m
+    median_z = float(np.median(depth[depth > 0]))
+    window = int(round(config.support.background_window_m * intrinsics.fx / median_z)) | 1
+    return height_above_background(depth, window)
+
+
+def _touches_border(region: np.ndarray, border_px: int) -> bool:
+    if border_px <= 0:
+        return False
+    b = border_px
+    return bool(
+        region[:b].any() or region[-b:].any() or region[:, :b].any() or region[:, -b:].any()
     )
 
 

@@ -124,8 +124,7 @@ def load_depth(
             raise InputError(f"cannot read {str(path)!r} as a PNG image")
         if raw.dtype != np.uint16 or raw.ndim != 2:
             raise InputError(
-                f"a depth PNG must be single-channel 16-bit, got {raw.dtype} with shape "
-                f"{raw.shape}"
+                f"a depth PNG must be single-channel 16-bit, got {raw.dtype} with shape {raw.shape}"
             )
         depth = raw.astype(np.float32) * np.float32(depth_scale)
     elif suffix == ".npy":

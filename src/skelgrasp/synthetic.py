@@ -128,8 +128,8 @@ def _height(kind: str, lx: np.ndarray, ly: np.ndarray, size: tuple[float, float,
     if kind == "dumbbell":
         r_bar = min(height, 0.03) / 2 * 0.6
         r_end = height / 2
-        ends = (np.abs(lx) >= length / 2 - 0.03) & (np.abs(lx) <= length / 2) & (
-            np.abs(ly) <= r_end
+        ends = (
+            (np.abs(lx) >= length / 2 - 0.03) & (np.abs(lx) <= length / 2) & (np.abs(ly) <= r_end)
         )
         handle = (np.abs(lx) < length / 2 - 0.03) & (np.abs(ly) <= r_bar)
         h_end = r_end + np.sqrt(np.maximum(r_end**2 - ly**2, 0))
@@ -339,8 +339,17 @@ def render_scene(
     if noise.enabled:
         shadow = (
             _shadowed(
-                depth, height, intr.fx, intr.fy, intr.cx, intr.cy, camera_height_m,
-                half_x, half_y, _GRID_M, noise.baseline_m,
+                depth,
+                height,
+                intr.fx,
+                intr.fy,
+                intr.cx,
+                intr.cy,
+                camera_height_m,
+                half_x,
+                half_y,
+                _GRID_M,
+                noise.baseline_m,
             )  # fmt: skip
             if noise.shadows
             else np.zeros(depth.shape, dtype=bool)

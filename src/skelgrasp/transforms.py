@@ -32,9 +32,7 @@ def check_transform(matrix: object, name: str = "transform") -> np.ndarray:
     return arr
 
 
-def gripper_pose(
-    position: np.ndarray, closing: np.ndarray, approach: np.ndarray
-) -> np.ndarray:
+def gripper_pose(position: np.ndarray, closing: np.ndarray, approach: np.ndarray) -> np.ndarray:
     """4x4 gripper pose with x = closing, z = approach, y = z cross x, at ``position``."""
     x = np.asarray(closing, dtype=np.float64)
     z = np.asarray(approach, dtype=np.float64)

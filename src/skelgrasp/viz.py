@@ -78,8 +78,10 @@ def stages_image(det: Detection, color: np.ndarray | None = None) -> np.ndarray:
 
     p2 = (base // 3).copy()
     for obj in det.objects:
-        tint = np.array(cv2.applyColorMap(
-            np.uint8([[37 * obj.object_id % 255]]), cv2.COLORMAP_JET)[0, 0], dtype=np.uint16)
+        tint = np.array(
+            cv2.applyColorMap(np.uint8([[37 * obj.object_id % 255]]), cv2.COLORMAP_JET)[0, 0],
+            dtype=np.uint16,
+        )
         p2[obj.region] = ((p2[obj.region].astype(np.uint16) + tint) // 2).astype(np.uint8)
         p2[obj.skeleton] = (255, 255, 255)
         cu, cv = obj.centroid_uv

@@ -1,0 +1,118 @@
+"""The support surface (table or bin floor) and each point's height above it (ours).
+
+The paper's score finds convex depth edges: where an object occludes what lies behind it.
+Where the camera looks at an object from the side, its front meets the table in a concave
+corner with no depth jump, the score stays low there, and the boundary loop stays open.
+With the table plane known, the footprint of everything standing on it is a boundary too:
+the pixels higher than ``min_height_m`` above the plane next to pixels that are not.
+
+The plane is the dominant one, found by RANSAC on a fixed, evenly spaced sample of the
+valid points (deterministic), and refined by least squares on its inliers.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from .config import SupportConfig
+
+__all__ = ["SupportPlane", "fit_support_plane", "footprint_edges", "height_above_background"]
+
+
+class SupportPlane(NamedTuple):
+    """Plane ``normal · p + offset = 0`` in the camera frame, normal towards the camera.
+
+    Attributes
+    ----------
+    normal : (3,) float64
+    offset : float
+    inlier_fraction : float
+        Share of the valid points within ``inlier_m`` of the plane.
+    height_m : (H, W) float32
+        Height of every pixel's point above the plane (towards the camera); 0 where invalid.
+    """
+
+    normal: np.ndarray
+    offset: float
+    inlier_fraction: float
+    height_m: np.ndarray
+
+
+def _plane_from(points: np.ndarray) -> tuple[np.ndarray, float]:
+    centre = points.mean(axis=0)
+    _, _, vt = np.linalg.svd(points - centre, full_matrices=False)
+    normal = vt[2]
+    if normal[2] > 0:  # point towards the camera (negative z)
+        normal = -normal
+    return normal, float(-normal @ centre)
+
+
+def fit_support_plane(
+    points_cam: np.ndarray, config: SupportConfig = SupportConfig()
+) -> SupportPlane | None:
+    """The dominant plane of an organized cloud ``points_cam (H, W, 3)``, or None when no
+    plane holds ``min_inlier_fraction`` of the valid points."""
+    valid = points_cam[:, :, 2] > 0
+    pts = points_cam[valid].astype(np.float64)
+    if len(pts) < 3:
+        return None
+    step = max(1, len(pts) // config.sample_points)
+    sample = pts[::step]
+    rng = np.random.default_rng(config.seed)
+    best_count, best = -1, None
+    for _ in range(config.iterations):
+        tri = sample[rng.choice(len(sample), 3, replace=False)]
+        normal = np.cross(tri[1] - tri[0], tri[2] - tri[0])
+        norm = np.linalg.norm(normal)
+        if norm < 1e-12:
+            continue
+        normal /= norm
+        count = int(np.sum(np.abs((sample - tri[0]) @ normal) <= config.inlier_m))
+        if count > best_count:
+            best_count, best = count, (normal, tri[0])
+    if best is None:
+        return None
+    normal, origin = best
+    inliers = sample[np.abs((sample - origin) @ normal) <= config.inlier_m]
+    normal, offset = _plane_from(inliers)
+    fraction = float(np.mean(np.abs(pts @ normal + offset) <= config.inlier_m))
+    if fraction < config.min_inlier_fraction:
+        return None
+    height = np.where(valid, points_cam.astype(np.float64) @ normal + offset, 0.0)
+    return SupportPlane(normal, offset, fraction, height.astype(np.float32))
+
+
+def footprint_edges(height_m: np.ndarray, valid: np.ndarray, min_height_m: float) -> np.ndarray:
+    """Pixels above ``min_height_m`` with a 4-neighbour that is not: lower, or missing
+    (the shadow beside an object), so that the outline closes.
+
+    Returns an ``(H, W)`` bool mask: the inner outline of everything on the support.
+    """
+    above = valid & (height_m > min_height_m)
+    low = ~above
+    edge = np.zeros_like(above)
+    edge[1:, :] |= low[:-1, :]
+    edge[:-1, :] |= low[1:, :]
+    edge[:, 1:] |= low[:, :-1]
+    edge[:, :-1] |= low[:, 1:]
+    return above & edge
+
+
+def height_above_background(depth: np.ndarray, window_px: int) -> np.ndarray:
+    """Height of each pixel above the local background, by a grey closing of the depth.
+
+    The closing (max filter, then min filter) with a ``window_px`` square removes every
+    near structure smaller than the window, leaving the surface objects stand on, however
+    it is tilted or curved. Returns
+    ``(H, W)`` float32 metres along the viewing direction, 0 where invalid.
+    """
+    import cv2
+
+    valid = depth > 0
+    # A 5x5 median first: the closing's max filter would otherwise follow the noise peaks.
+    smooth = cv2.medianBlur(np.where(valid, depth, np.float32(0)).astype(np.float32), 5)
+    kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (window_px, window_px))
+    background = cv2.morphologyEx(smooth, cv2.MORPH_CLOSE, kernel)
+    return np.where(valid & (smooth > 0), background - smooth, 0.0).astype(np.float32)
