@@ -14,6 +14,7 @@ import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 
+import cv2
 import numpy as np
 
 from .boundary import boundary_score, boundary_score_cloud, check_cloud
@@ -140,12 +141,13 @@ def _detect_from_score(
             fx, fy, r = intrinsics.fx, intrinsics.fy, config.boundary.radius_m
             raw = raw & inside_view(depth, fx, fy, r)
         boundary = clean_boundary(raw, config.cleanup)
-    above = None
+    above = cut = None
     if config.support.enabled:
         with timer.stage("support"):
             height = _support_height(depth, points_cam, intrinsics, config)
             if height is not None:
                 above = (depth > 0) & (height > config.support.min_height_m)
+                cut = _border_components(above, config.region.border_px)
     with timer.stage("loops"):
         loops, curves = find_loops(
             boundary,
@@ -176,6 +178,8 @@ def _detect_from_score(
                 continue
             if _touches_border(region, config.region.border_px):
                 continue
+            if cut is not None and (region & cut).sum() > config.region.max_overlap * area:
+                continue  # part of something the image border cuts (often the robot)
             if (region & taken).sum() > config.region.max_overlap * area:
                 continue
             taken |= region
@@ -227,6 +231,19 @@ def _support_height(
     median_z = float(np.median(depth[depth > 0]))
     window = int(round(config.support.background_window_m * intrinsics.fx / median_z)) | 1
     return height_above_background(depth, window)
+
+
+def _border_components(mask: np.ndarray, border_px: int) -> np.ndarray | None:
+    """The 8-connected components of ``mask`` that reach the image border."""
+    if border_px <= 0:
+        return None
+    _, labels = cv2.connectedComponents(mask.astype(np.uint8), connectivity=8)
+    b = border_px
+    edge = np.concatenate(
+        [labels[:b].ravel(), labels[-b:].ravel(), labels[:, :b].ravel(), labels[:, -b:].ravel()]
+    )
+    touching = np.unique(edge[edge > 0])
+    return np.isin(labels, touching)
 
 
 def _touches_border(region: np.ndarray, border_px: int) -> bool:

@@ -211,7 +211,9 @@ def evaluate_frame(
     surface_z = float(g.position_cam_m[2])
     under = depth[fingers]
     under = under[under > 0]
-    free = bool((under > surface_z + config.selection.finger_clearance_m).all())
+    # Free: the fingertips can reach the grasp's own descent (grasp_depth_m, between the
+    # configured minimum and maximum clearance) without touching anything.
+    free = bool((under > surface_z + g.grasp_depth_m).all())
     in_mask = outside = None
     if mask is not None:
         h, w = depth.shape
