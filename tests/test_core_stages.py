@@ -196,14 +196,15 @@ def test_region_fill_methods_on_square_loop():
 
 
 class TestSelection:
-    """A 10 cm tall bar, 8 px wide, on a table 1 m away; fx = fy = 500."""
+    """A bar 10 cm tall, 8 px wide and 57 px (10.3 cm) long, on a table 1 m away;
+    fx = fy = 500."""
 
     intr = Intrinsics(500.0, 500.0, 39.5, 29.5, 80, 60)
 
     def scene(self, neighbour_depth: float | None = None, cols: slice = slice(50, 54)):
         depth = np.full((60, 80), 1.0, dtype=np.float32)
         region = np.zeros((60, 80), dtype=bool)
-        region[10:51, 36:44] = True
+        region[2:59, 36:44] = True
         depth[region] = 0.9
         if neighbour_depth is not None:
             depth[20:40, cols] = neighbour_depth
@@ -231,6 +232,7 @@ class TestSelection:
         assert math.isclose(c.surface_depth_m[0], 0.9, rel_tol=1e-6)
 
     def test_along_the_bar_is_too_wide(self):
+        # 56 px between the run's ends plus two margins exceed the 55.6 px opening.
         c = self.evaluate([math.pi / 2])
         assert REASONS[c.reason[0]] == "object_wider_than_opening"
 

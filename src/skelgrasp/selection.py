@@ -218,7 +218,8 @@ def _test_rectangles_reference(
     n = len(centres)
     h, w = depth.shape
     # One-pixel sample grid: t along the closing direction, s across it.
-    half_t = int(np.ceil(np.max(length_px, initial=0.0))) + 1  # runs past L are too wide
+    # Runs longer than L are too wide; fingers reach at most L + thickness from the centre.
+    half_t = int(np.ceil(np.max(length_px + thick_px, initial=0.0))) + 1
     half_s = int(np.ceil(np.max(breadth_px, initial=0.0) / 2))
     t = np.arange(-half_t, half_t + 1, dtype=np.float64)
     s = np.arange(-half_s, half_s + 1, dtype=np.float64)
@@ -248,7 +249,7 @@ def _test_rectangles_reference(
         inner_hi = run_hi + margin_px
         outer_lo = inner_lo - thick_px
         outer_hi = inner_hi + thick_px
-        too_wide = (outer_hi - outer_lo) > length_px + 1e-9
+        too_wide = (inner_hi - inner_lo) > length_px + 1e-9  # inner faces at most open
     else:
         outer_lo, outer_hi = -half_len, half_len
         inner_lo, inner_hi = -half_len + thick_px, half_len - thick_px
@@ -319,7 +320,7 @@ def _test_rectangles(
     for i in range(n):
         if reason[i] != 0:
             continue
-        half_t = int(np.ceil(length_px[i])) + 1
+        half_t = int(np.ceil(length_px[i] + thick_px[i])) + 1
         half_s = int(np.ceil(breadth_px[i] / 2))
         ca, sa = np.cos(angles[i]), np.sin(angles[i])
         cu, cv = centres[i, 0], centres[i, 1]
@@ -351,7 +352,7 @@ def _test_rectangles(
             inner_hi = hi + margin_px[i]
             outer_lo = inner_lo - thick_px[i]
             outer_hi = inner_hi + thick_px[i]
-            wide = (outer_hi - outer_lo) > length_px[i] + 1e-9
+            wide = (inner_hi - inner_lo) > length_px[i] + 1e-9
         else:
             outer_lo = -length_px[i] / 2
             outer_hi = length_px[i] / 2
