@@ -295,11 +295,17 @@ class SelectionConfig:
         to ``finger_clearance_m`` it is the paper's fixed clearance.
     floor_margin_m : float
         Height above the floor at which the fingertips stop.
+    clearance_along : {"camera", "support"}
+        ``camera`` (default) measures clearance in depth along the optical axis, which is
+        the approach direction the grasps report. ``support`` measures it as height above
+        the support surface (needs ``SupportConfig.enabled``): right for a gripper that
+        approaches along the table normal when the camera looks at the table obliquely.
     """
 
     finger_clearance_m: float = 0.03
     min_finger_clearance_m: float = 0.01
     floor_margin_m: float = 0.005
+    clearance_along: Literal["camera", "support"] = "camera"
     clearance_reference: Literal["surface", "centroid"] = "surface"
     finger_placement: Literal["adaptive", "max_opening"] = "adaptive"
     finger_margin_m: float = 0.01
@@ -311,6 +317,7 @@ class SelectionConfig:
                 f"min_finger_clearance_m={self.min_finger_clearance_m} exceeds "
                 f"finger_clearance_m={self.finger_clearance_m}"
             )
+        _check_choice("clearance_along", self.clearance_along, ("camera", "support"))
         if self.floor_margin_m < 0:
             raise InputError(f"floor_margin_m must be >= 0, got {self.floor_margin_m!r}")
         _check_choice("clearance_reference", self.clearance_reference, ("surface", "centroid"))

@@ -35,6 +35,9 @@ from .transforms import check_transform, gripper_pose
 __all__ = ["detect", "detect_cloud"]
 
 
+_LEVEL_TOP_M = 10.0  # any height above the support stays below this
+
+
 class _Timer:
     def __init__(self) -> None:
         self.ms: dict[str, float] = {}
@@ -141,13 +144,15 @@ def _detect_from_score(
             fx, fy, r = intrinsics.fx, intrinsics.fy, config.boundary.radius_m
             raw = raw & inside_view(depth, fx, fy, r)
         boundary = clean_boundary(raw, config.cleanup)
-    above = cut = None
+    above = cut = level = None
     if config.support.enabled:
         with timer.stage("support"):
             height = _support_height(depth, points_cam, intrinsics, config)
             if height is not None:
                 above = (depth > 0) & (height > config.support.min_height_m)
                 cut = _border_components(above, config.region.border_px)
+                # Clearance in height above the support: depth-like, larger = lower.
+                level = np.where(depth > 0, _LEVEL_TOP_M - height, 0).astype(np.float32)
     with timer.stage("loops"):
         loops, curves = find_loops(
             boundary,
@@ -198,6 +203,7 @@ def _detect_from_score(
                 centroid_uv=centroid,
                 gripper=config.gripper,
                 config=config.selection,
+                level=level if config.selection.clearance_along == "support" else None,
             )
         objects.append(ObjectRegion(len(objects), loop, region, centroid, skeleton, cands))
 

@@ -120,6 +120,7 @@ def evaluate_candidates(
     centroid_uv: tuple[float, float],
     gripper: GripperConfig = GripperConfig(),
     config: SelectionConfig = SelectionConfig(),
+    level: np.ndarray | None = None,
     reference: bool = False,
 ) -> CandidateSet:
     """Test every candidate of one object and measure what it needs.
@@ -139,6 +140,12 @@ def evaluate_candidates(
         Object centroid ``(u, v)``.
     gripper, config
         Gripper geometry and selection settings.
+    level : (H, W) float32, optional
+        What clearance is measured in: depth-like (larger = lower), 0 where invalid.
+        Defaults to ``depth``. The detector passes a constant minus the height above the
+        support surface, so that clearance means height, also for a camera that looks
+        at the table obliquely (where the table in front of an object is nearer the
+        camera than the object's top).
     reference : bool
         Use the vectorized numpy implementation instead of the numba kernel (tests).
     """
@@ -172,10 +179,12 @@ def evaluate_candidates(
     thick_px = np.where(no_depth, 0.0, thick_px)
     margin_px = np.where(no_depth, 0.0, margin_px)
 
+    level = depth if level is None else level
     if config.clearance_reference == "centroid":
         cu, cv = int(round(centroid_uv[0])), int(round(centroid_uv[1]))
-        zc = float(depth[min(max(cv, 0), h - 1), min(max(cu, 0), w - 1)])
-        centroid_z = zc if zc > 0 else fallback_z
+        zc = float(level[min(max(cv, 0), h - 1), min(max(cu, 0), w - 1)])
+        level_region = level[region & (level > 0)]
+        centroid_z = zc if zc > 0 else float(np.median(level_region)) if len(level_region) else 0.0
     else:
         centroid_z = np.nan  # measure from each candidate's own surface
     test = _test_rectangles_reference if reference else _test_rectangles
@@ -185,6 +194,7 @@ def evaluate_candidates(
     reason, run_lo, run_hi, surface_z, grasp_depth = test(
         centres, angles, reason, z0, length_px, breadth_px, thick_px, margin_px,
         np.ascontiguousarray(region, dtype=np.bool_), np.ascontiguousarray(depth, np.float32),
+        np.ascontiguousarray(level, np.float32),
         config.finger_placement == "adaptive", clearance, centroid_z,
     )  # fmt: skip
 
@@ -211,7 +221,7 @@ def evaluate_candidates(
 
 def _test_rectangles_reference(
     centres, angles, reason, z0, length_px, breadth_px, thick_px, margin_px,
-    region, depth, adaptive, clearance, centroid_z,
+    region, depth, level, adaptive, clearance, centroid_z,
 ):  # fmt: skip
     """Vectorized numpy version of :func:`_test_rectangles`: slow, plainly written."""
     reason = reason.copy()
@@ -235,6 +245,7 @@ def _test_rectangles_reference(
     across = np.abs(s)[None, None, :] <= breadth_px[:, None, None] / 2
     on_object = region[iv_c, iu_c] & in_image & across
     sample_depth = np.where(in_image, depth[iv_c, iu_c], 0.0).astype(np.float64)
+    sample_level = np.where(in_image, level[iv_c, iu_c], 0.0).astype(np.float64)
 
     centre_idx = half_t
     occupied = on_object.any(axis=2)
@@ -271,15 +282,17 @@ def _test_rectangles_reference(
     surface = np.where(between & (sample_depth > 0), sample_depth, np.inf)
     surface_z = surface.reshape(n, -1).min(axis=1) if n else np.zeros(0)
     surface_z = np.where(np.isfinite(surface_z), surface_z, z0)
-    ref_z = surface_z if np.isnan(centroid_z) else np.full(n, centroid_z)
-    finger_valid = finger_in & (sample_depth > 0)
-    floor_depth = np.where(finger_valid, sample_depth, -np.inf)
+    top = np.where(between & (sample_level > 0), sample_level, np.inf)
+    top_level = top.reshape(n, -1).min(axis=1) if n else np.zeros(0)
+    ref_z = top_level if np.isnan(centroid_z) else np.full(n, centroid_z)
+    finger_valid = finger_in & (sample_level > 0)
+    floor_depth = np.where(finger_valid, sample_level, -np.inf)
     floor_left = floor_depth[:, (t < 0)].reshape(n, -1).max(axis=1) if n else ref_z
     floor_right = floor_depth[:, (t >= 0)].reshape(n, -1).max(axis=1) if n else ref_z
     floor = np.minimum(floor_left, floor_right)
     clear = np.clip(floor - ref_z - clearance[2], clearance[0], clearance[1])
     clear = np.where(np.isfinite(clear), clear, clearance[1])
-    too_shallow = sample_depth <= (ref_z + clear)[:, None, None]
+    too_shallow = sample_level <= (ref_z + clear)[:, None, None]
     collision = (finger_valid & too_shallow).any(axis=(1, 2))
     reason[(reason == 0) & collision] = REASONS.index("finger_collision")
     return reason, run_lo, run_hi, surface_z, clear
@@ -294,7 +307,7 @@ _COLLISION = REASONS.index("finger_collision")
 @nb.njit(cache=True)
 def _test_rectangles(
     centres, angles, reason_in, z0, length_px, breadth_px, thick_px, margin_px,
-    region, depth, adaptive, clearance, centroid_z,
+    region, depth, level, adaptive, clearance, centroid_z,
 ):  # fmt: skip
     """Test each candidate's rectangle on a one-pixel grid (t along, s across).
 
@@ -362,6 +375,7 @@ def _test_rectangles(
         if reason[i] == 0 and wide:
             reason[i] = too_wide
         top = np.inf
+        top_level = np.inf
         left_in = False
         right_in = False
         floor_l = -np.inf
@@ -381,9 +395,12 @@ def _test_rectangles(
                 vv = int(np.rint(cv + t * sa + si * ca))
                 if not (0 <= uu < w and 0 <= vv < h):
                     continue
-                z = depth[vv, uu]
-                if between and region[vv, uu] and z > 0 and z < top:
-                    top = z
+                zd = depth[vv, uu]
+                if between and region[vv, uu] and zd > 0 and zd < top:
+                    top = zd
+                z = level[vv, uu]
+                if between and region[vv, uu] and z > 0 and z < top_level:
+                    top_level = z
                 if in_finger:
                     if t < 0:
                         left_in = True
@@ -396,7 +413,7 @@ def _test_rectangles(
         if np.isfinite(top):
             surface_z[i] = top
         if np.isnan(ref):
-            ref = surface_z[i]
+            ref = top_level
         if reason[i] != 0:
             continue
         if not (left_in and right_in):
@@ -417,7 +434,7 @@ def _test_rectangles(
                 uu = int(np.rint(cu + t * ca - si * sa))
                 vv = int(np.rint(cv + t * sa + si * ca))
                 if 0 <= uu < w and 0 <= vv < h:
-                    z = depth[vv, uu]
+                    z = level[vv, uu]
                     if z > 0 and z <= ref + clear:
                         hit = True
         if hit:
