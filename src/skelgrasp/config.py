@@ -79,15 +79,21 @@ class BoundaryConfig:
         Neighbourhood radius r_s (paper: 0.02 m).
     threshold : float
         Score above which a point is a boundary point (paper: 0.35).
+    method : {"pruned", "exact"}
+        ``pruned`` (default) screens candidates on a 3x decimated image and scores only
+        those exactly (labels measured equal, IoU >= 0.998; see ``docs/speed.md``);
+        ``exact`` scores every pixel.
     """
 
     radius_m: float = 0.02
     threshold: float = 0.35
+    method: Literal["pruned", "exact"] = "pruned"
 
     def __post_init__(self) -> None:
         _check_positive(self, "radius_m")
         if not 0.0 <= self.threshold < 1.0:
             raise InputError(f"threshold must lie in [0, 1), got {self.threshold!r}")
+        _check_choice("boundary method", self.method, ("pruned", "exact"))
 
 
 @dataclass(frozen=True)
@@ -236,12 +242,21 @@ class SkeletonConfig:
 
     ``"thinning"`` (default, ours) is Zhang-Suen thinning, connected and one pixel wide;
     ``"morphological"`` is the paper's erode/open skeleton (OpenCV, 3x3 cross).
+    ``prune_px`` (thinning only) shortens every open branch by that many pixels, which
+    removes the spurs of noisy outlines and corners (0 keeps them).
     """
 
     method: Literal["thinning", "morphological"] = "thinning"
+    prune_px: int = 10
 
     def __post_init__(self) -> None:
         _check_choice("skeleton method", self.method, ("thinning", "morphological"))
+        if (
+            isinstance(self.prune_px, bool)
+            or not isinstance(self.prune_px, int)
+            or self.prune_px < 0
+        ):
+            raise InputError(f"prune_px must be an integer >= 0, got {self.prune_px!r}")
 
 
 @dataclass(frozen=True)

@@ -17,7 +17,7 @@ from contextlib import contextmanager
 import cv2
 import numpy as np
 
-from .boundary import boundary_score, boundary_score_cloud, check_cloud
+from .boundary import boundary_score, boundary_score_cloud, boundary_score_pruned, check_cloud
 from .camera import Intrinsics, check_depth, points_from_depth
 from .candidates import centroid_candidates, pca_candidates, skeleton_candidates
 from .cleanup import clean_boundary, inside_view
@@ -84,7 +84,15 @@ def detect(
     depth = check_depth(depth, intrinsics)
     cam_to_base = None if cam_to_base is None else check_transform(cam_to_base, "cam_to_base")
     with timer.stage("boundary"):
-        score, _ = boundary_score(depth, intrinsics, radius_m=config.boundary.radius_m)
+        if config.boundary.method == "exact":
+            score, _ = boundary_score(depth, intrinsics, radius_m=config.boundary.radius_m)
+        else:
+            score, _ = boundary_score_pruned(
+                depth,
+                intrinsics,
+                radius_m=config.boundary.radius_m,
+                threshold=config.boundary.threshold,
+            )
     return _detect_from_score(depth, intrinsics, score, config, cam_to_base, timer, start)
 
 

@@ -14,7 +14,7 @@ import numpy as np
 
 from .config import SkeletonConfig
 
-__all__ = ["morphological_skeleton", "skeletonize", "thin"]
+__all__ = ["morphological_skeleton", "prune_spurs", "skeletonize", "thin"]
 
 
 def morphological_skeleton(mask: np.ndarray) -> np.ndarray:
@@ -100,8 +100,29 @@ def thin(mask: np.ndarray) -> np.ndarray:
     return out
 
 
+def prune_spurs(skeleton: np.ndarray, length_px: int) -> np.ndarray:
+    """Shorten every open branch of a skeleton by ``length_px`` pixels.
+
+    Thinning leaves short spurs where the outline is noisy and at every convex corner;
+    their local direction says nothing about the object, and they end at its rim, where
+    a grasp pinches an edge. Endpoints (pixels with one 8-neighbour) are removed
+    ``length_px`` times; closed loops are kept whole. A skeleton that would vanish keeps
+    its last pixels.
+    """
+    skel = np.asarray(skeleton, dtype=np.uint8).copy()
+    kernel = np.ones((3, 3), dtype=np.float32)
+    for _ in range(length_px):
+        neighbours = cv2.filter2D(skel, cv2.CV_16S, kernel, borderType=cv2.BORDER_CONSTANT)
+        ends = (skel == 1) & (neighbours <= 2)  # itself plus at most one neighbour
+        if not ends.any() or ends.sum() == skel.sum():
+            break
+        skel[ends] = 0
+    return skel.astype(bool)
+
+
 def skeletonize(mask: np.ndarray, config: SkeletonConfig = SkeletonConfig()) -> np.ndarray:
     """Skeleton of a region ``(H, W)`` bool with the method that ``config`` names."""
     if config.method == "morphological":
         return morphological_skeleton(mask)
-    return thin(mask)
+    skel = thin(mask)
+    return prune_spurs(skel, config.prune_px) if config.prune_px else skel

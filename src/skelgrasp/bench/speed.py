@@ -23,9 +23,8 @@ import json
 import math
 import os
 import time
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
-from dataclasses import asdict, dataclass, field, fields
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, NamedTuple
 
@@ -168,43 +167,11 @@ def find_frames(specs: list[str]) -> list[Frame]:
     return frames
 
 
-@contextmanager
-def _boundary_method(method: str, threshold: float) -> Iterator[None]:
-    """Make :func:`skelgrasp.detect` use the exact or the pruned boundary score.
-
-    Until ``BoundaryConfig`` has a ``method`` field, the detector's module-level
-    ``boundary_score`` is swapped for the duration; this is the benchmark's business only.
-    """
-    from .. import boundary, detector
-
-    if method == "exact":
-        yield
-        return
-    original = detector.boundary_score
-
-    def pruned(
-        depth: np.ndarray, intrinsics: Intrinsics, *, radius_m: float = 0.02
-    ) -> tuple[np.ndarray, np.ndarray]:
-        return boundary.boundary_score_pruned(
-            depth, intrinsics, radius_m=radius_m, threshold=threshold
-        )
-
-    detector.boundary_score = pruned
-    try:
-        yield
-    finally:
-        detector.boundary_score = original
-
-
 def _detect(frame: Frame, config: DetectorConfig, method: str) -> Detection:
-    from ..config import BoundaryConfig
     from ..detector import detect
 
-    if "method" in {f.name for f in fields(BoundaryConfig)}:
-        cfg = config.with_options(boundary__method=method)
-        return detect(frame.depth, frame.intrinsics, config=cfg)
-    with _boundary_method(method, config.boundary.threshold):
-        return detect(frame.depth, frame.intrinsics, config=config)
+    cfg = config.with_options(boundary__method=method)
+    return detect(frame.depth, frame.intrinsics, config=cfg)
 
 
 def _quantile(values: list[float], q: float) -> float:
