@@ -22,7 +22,7 @@ horizontal one. The correct total-least-squares slope uses the sums of squares t
 
 from __future__ import annotations
 
-import cv2
+import numba as nb
 import numpy as np
 
 from .config import CandidateConfig
@@ -42,41 +42,55 @@ def wrap_angle(angle_rad: np.ndarray | float) -> np.ndarray:
     return (np.asarray(angle_rad, dtype=np.float64) + np.pi / 2) % np.pi - np.pi / 2
 
 
+@nb.njit(cache=True)
+def _moments_kernel(
+    skel: np.ndarray, rows: np.ndarray, cols: np.ndarray, radius_px: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    h, w = skel.shape
+    n = rows.shape[0]
+    reach = int(np.floor(radius_px))
+    r2 = radius_px * radius_px
+    suu = np.zeros(n)
+    svv = np.zeros(n)
+    suv = np.zeros(n)
+    for i in range(n):
+        cnt = 0.0
+        su = 0.0
+        sv = 0.0
+        quu = 0.0
+        qvv = 0.0
+        quv = 0.0
+        for dv in range(-reach, reach + 1):
+            r = rows[i] + dv
+            if r < 0 or r >= h:
+                continue
+            for du in range(-reach, reach + 1):
+                c = cols[i] + du
+                if c < 0 or c >= w or du * du + dv * dv > r2 or not skel[r, c]:
+                    continue
+                # Offsets from the centre keep the sums small and exact in float64.
+                cnt += 1.0
+                su += du
+                sv += dv
+                quu += du * du
+                qvv += dv * dv
+                quv += du * dv
+        suu[i] = quu - su * su / cnt
+        svv[i] = qvv - sv * sv / cnt
+        suv[i] = quv - su * sv / cnt
+    return suu, svv, suv
+
+
 def _local_moments(skeleton: np.ndarray, radius_px: float) -> tuple[np.ndarray, ...]:
     """Central second moments of the skeleton pixels within ``radius_px`` of each one.
 
-    Sums of 1, u, v, u^2, v^2, uv over a disc are box-free correlations with a disc
-    kernel, computed on the skeleton's bounding box. Returns ``(suu, svv, suv)`` for the
-    skeleton pixels in raster order; see :func:`_local_moments_reference` for the plain
-    pairwise definition the tests compare with.
+    Returns ``(suu, svv, suv)`` for the skeleton pixels in raster order; see
+    :func:`_local_moments_reference` for the plain pairwise definition the tests
+    compare with.
     """
     rows, cols = np.nonzero(skeleton)
-    reach = int(np.floor(radius_px))
-    r0, c0 = rows.min() - reach, cols.min() - reach
-    h = rows.max() - r0 + reach + 1
-    w = cols.max() - c0 + reach + 1
-    img = np.zeros((h, w), dtype=np.float64)
-    img[rows - r0, cols - c0] = 1.0
-    dv, du = np.mgrid[-reach : reach + 1, -reach : reach + 1]
-    disc = (du * du + dv * dv <= radius_px * radius_px).astype(np.float64)
-    # Offsets relative to each centre keep the sums small and exact in float64.
-    maps = {
-        "n": disc,
-        "u": disc * du,
-        "v": disc * dv,
-        "uu": disc * du * du,
-        "vv": disc * dv * dv,
-        "uv": disc * du * dv,
-    }
-    sums = {
-        k: cv2.filter2D(img, cv2.CV_64F, kern, borderType=cv2.BORDER_CONSTANT)[rows - r0, cols - c0]
-        for k, kern in maps.items()
-    }
-    n = sums["n"]
-    suu = sums["uu"] - sums["u"] ** 2 / n
-    svv = sums["vv"] - sums["v"] ** 2 / n
-    suv = sums["uv"] - sums["u"] * sums["v"] / n
-    return suu, svv, suv
+    skel = np.ascontiguousarray(skeleton, dtype=np.bool_)
+    return _moments_kernel(skel, rows.astype(np.int64), cols.astype(np.int64), float(radius_px))
 
 
 def _local_moments_reference(

@@ -31,7 +31,8 @@ def inside_view(depth: np.ndarray, fx: float, fy: float, radius_m: float) -> np.
         reach_v = np.where(
             depth > 0, np.ceil(fy * radius_m / np.maximum(depth - radius_m, 1e-6)), h
         )
-    rows, cols = np.mgrid[0:h, 0:w]
+    rows = np.arange(h)[:, None]
+    cols = np.arange(w)[None, :]
     return (cols >= reach_u) & (cols < w - reach_u) & (rows >= reach_v) & (rows < h - reach_v)
 
 

@@ -24,7 +24,7 @@ from .cleanup import clean_boundary, inside_view
 from .config import DetectorConfig
 from .contour import find_loops
 from .errors import InputError
-from .region import loop_region, region_centroid
+from .region import loop_region, loop_window, region_centroid
 from .result import Detection, Grasp, ObjectRegion
 from .selection import REASONS, CandidateSet, evaluate_candidates
 from .skeleton import skeletonize
@@ -184,23 +184,37 @@ def _detect_from_score(
                 is_rim=loop.is_rim,
                 layer_jump_m=config.loops.layer_jump_m,
             )
+            # The enclosed region lies in the loop's box; the paper's flood fill may not.
+            win = (
+                loop_window(loop.pixels_rc, depth.shape)
+                if config.region.method == "enclosed"
+                else (slice(None), slice(None))
+            )
             if above is not None and config.region.method == "enclosed":
-                region &= above
-            area = int(region.sum())
+                region[win] &= above[win]
+            part = region[win]
+            area = int(part.sum())
             if area < config.region.min_region_px or area > max_px:
                 continue
             if _touches_border(region, config.region.border_px):
                 continue
-            if cut is not None and (region & cut).sum() > config.region.max_overlap * area:
+            limit = config.region.max_overlap * area
+            if cut is not None and (part & cut[win]).sum() > limit:
                 continue  # part of something the image border cuts (often the robot)
-            if (region & taken).sum() > config.region.max_overlap * area:
+            if (part & taken[win]).sum() > limit:
                 continue
-            taken |= region
-            centroid = region_centroid(region)
+            taken[win] |= part
+            # The later stages work in the window, in its own pixel coordinates.
+            offset = np.array([win[1].start or 0, win[0].start or 0], dtype=np.float64)
+            u, v = region_centroid(part)
+            centroid = (u + offset[0], v + offset[1])
         with timer.stage("skeleton"):
-            skeleton = skeletonize(region, config.skeleton)
+            skeleton = np.zeros_like(region)
+            skeleton[win] = skeletonize(part, config.skeleton)
         with timer.stage("candidates"):
-            centres, angles = _strategy_candidates(config, region, skeleton, centroid)
+            local = (centroid[0] - offset[0], centroid[1] - offset[1])
+            centres, angles = _strategy_candidates(config, part, skeleton[win], local)
+            centres = centres + offset
         with timer.stage("selection"):
             cands = evaluate_candidates(
                 centres,

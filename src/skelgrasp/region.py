@@ -17,7 +17,14 @@ from scipy import ndimage
 
 from .config import RegionConfig
 
-__all__ = ["loop_region", "region_centroid"]
+__all__ = ["loop_region", "loop_window", "region_centroid"]
+
+
+def loop_window(loop_rc: np.ndarray, shape: tuple[int, int]) -> tuple[slice, slice]:
+    """The bounding box of a loop, one pixel larger on every side, as ``(rows, cols)``."""
+    r0, c0 = np.maximum(loop_rc.min(axis=0) - 1, 0)
+    r1, c1 = np.minimum(loop_rc.max(axis=0) + 2, shape)
+    return slice(int(r0), int(r1)), slice(int(c0), int(c1))
 
 
 def _draw_loop(loop_rc: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
@@ -66,14 +73,20 @@ def loop_region(
         if region.sum() > region.size / 2:
             region = filled != 2
         return region
-    region = ndimage.binary_fill_holes(barrier.astype(bool))
+    # Everything the loop encloses lies in its bounding box: fill there only.
+    rows, cols = loop_window(loop_rc, shape)
+    inside = ndimage.binary_fill_holes(barrier[rows, cols].astype(bool))
     loop_depth = depth[loop_rc[:, 0], loop_rc[:, 1]]
     loop_depth = loop_depth[loop_depth > 0]
-    if not len(loop_depth):
-        return region
-    if is_rim:
-        return region & ~(depth > float(np.max(loop_depth)) + config.hole_depth_m)
-    return region & (depth > 0) & (depth < float(np.median(loop_depth)) - layer_jump_m)
+    if len(loop_depth):
+        d = depth[rows, cols]
+        if is_rim:
+            inside &= ~(d > float(np.max(loop_depth)) + config.hole_depth_m)
+        else:
+            inside &= (d > 0) & (d < float(np.median(loop_depth)) - layer_jump_m)
+    region = np.zeros(shape, dtype=bool)
+    region[rows, cols] = inside
+    return region
 
 
 def region_centroid(region: np.ndarray) -> tuple[float, float]:

@@ -158,12 +158,14 @@ def evaluate_candidates(
     angles = np.where(degenerate, 0.0, angles)
     reason[degenerate] = REASONS.index("degenerate_fit")
 
-    region_depth = depth[region & (depth > 0)]
-    fallback_z = float(np.median(region_depth)) if len(region_depth) else np.nan
+    fallback_z = np.nan
     ci = np.clip(np.rint(centres[:, 1]).astype(np.int64), 0, h - 1)
     cj = np.clip(np.rint(centres[:, 0]).astype(np.int64), 0, w - 1)
     z0 = depth[ci, cj].astype(np.float64)
-    z0 = np.where(z0 > 0, z0, fallback_z)
+    if not (z0 > 0).all():  # some centres lack depth: use the region's median
+        region_depth = depth[region & (depth > 0)]
+        fallback_z = float(np.median(region_depth)) if len(region_depth) else np.nan
+        z0 = np.where(z0 > 0, z0, fallback_z)
 
     f_along = focal_along(intrinsics, angles)
     f_across = focal_along(intrinsics, angles + np.pi / 2)
@@ -304,7 +306,21 @@ _OUTSIDE = REASONS.index("outside_image")
 _COLLISION = REASONS.index("finger_collision")
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
+def _occupied(region, cu, cv, ca, sa, t, half_s, half_b):  # type: ignore[no-untyped-def]
+    """Whether the object region crosses the rectangle's row at ``t`` (px along)."""
+    h, w = region.shape
+    for si in range(-half_s, half_s + 1):
+        if abs(si) > half_b:
+            continue
+        uu = int(np.rint(cu + t * ca - si * sa))
+        vv = int(np.rint(cv + t * sa + si * ca))
+        if 0 <= uu < w and 0 <= vv < h and region[vv, uu]:
+            return True
+    return False
+
+
+@nb.njit(cache=True, parallel=True)
 def _test_rectangles(
     centres, angles, reason_in, z0, length_px, breadth_px, thick_px, margin_px,
     region, depth, level, adaptive, clearance, centroid_z,
@@ -330,32 +346,23 @@ def _test_rectangles(
     too_wide = _TOO_WIDE
     outside = _OUTSIDE
     collision = _COLLISION
-    for i in range(n):
+    for i in nb.prange(n):
         if reason[i] != 0:
             continue
         half_t = int(np.ceil(length_px[i] + thick_px[i])) + 1
         half_s = int(np.ceil(breadth_px[i] / 2))
         ca, sa = np.cos(angles[i]), np.sin(angles[i])
         cu, cv = centres[i, 0], centres[i, 1]
-        occupied = np.zeros(2 * half_t + 1, dtype=np.bool_)
-        for ti in range(2 * half_t + 1):
-            t = ti - half_t
-            for si in range(-half_s, half_s + 1):
-                if abs(si) > breadth_px[i] / 2:
-                    continue
-                uu = int(np.rint(cu + t * ca - si * sa))
-                vv = int(np.rint(cv + t * sa + si * ca))
-                if 0 <= uu < w and 0 <= vv < h and region[vv, uu]:
-                    occupied[ti] = True
-                    break
-        if not occupied[half_t]:
-            reason[i] = center_off
+        half_b = breadth_px[i] / 2
+        # Scan the object run outwards from the centre only as far as it goes.
         n_right = 0
-        while half_t + n_right <= 2 * half_t and occupied[half_t + n_right]:
+        while n_right <= half_t and _occupied(region, cu, cv, ca, sa, n_right, half_s, half_b):
             n_right += 1
         n_left = 0
-        while half_t - n_left >= 0 and occupied[half_t - n_left]:
+        while n_left <= half_t and _occupied(region, cu, cv, ca, sa, -n_left, half_s, half_b):
             n_left += 1
+        if n_right == 0:
+            reason[i] = center_off
         lo = -(n_left - 1.0)
         hi = n_right - 1.0
         run_lo[i] = lo
@@ -382,8 +389,10 @@ def _test_rectangles(
         floor_r = -np.inf
         hit = False
         ref = centroid_z
-        for ti in range(2 * half_t + 1):
-            t = float(ti - half_t)
+        t_first = max(-half_t, int(np.floor(min(outer_lo, lo))))
+        t_last = min(half_t, int(np.ceil(max(outer_hi, hi))))
+        for ti in range(t_first, t_last + 1):
+            t = float(ti)
             in_finger = (outer_lo <= t < inner_lo) or (inner_hi < t <= outer_hi)
             between = lo <= t <= hi
             if not (in_finger or between):
@@ -424,8 +433,10 @@ def _test_rectangles(
             clearance[1] if not np.isfinite(clear) else min(max(clear, clearance[0]), clearance[1])
         )
         used[i] = clear
-        for ti in range(2 * half_t + 1):
-            t = float(ti - half_t)
+        for ti in range(
+            max(-half_t, int(np.floor(outer_lo))), min(half_t, int(np.ceil(outer_hi))) + 1
+        ):
+            t = float(ti)
             if not ((outer_lo <= t < inner_lo) or (inner_hi < t <= outer_hi)):
                 continue
             for si in range(-half_s, half_s + 1):

@@ -124,5 +124,12 @@ def skeletonize(mask: np.ndarray, config: SkeletonConfig = SkeletonConfig()) -> 
     """Skeleton of a region ``(H, W)`` bool with the method that ``config`` names."""
     if config.method == "morphological":
         return morphological_skeleton(mask)
-    skel = thin(mask)
-    return prune_spurs(skel, config.prune_px) if config.prune_px else skel
+    mask = np.asarray(mask, dtype=bool)
+    out = np.zeros_like(mask)
+    rows, cols = np.nonzero(mask)
+    if len(rows) == 0:
+        return out
+    win = (slice(rows.min(), rows.max() + 1), slice(cols.min(), cols.max() + 1))
+    skel = thin(mask[win])
+    out[win] = prune_spurs(skel, config.prune_px) if config.prune_px else skel
+    return out
