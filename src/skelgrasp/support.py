@@ -113,6 +113,14 @@ def height_above_background(depth: np.ndarray, window_px: int) -> np.ndarray:
     valid = depth > 0
     # A 5x5 median first: the closing's max filter would otherwise follow the noise peaks.
     smooth = cv2.medianBlur(np.where(valid, depth, np.float32(0)).astype(np.float32), 5)
-    kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (window_px, window_px))
-    background = cv2.morphologyEx(smooth, cv2.MORPH_CLOSE, kernel)
+    # The background is smooth: close a 4x subsampled image, then interpolate it back.
+    step = 4 if window_px >= 16 else 1
+    coarse = smooth[::step, ::step]
+    size = max(3, window_px // step) | 1
+    kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (size, size))
+    background = cv2.morphologyEx(coarse, cv2.MORPH_CLOSE, kernel)
+    if step > 1:
+        background = cv2.resize(
+            background, (depth.shape[1], depth.shape[0]), interpolation=cv2.INTER_LINEAR
+        )
     return np.where(valid & (smooth > 0), background - smooth, 0.0).astype(np.float32)
