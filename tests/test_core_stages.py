@@ -284,7 +284,8 @@ def test_selection_kernel_matches_numpy_reference(demo, demo_detection, placemen
         angles = rng.uniform(-np.pi / 2, np.pi / 2, len(pick))
         angles[0] = np.nan
         kwargs = dict(region=obj.region, depth=demo.depth, intrinsics=demo.intrinsics,
-                      centroid_uv=obj.centroid_uv, gripper=GripperConfig(), config=config)  # fmt: skip
+                      centroid_uv=obj.centroid_uv, gripper=GripperConfig(),
+                      config=config)  # fmt: skip
         fast = evaluate_candidates(centres, angles, **kwargs)
         slow = evaluate_candidates(centres, angles, reference=True, **kwargs)
         np.testing.assert_array_equal(fast.reason, slow.reason)

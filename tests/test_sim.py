@@ -370,3 +370,11 @@ def test_cli_main_prints_one_error_line(tmp_path, capsys):
     assert cli.main(["--out", str(tmp_path / "o"), "--rounds", "-1"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err == ["error: --rounds must be at least 1, got -1"]
+
+
+def test_paper_strategy_is_the_literal_detector():
+    from skelgrasp import DetectorConfig
+    from skelgrasp.sim.protocol import detector_config
+
+    assert detector_config("paper") == DetectorConfig.paper("skeleton")
+    assert detector_config("pca") == DetectorConfig(strategy="pca")

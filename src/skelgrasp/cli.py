@@ -133,7 +133,8 @@ def _intrinsics_from_args(args: argparse.Namespace, shape: tuple[int, int] | Non
 def _shape_of(path: Path) -> tuple[int, int]:
     from .io import load_depth
 
-    return load_depth(path).shape  # type: ignore[return-value]
+    height, width = load_depth(path).shape
+    return height, width
 
 
 def _check_out(path: Path | None) -> None:

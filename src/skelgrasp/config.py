@@ -359,10 +359,12 @@ class DetectorConfig:
 
     @classmethod
     def paper(cls, strategy: str = "skeleton") -> DetectorConfig:
-        """The method as printed: no cleanup, flood fill, morphological skeleton,
-        eq. (10) literally, fingers at the maximum opening, clearance from the centroid."""
+        """The method as printed: exact score everywhere, no cleanup, no support stage,
+        flood fill, morphological skeleton, eq. (10) literally, fingers at the maximum
+        opening, a fixed 3 cm clearance from the centroid."""
         return cls(
             strategy=strategy,
+            boundary=BoundaryConfig(method="exact"),
             cleanup=CleanupConfig(enabled=False),
             support=SupportConfig(enabled=False),
             region=RegionConfig(method="flood", border_px=0),

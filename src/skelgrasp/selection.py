@@ -307,7 +307,7 @@ _COLLISION = REASONS.index("finger_collision")
 
 
 @nb.njit(cache=True, inline="always")
-def _occupied(region, cu, cv, ca, sa, t, half_s, half_b):  # type: ignore[no-untyped-def]
+def _occupied(region, cu, cv, ca, sa, t, half_s, half_b):
     """Whether the object region crosses the rectangle's row at ``t`` (px along)."""
     h, w = region.shape
     for si in range(-half_s, half_s + 1):

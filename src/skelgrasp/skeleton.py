@@ -23,9 +23,9 @@ def morphological_skeleton(mask: np.ndarray) -> np.ndarray:
     kernel = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
     skel = np.zeros_like(img)
     while cv2.countNonZero(img):
-        eroded = cv2.erode(img, kernel)
+        eroded = np.asarray(cv2.erode(img, kernel), dtype=np.uint8)
         opened = cv2.dilate(eroded, kernel)
-        skel |= cv2.subtract(img, opened)
+        skel |= np.asarray(cv2.subtract(img, opened), dtype=np.uint8)
         img = eroded
     return skel > 0
 

@@ -79,7 +79,9 @@ def stages_image(det: Detection, color: np.ndarray | None = None) -> np.ndarray:
     p2 = (base // 3).copy()
     for obj in det.objects:
         tint = np.array(
-            cv2.applyColorMap(np.uint8([[37 * obj.object_id % 255]]), cv2.COLORMAP_JET)[0, 0],
+            cv2.applyColorMap(
+                np.array([[37 * obj.object_id % 255]], dtype=np.uint8), cv2.COLORMAP_JET
+            )[0, 0],
             dtype=np.uint16,
         )
         p2[obj.region] = ((p2[obj.region].astype(np.uint16) + tint) // 2).astype(np.uint8)
@@ -95,7 +97,8 @@ def stages_image(det: Detection, color: np.ndarray | None = None) -> np.ndarray:
         for i in range(len(c.reason)):
             ok = c.reason[i] == 0
             n_valid += int(ok)
-            draw_grasp(p3, *c.centres_uv[i], c.angles_rad[i], c.length_px[i],
+            u, v = c.centres_uv[i]
+            draw_grasp(p3, u, v, c.angles_rad[i], c.length_px[i],
                        c.breadth_px[i], _GREEN if ok else _RED)  # fmt: skip
     _label(p3, f"3 candidates ({n_valid} valid)")
 

@@ -27,7 +27,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--objects-per-round", default="5", metavar="K", help="objects per clutter round (5)"
     )
     parser.add_argument(
-        "--strategy", default="all", metavar="skeleton|centroid|pca|all", help="(default all)"
+        "--strategy",
+        default="all",
+        metavar="skeleton|centroid|pca|paper|all",
+        help="all = skeleton, centroid and pca; paper = the literal paper method (default all)",
     )
     parser.add_argument("--seed", default="0", metavar="S", help="seed of the scenes (0)")
     parser.add_argument("--workers", default="1", metavar="W", help="local processes (1)")

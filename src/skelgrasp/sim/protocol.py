@@ -162,6 +162,13 @@ def build_round_scene(
     return scene
 
 
+def detector_config(strategy: str) -> DetectorConfig:
+    """The detector of a benchmark strategy; ``paper`` is the paper's literal skeleton method."""
+    if strategy == "paper":
+        return DetectorConfig.paper("skeleton")
+    return DetectorConfig(strategy=strategy)
+
+
 def run_round(
     scenario: str,
     source: ObjectSource,
@@ -178,7 +185,7 @@ def run_round(
     import time
 
     start = time.perf_counter()
-    detector = detector or DetectorConfig(strategy=strategy)
+    detector = detector or detector_config(strategy)
     scene = build_round_scene(scenario, source, seed, round_index, k, cfg)
     spawned = len(scene.active())
     names = tuple(o.kind for o in scene.objects)

@@ -28,7 +28,7 @@ from .protocol import ObjectSource, RoundResult
 
 __all__ = ["BenchSpec", "aggregate", "pending_tasks", "run_benchmark", "run_task"]
 
-STRATEGY_CHOICES = ("skeleton", "centroid", "pca")
+STRATEGY_CHOICES = ("skeleton", "centroid", "pca", "paper")
 
 
 @dataclass(frozen=True)
@@ -78,9 +78,10 @@ class BenchSpec:
         d["strategies"] = list(self.strategies)
         d["urdfs"] = len(self.urdfs)
         d["sim"] = self.sim_config.to_dict()
-        from .. import DetectorConfig, __version__
+        from .. import __version__
+        from .protocol import detector_config
 
-        d["detector"] = {s: DetectorConfig(strategy=s).to_dict() for s in self.strategies}
+        d["detector"] = {s: detector_config(s).to_dict() for s in self.strategies}
         d["skelgrasp_version"] = __version__
         return d
 
