@@ -42,11 +42,14 @@ class Loop(NamedTuple):
     is_rim : bool
         True when most loop points lie on an object's rim (the near side of a depth
         edge); False when the loop runs on the surface around an object.
+    from_footprint : bool
+        True for the outline of a footprint on the support surface.
     """
 
     pixels_rc: np.ndarray
     start_depth_m: float
     is_rim: bool
+    from_footprint: bool = False
 
 
 def layer_masks(
@@ -242,7 +245,7 @@ def footprint_loops(footprint: np.ndarray, depth: np.ndarray, config: LoopConfig
         z = depth[pix[:, 0], pix[:, 1]]
         z = z[z > 0]
         if len(z):
-            loops.append(Loop(pix, float(z.min()), True))
+            loops.append(Loop(pix, float(z.min()), True, True))
     return loops
 
 

@@ -22,7 +22,7 @@ from .camera import Intrinsics, check_depth, points_from_depth
 from .candidates import centroid_candidates, pca_candidates, skeleton_candidates
 from .cleanup import clean_boundary, inside_view
 from .config import DetectorConfig
-from .contour import find_loops
+from .contour import Loop, find_loops
 from .errors import InputError
 from .region import loop_region, loop_window, region_centroid
 from .result import Detection, Grasp, ObjectRegion
@@ -170,64 +170,12 @@ def _detect_from_score(
             footprint=above,
         )
 
-    objects: list[ObjectRegion] = []
-    taken = np.zeros(depth.shape, dtype=bool)
-    max_px = config.region.max_region_fraction * depth.size
-    for loop in loops:
-        if len(objects) == config.loops.max_objects:
-            break
-        with timer.stage("regions"):
-            region = loop_region(
-                loop.pixels_rc,
-                depth,
-                config.region,
-                is_rim=loop.is_rim,
-                layer_jump_m=config.loops.layer_jump_m,
-            )
-            # The enclosed region lies in the loop's box; the paper's flood fill may not.
-            win = (
-                loop_window(loop.pixels_rc, depth.shape)
-                if config.region.method == "enclosed"
-                else (slice(None), slice(None))
-            )
-            if above is not None and config.region.method == "enclosed":
-                region[win] &= above[win]
-            part = region[win]
-            area = int(part.sum())
-            if area < config.region.min_region_px or area > max_px:
-                continue
-            if _touches_border(region, config.region.border_px):
-                continue
-            limit = config.region.max_overlap * area
-            if cut is not None and (part & cut[win]).sum() > limit:
-                continue  # part of something the image border cuts (often the robot)
-            if (part & taken[win]).sum() > limit:
-                continue
-            taken[win] |= part
-            # The later stages work in the window, in its own pixel coordinates.
-            offset = np.array([win[1].start or 0, win[0].start or 0], dtype=np.float64)
-            u, v = region_centroid(part)
-            centroid = (u + offset[0], v + offset[1])
-        with timer.stage("skeleton"):
-            skeleton = np.zeros_like(region)
-            skeleton[win] = skeletonize(part, config.skeleton)
-        with timer.stage("candidates"):
-            local = (centroid[0] - offset[0], centroid[1] - offset[1])
-            centres, angles = _strategy_candidates(config, part, skeleton[win], local)
-            centres = centres + offset
-        with timer.stage("selection"):
-            cands = evaluate_candidates(
-                centres,
-                angles,
-                region=region,
-                depth=depth,
-                intrinsics=intrinsics,
-                centroid_uv=centroid,
-                gripper=config.gripper,
-                config=config.selection,
-                level=level if config.selection.clearance_along == "support" else None,
-            )
-        objects.append(ObjectRegion(len(objects), loop, region, centroid, skeleton, cands))
+    with timer.stage("regions"):
+        accepted = _accept_regions(loops, depth, config, above, cut)
+    objects = [
+        _object(i, loop, region, win, depth, intrinsics, config, level, timer)
+        for i, (loop, region, win) in enumerate(accepted)
+    ]
 
     grasps = []
     for obj in objects:
@@ -259,6 +207,105 @@ def _support_height(
     median_z = float(np.median(depth[depth > 0]))
     window = int(round(config.support.background_window_m * intrinsics.fx / median_z)) | 1
     return height_above_background(depth, window)
+
+
+_Window = tuple[slice, slice]
+
+
+def _accept_regions(
+    loops: list[Loop],
+    depth: np.ndarray,
+    config: DetectorConfig,
+    above: np.ndarray | None,
+    cut: np.ndarray | None,
+) -> list[tuple[Loop, np.ndarray, _Window]]:
+    """The object region of each loop that passes the region checks, in loop order.
+
+    A footprint region that holds exactly one earlier region (>= 80 % of its pixels) is
+    the whole of that object, seen from its highest part (a stepped object, the weight
+    of a dumbbell): it takes that region's place. Other regions that mostly overlap
+    earlier ones are duplicates and are dropped.
+    """
+    accepted: list[tuple[Loop, np.ndarray, _Window]] = []
+    taken = np.zeros(depth.shape, dtype=bool)
+    max_px = config.region.max_region_fraction * depth.size
+    enclosed = config.region.method == "enclosed"
+    for loop in loops:
+        if len(accepted) == config.loops.max_objects:
+            break
+        region = loop_region(
+            loop.pixels_rc,
+            depth,
+            config.region,
+            is_rim=loop.is_rim,
+            layer_jump_m=config.loops.layer_jump_m,
+        )
+        # The enclosed region lies in the loop's box; the paper's flood fill may not.
+        win = loop_window(loop.pixels_rc, depth.shape) if enclosed else (slice(None), slice(None))
+        if above is not None and enclosed:
+            region[win] &= above[win]
+        part = region[win]
+        area = int(part.sum())
+        if area < config.region.min_region_px or area > max_px:
+            continue
+        if _touches_border(region, config.region.border_px):
+            continue
+        limit = config.region.max_overlap * area
+        if cut is not None and (part & cut[win]).sum() > limit:
+            continue  # part of something the image border cuts (often the robot)
+        if loop.from_footprint:
+            inside = [
+                j
+                for j, (_, other, other_win) in enumerate(accepted)
+                if (other[other_win] & region[other_win]).sum() >= 0.8 * other[other_win].sum()
+            ]
+            if len(inside) == 1:
+                accepted[inside[0]] = (loop, region, win)
+                taken[win] |= part
+                continue
+        if (part & taken[win]).sum() > limit:
+            continue
+        taken[win] |= part
+        accepted.append((loop, region, win))
+    return accepted
+
+
+def _object(
+    object_id: int,
+    loop: Loop,
+    region: np.ndarray,
+    win: _Window,
+    depth: np.ndarray,
+    intrinsics: Intrinsics,
+    config: DetectorConfig,
+    level: np.ndarray | None,
+    timer: _Timer,
+) -> ObjectRegion:
+    """Centroid, skeleton and evaluated candidates of one object region."""
+    part = region[win]
+    # The later stages work in the window, in its own pixel coordinates.
+    offset = np.array([win[1].start or 0, win[0].start or 0], dtype=np.float64)
+    u, v = region_centroid(part)
+    centroid = (u + offset[0], v + offset[1])
+    with timer.stage("skeleton"):
+        skeleton = np.zeros_like(region)
+        skeleton[win] = skeletonize(part, config.skeleton)
+    with timer.stage("candidates"):
+        centres, angles = _strategy_candidates(config, part, skeleton[win], (u, v))
+        centres = centres + offset
+    with timer.stage("selection"):
+        cands = evaluate_candidates(
+            centres,
+            angles,
+            region=region,
+            depth=depth,
+            intrinsics=intrinsics,
+            centroid_uv=centroid,
+            gripper=config.gripper,
+            config=config.selection,
+            level=level if config.selection.clearance_along == "support" else None,
+        )
+    return ObjectRegion(object_id, loop, region, centroid, skeleton, cands)
 
 
 def _border_components(mask: np.ndarray, border_px: int) -> np.ndarray | None:
