@@ -76,7 +76,7 @@ def test_run_writes_json(dataset, tmp_path, capsys):
     out = tmp_path / "speed.json"
     args = parser.parse_args(
         ["--frames", str(dataset / "single"), "--repeat", "1", "--warmup", "0",
-         "--no-reference", "--json", str(out)]
+         "--no-reference", "--cloud-voxel-m", "0", "--json", str(out)]
     )  # fmt: skip
     assert speed.run(args) == 0
     data = json.loads(out.read_text())
@@ -92,3 +92,17 @@ def test_run_rejects_bad_repeat():
     speed.add_arguments(parser)
     with pytest.raises(InputError, match="--repeat"):
         speed.run(parser.parse_args(["--repeat", "0"]))
+
+
+def test_time_cloud_on_a_coarse_voxel_grid():
+    from skelgrasp.boundary import boundary_score_cloud, boundary_score_kdtree
+
+    pts, _ = speed.voxel_cloud(0.02)
+    # One point per 2 cm cube: no two points share a cube.
+    keys = {tuple(k) for k in np.floor(pts / 0.02).astype(int)}
+    assert len(keys) == len(pts)
+    fast, _ = boundary_score_cloud(pts[:3000])
+    slow, _ = boundary_score_kdtree(pts[:3000])
+    np.testing.assert_allclose(fast, slow, atol=1e-4)
+    result = speed.time_cloud(0.02, repeat=1, warmup=0)
+    assert result["points"] == len(pts) and result["boundary_median_ms"] > 0

@@ -94,6 +94,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="runs of the paper-literal k-d tree step per frame (1; it takes 10-30 s)",
     )
     parser.add_argument("--no-reference", action="store_true", help="skip the paper-literal step")
+    parser.add_argument(
+        "--cloud-voxel-m",
+        type=float,
+        default=0.005,
+        metavar="V",
+        help="also time the unorganized path on the demo frame voxelized at V m (0 skips)",
+    )
     parser.add_argument("--json", type=Path, metavar="OUT", help="write the results here")
 
 
@@ -307,6 +314,55 @@ def format_table(rows: list[FrameTiming]) -> str:
     return "\n".join(lines)
 
 
+_STAGES = ("boundary", "cleanup", "support", "loops", "regions", "skeleton", "candidates",
+           "selection", "total")  # fmt: skip
+
+
+def format_stages(rows: list[FrameTiming]) -> str:
+    """Median milliseconds of every detector stage, one line per frame."""
+    head = f"{'frame':<24}" + "".join(f"{name[:9]:>10}" for name in _STAGES)
+    lines = [head, "-" * len(head)]
+    for r in rows:
+        cells = "".join(f"{r.stages_ms.get(name, 0.0):>10.1f}" for name in _STAGES)
+        lines.append(f"{r.name:<24}{cells}")
+    lines.append("median ms per stage over the timed runs (pruned boundary path)")
+    return "\n".join(lines)
+
+
+def voxel_cloud(voxel_m: float) -> tuple[np.ndarray, Intrinsics]:
+    """The demo frame's points, one (the first) per ``voxel_m`` cube: an unorganized cloud."""
+    import numpy as np
+
+    from ..camera import points_from_depth
+    from ..synthetic import demo_scene
+
+    scene = demo_scene(0)
+    pts = points_from_depth(scene.depth, scene.intrinsics).reshape(-1, 3).astype(np.float64)
+    pts = pts[pts[:, 2] > 0]
+    keys = np.floor(pts / voxel_m).astype(np.int64)
+    _, first = np.unique(keys, axis=0, return_index=True)
+    return pts[np.sort(first)], scene.intrinsics
+
+
+def time_cloud(voxel_m: float, repeat: int, warmup: int) -> dict[str, Any]:
+    """Median and p90 of the unorganized boundary score and of ``detect_cloud``."""
+    from ..boundary import boundary_score_cloud
+    from ..detector import detect_cloud
+
+    pts, intr = voxel_cloud(voxel_m)
+    for _ in range(warmup):
+        boundary_score_cloud(pts)
+    score_ms = _time_ms(lambda: boundary_score_cloud(pts), repeat)
+    detect_ms = _time_ms(lambda: detect_cloud(pts, intr), max(1, repeat // 4))
+    return {
+        "voxel_m": voxel_m,
+        "points": int(len(pts)),
+        "boundary_median_ms": round(_quantile(score_ms, 0.5), 2),
+        "boundary_p90_ms": round(_quantile(score_ms, 0.9), 2),
+        "detect_median_ms": round(_quantile(detect_ms, 0.5), 2),
+    }
+
+
 def _environment() -> dict[str, Any]:
     import numba
 
@@ -336,11 +392,25 @@ def run(args: argparse.Namespace) -> int:
             time_frame(frame, repeat=args.repeat, warmup=args.warmup, reference_repeat=ref_repeat)
         )
         print(f"timed {frame.name}", flush=True)
+    cloud = None
+    if args.cloud_voxel_m < 0:
+        raise InputError(f"--cloud-voxel-m must be >= 0, got {args.cloud_voxel_m}")
+    if args.cloud_voxel_m > 0:
+        cloud = time_cloud(args.cloud_voxel_m, args.repeat, args.warmup)
     env = _environment()
     print(format_table(rows))
+    print()
+    print(format_stages(rows))
+    if cloud is not None:
+        print(
+            f"\nunorganized cloud ({cloud['points']} points, {cloud['voxel_m'] * 1e3:.0f} mm "
+            f"voxels of the demo frame): boundary median {cloud['boundary_median_ms']:.1f} ms, "
+            f"p90 {cloud['boundary_p90_ms']:.1f} ms; detect_cloud median "
+            f"{cloud['detect_median_ms']:.1f} ms"
+        )
     print(f"environment: {env}")
     if args.json is not None:
-        out = {"frames": [asdict(r) for r in rows], "environment": env}
+        out = {"frames": [asdict(r) for r in rows], "cloud": cloud, "environment": env}
         tmp = args.json.with_name(args.json.name + ".tmp")
         try:
             tmp.write_text(json.dumps(out, indent=2))
