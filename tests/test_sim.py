@@ -378,3 +378,16 @@ def test_paper_strategy_is_the_literal_detector():
 
     assert detector_config("paper") == DetectorConfig.paper("skeleton")
     assert detector_config("pca") == DetectorConfig(strategy="pca")
+
+
+def test_settings_reach_the_detector_and_bad_ones_are_errors(tmp_path, capsys):
+    from skelgrasp.cli import main
+    from skelgrasp.sim.protocol import detector_config
+
+    cfg = detector_config("skeleton", (("selection__opening_weight", 0.5),))
+    assert cfg.selection.opening_weight == 0.5
+    rc = main(["bench", "sim", "--rounds", "1", "--set", "selection.no_such=1",
+               "--out", str(tmp_path / "x")])  # fmt: skip
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and err[0].startswith("error: ") and "no_such" in err[0]
+    assert not (tmp_path / "x").exists()

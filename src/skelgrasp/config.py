@@ -24,6 +24,7 @@ __all__ = [
     "SkeletonConfig",
     "STRATEGIES",
     "SupportConfig",
+    "parse_setting",
 ]
 
 STRATEGIES = ("skeleton", "centroid", "pca")
@@ -39,6 +40,26 @@ def _check_positive(obj: object, *names: str) -> None:
         value = getattr(obj, name)
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
             raise InputError(f"{name} must be a positive number, got {value!r}")
+
+
+def parse_setting(text: str) -> tuple[str, Any]:
+    """Parse ``GROUP.FIELD=VALUE`` (as the CLIs' ``--set`` takes it) into the keyword
+    ``GROUP__FIELD`` of :meth:`DetectorConfig.with_options` and a bool, int, float or str."""
+    key, sep, raw = text.partition("=")
+    if not sep or not key:
+        raise InputError(f"expected GROUP.FIELD=VALUE, got {text!r}")
+    value: Any
+    if raw.lower() in ("true", "false"):
+        value = raw.lower() == "true"
+    else:
+        try:
+            value = int(raw)
+        except ValueError:
+            try:
+                value = float(raw)
+            except ValueError:
+                value = raw
+    return key.replace(".", "__"), value
 
 
 @dataclass(frozen=True)
@@ -310,6 +331,10 @@ class SelectionConfig:
         to ``finger_clearance_m`` it is the paper's fixed clearance.
     floor_margin_m : float
         Height above the floor at which the fingertips stop.
+    opening_weight : float
+        Ranking: a candidate's cost is its distance to the centroid plus this times its
+        needed opening (both px). 0 is the paper's nearest-the-centroid rule; a positive
+        weight prefers narrow grasps, which pinch less and slip less.
     clearance_along : {"camera", "support"}
         ``camera`` (default) measures clearance in depth along the optical axis, which is
         the approach direction the grasps report. ``support`` measures it as height above
@@ -321,6 +346,7 @@ class SelectionConfig:
     min_finger_clearance_m: float = 0.01
     floor_margin_m: float = 0.005
     clearance_along: Literal["camera", "support"] = "camera"
+    opening_weight: float = 0.0
     clearance_reference: Literal["surface", "centroid"] = "surface"
     finger_placement: Literal["adaptive", "max_opening"] = "adaptive"
     finger_margin_m: float = 0.01
@@ -333,6 +359,8 @@ class SelectionConfig:
                 f"finger_clearance_m={self.finger_clearance_m}"
             )
         _check_choice("clearance_along", self.clearance_along, ("camera", "support"))
+        if not self.opening_weight >= 0:
+            raise InputError(f"opening_weight must be >= 0, got {self.opening_weight!r}")
         if self.floor_margin_m < 0:
             raise InputError(f"floor_margin_m must be >= 0, got {self.floor_margin_m!r}")
         _check_choice("clearance_reference", self.clearance_reference, ("surface", "centroid"))
@@ -387,9 +415,12 @@ class DetectorConfig:
                 nested.setdefault(group, {})[name] = value
             else:
                 top[key] = value
-        for group, values in nested.items():
-            top[group] = replace(getattr(self, group), **values)
-        return replace(self, **top)
+        try:
+            for group, values in nested.items():
+                top[group] = replace(getattr(self, group), **values)
+            return replace(self, **top)
+        except (TypeError, AttributeError) as exc:
+            raise InputError(f"unknown detector setting: {exc}") from None
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)

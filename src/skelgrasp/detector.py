@@ -179,7 +179,7 @@ def _detect_from_score(
 
     grasps = []
     for obj in objects:
-        order = obj.candidates.ranking()
+        order = obj.candidates.ranking(config.selection.opening_weight)
         if len(order):
             grasps.append(_make_grasp(obj, int(order[0]), intrinsics, cam_to_base))
     timer.ms["total"] = (time.perf_counter() - start) * 1e3

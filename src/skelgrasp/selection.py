@@ -86,13 +86,16 @@ class CandidateSet(NamedTuple):
     def valid(self) -> np.ndarray:
         return self.reason == 0
 
-    def ranking(self) -> np.ndarray:
-        """Indices of the valid candidates, nearest the centroid first.
+    def ranking(self, opening_weight: float = 0.0) -> np.ndarray:
+        """Indices of the valid candidates, best first.
 
-        Ties go to the narrower opening, then to the lower index, so the order is total.
+        The cost is the distance to the centroid (the paper's rule) plus
+        ``opening_weight`` times the needed opening, both in pixels. Ties go to the
+        narrower opening, then to the lower index, so the order is total.
         """
         idx = np.flatnonzero(self.valid)
-        keys = (idx, self.opening_px[idx], self.centroid_distance_px[idx])
+        cost = self.centroid_distance_px[idx] + opening_weight * self.opening_px[idx]
+        keys = (idx, self.opening_px[idx], cost)
         return idx[np.lexsort(keys)]
 
 

@@ -33,6 +33,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="all = skeleton, centroid and pca; paper = the literal paper method (default all)",
     )
     parser.add_argument("--seed", default="0", metavar="S", help="seed of the scenes (0)")
+    parser.add_argument(
+        "--set",
+        dest="settings",
+        action="append",
+        default=[],
+        metavar="GROUP.FIELD=VALUE",
+        help="change one DetectorConfig field for every strategy (repeatable)",
+    )
     parser.add_argument("--workers", default="1", metavar="W", help="local processes (1)")
     parser.add_argument("--ray", default=None, metavar="ADDRESS", help="run on a Ray cluster")
     parser.add_argument("--no-noise", action="store_true", help="exact depth, no Kinect noise")
@@ -89,11 +97,16 @@ def run(args: argparse.Namespace) -> int:
     workers = _int(args, "workers", minimum=1)
     strategies = ("skeleton", "centroid", "pca") if args.strategy == "all" else (args.strategy,)
     import_mujoco()
+    from ..config import parse_setting
+    from .protocol import detector_config
     from .runner import BenchSpec, run_benchmark
 
+    settings = tuple(parse_setting(text) for text in args.settings)
+    for s in strategies:
+        detector_config(s, settings)  # an unknown field fails here, before any work
     spec = BenchSpec(
         args.scenario, args.objects, rounds, k, strategies, seed, _urdfs(args.objects),
-        noise=not args.no_noise,
+        noise=not args.no_noise, settings=settings,
     )  # fmt: skip
     out = Path(args.out)
     if out.exists() and not out.is_dir():

@@ -162,11 +162,11 @@ def build_round_scene(
     return scene
 
 
-def detector_config(strategy: str) -> DetectorConfig:
-    """The detector of a benchmark strategy; ``paper`` is the paper's literal skeleton method."""
-    if strategy == "paper":
-        return DetectorConfig.paper("skeleton")
-    return DetectorConfig(strategy=strategy)
+def detector_config(strategy: str, settings: tuple[tuple[str, object], ...] = ()) -> DetectorConfig:
+    """The detector of a benchmark strategy; ``paper`` is the paper's literal skeleton
+    method. ``settings`` are ``with_options`` changes, as ``--set`` gives them."""
+    base = DetectorConfig.paper("skeleton") if strategy == "paper" else DetectorConfig(strategy)
+    return base.with_options(**dict(settings))
 
 
 def run_round(

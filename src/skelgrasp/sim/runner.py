@@ -21,6 +21,7 @@ import time
 from collections.abc import Iterable, Iterator
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any
 
 from ..errors import InputError
 from .config import SCENARIOS, SimConfig
@@ -44,6 +45,7 @@ class BenchSpec:
     urdfs: tuple[str, ...] = ()
     noise: bool = True
     max_pictures_per_round: int = 1
+    settings: tuple[tuple[str, Any], ...] = ()
 
     def __post_init__(self) -> None:
         if self.scenario not in SCENARIOS:
@@ -81,7 +83,8 @@ class BenchSpec:
         from .. import __version__
         from .protocol import detector_config
 
-        d["detector"] = {s: detector_config(s).to_dict() for s in self.strategies}
+        d["settings"] = [list(kv) for kv in self.settings]
+        d["detector"] = {s: detector_config(s, self.settings).to_dict() for s in self.strategies}
         d["skelgrasp_version"] = __version__
         return d
 
@@ -92,12 +95,13 @@ def task_name(round_index: int, strategy: str) -> str:
 
 def run_task(spec: BenchSpec, round_index: int, strategy: str) -> dict:
     """One (round, strategy), as the JSON-ready dict written to rounds/ (pictures as hex)."""
-    from .protocol import run_round
+    from .protocol import detector_config, run_round
 
     k = spec.objects_per_round
     res = run_round(
         spec.scenario, spec.source, strategy, round_index, seed=spec.seed, k=k,
         cfg=spec.sim_config, max_pictures=spec.max_pictures_per_round,
+        detector=detector_config(strategy, spec.settings),
     )  # fmt: skip
     out = res.to_dict()
     out["pictures"] = {name: png.hex() for name, png in res.pictures.items()}
