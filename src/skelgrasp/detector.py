@@ -221,10 +221,8 @@ def _accept_regions(
 ) -> list[tuple[Loop, np.ndarray, _Window]]:
     """The object region of each loop that passes the region checks, in loop order.
 
-    A footprint region that holds exactly one earlier region (>= 80 % of its pixels) is
-    the whole of that object, seen from its highest part (a stepped object, the weight
-    of a dumbbell): it takes that region's place. Other regions that mostly overlap
-    earlier ones are duplicates and are dropped.
+    Regions that mostly overlap earlier ones are duplicates (the surround of an object,
+    its footprint after its rim) and are dropped.
     """
     accepted: list[tuple[Loop, np.ndarray, _Window]] = []
     taken = np.zeros(depth.shape, dtype=bool)
@@ -253,16 +251,6 @@ def _accept_regions(
         limit = config.region.max_overlap * area
         if cut is not None and (part & cut[win]).sum() > limit:
             continue  # part of something the image border cuts (often the robot)
-        if loop.from_footprint:
-            inside = [
-                j
-                for j, (_, other, other_win) in enumerate(accepted)
-                if (other[other_win] & region[other_win]).sum() >= 0.8 * other[other_win].sum()
-            ]
-            if len(inside) == 1:
-                accepted[inside[0]] = (loop, region, win)
-                taken[win] |= part
-                continue
         if (part & taken[win]).sum() > limit:
             continue
         taken[win] |= part
