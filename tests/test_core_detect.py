@@ -113,3 +113,19 @@ def test_cloud_path_finds_the_box():
     g = det.best
     assert g is not None
     assert scene.labels[int(round(g.v_px)), int(round(g.u_px))] == 0
+
+
+def test_skeleton_strategy_adds_the_principal_axis_candidates():
+    from skelgrasp.candidates import pca_candidates
+
+    scene = _single_box_scene(0.3, 0.0)
+    on = detect(scene.depth, scene.intrinsics)
+    off = detect(
+        scene.depth,
+        scene.intrinsics,
+        config=DetectorConfig().with_options(candidates__with_principal_axis=False),
+    )
+    n_on = len(on.objects[0].candidates.reason)
+    n_off = len(off.objects[0].candidates.reason)
+    n_axis = len(pca_candidates(on.objects[0].region)[0])
+    assert n_axis > 0 and n_on == n_off + n_axis

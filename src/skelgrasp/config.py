@@ -295,12 +295,19 @@ class CandidateConfig:
         Orientations swept by the ``centroid`` strategy.
     pca_step_px : float
         Spacing of candidates along the major axis for the ``pca`` strategy.
+    with_principal_axis : bool
+        ``skeleton`` strategy: add the ``pca`` candidates (the paper calls the two
+        baselines special cases of its method), so that a convex object is grasped
+        across its principal axis at the centroid whenever that is valid. Measured in
+        the simulator on four scenario/object sets (see ``docs/sim.md``): skeleton grasp
+        success 83.0 % with, 81.8 % without, summed over the sets.
     """
 
     fit_radius_px: float = 10.0
     line_fit: Literal["tls", "paper"] = "tls"
     n_angles: int = 16
     pca_step_px: float = 2.0
+    with_principal_axis: bool = True
 
     def __post_init__(self) -> None:
         _check_positive(self, "fit_radius_px", "n_angles", "pca_step_px")
@@ -397,7 +404,7 @@ class DetectorConfig:
             support=SupportConfig(enabled=False),
             region=RegionConfig(method="flood", border_px=0),
             skeleton=SkeletonConfig(method="morphological"),
-            candidates=CandidateConfig(line_fit="paper"),
+            candidates=CandidateConfig(line_fit="paper", with_principal_axis=False),
             selection=SelectionConfig(
                 clearance_reference="centroid",
                 finger_placement="max_opening",

@@ -128,8 +128,15 @@ def detect_cloud(
 def _strategy_candidates(
     config: DetectorConfig, region: np.ndarray, skeleton: np.ndarray, centroid: tuple[float, float]
 ) -> tuple[np.ndarray, np.ndarray]:
+    def skeleton_and_axis() -> tuple[np.ndarray, np.ndarray]:
+        centres, angles = skeleton_candidates(skeleton, config.candidates)
+        if not config.candidates.with_principal_axis:
+            return centres, angles
+        axis_centres, axis_angles = pca_candidates(region, config.candidates)
+        return np.concatenate([centres, axis_centres]), np.concatenate([angles, axis_angles])
+
     makers: dict[str, Callable[[], tuple[np.ndarray, np.ndarray]]] = {
-        "skeleton": lambda: skeleton_candidates(skeleton, config.candidates),
+        "skeleton": skeleton_and_axis,
         "centroid": lambda: centroid_candidates(centroid, config.candidates),
         "pca": lambda: pca_candidates(region, config.candidates),
     }
