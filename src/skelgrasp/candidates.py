@@ -186,8 +186,8 @@ def pca_candidates(
     along the minor axis."""
     (mu, mv), major = principal_axis(region)
     h, w = region.shape
-    reach = float(np.hypot(h, w))
-    t = np.arange(-reach, reach + 1e-9, config.pca_step_px)
+    n = int(np.ceil(np.hypot(h, w) / config.pca_step_px))
+    t = config.pca_step_px * np.arange(-n, n + 1)  # symmetric: one candidate at the centroid
     u = mu + t * np.cos(major)
     v = mv + t * np.sin(major)
     ui = np.rint(u).astype(np.int64)
