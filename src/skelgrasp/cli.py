@@ -16,7 +16,7 @@ from typing import NoReturn
 from ._version import __version__
 from .errors import InputError
 
-__all__ = ["main"]
+__all__ = ["main", "positive_float"]
 
 # Subcommands implemented in optional subpackages: (group, name) -> module.
 _PLUGINS = {
@@ -33,7 +33,8 @@ class _Parser(argparse.ArgumentParser):
         raise InputError(message)
 
 
-def _positive(text: str) -> float:
+def positive_float(text: str) -> float:
+    """argparse type: a number > 0 (for the plugins' options too)."""
     try:
         value = float(text)
     except ValueError:
@@ -47,10 +48,10 @@ def _add_detector_options(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("detector")
     g.add_argument("--strategy", choices=("skeleton", "centroid", "pca"), default="skeleton")
     g.add_argument("--paper", action="store_true", help="the paper's literal method")
-    g.add_argument("--gripper-opening-m", type=_positive, help="maximum opening (0.10)")
-    g.add_argument("--finger-width-m", type=_positive, help="finger width (0.025)")
-    g.add_argument("--finger-clearance-m", type=_positive, help="clearance (0.03)")
-    g.add_argument("--radius-m", type=_positive, help="boundary radius (0.02)")
+    g.add_argument("--gripper-opening-m", type=positive_float, help="maximum opening (0.10)")
+    g.add_argument("--finger-width-m", type=positive_float, help="finger width (0.025)")
+    g.add_argument("--finger-clearance-m", type=positive_float, help="clearance (0.03)")
+    g.add_argument("--radius-m", type=positive_float, help="boundary radius (0.02)")
     g.add_argument("--threshold", type=float, help="boundary threshold (0.35)")
 
 
@@ -88,7 +89,7 @@ def _build_parser() -> _Parser:
         det.add_argument(f"--{name}", type=float)
     det.add_argument("--width", type=int, help="image width for --cloud with --fx...")
     det.add_argument("--height", type=int, help="image height for --cloud with --fx...")
-    det.add_argument("--depth-scale", type=_positive, default=0.001, help="m per PNG unit")
+    det.add_argument("--depth-scale", type=positive_float, default=0.001, help="m per PNG unit")
     det.add_argument("--depth-kind", choices=("z", "range"), default="z")
     det.add_argument("--cam-to-base", type=Path, help="4x4 camera pose in the robot base")
     det.add_argument("--json", type=Path, help="write the result JSON here")

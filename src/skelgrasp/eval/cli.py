@@ -11,6 +11,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+from ..cli import positive_float as _positive
 from ..errors import InputError
 
 __all__ = ["add_arguments", "run"]
@@ -30,16 +31,6 @@ def _ids(text: str) -> list[int]:
             f"expected sample numbers like 100-139 or 100,105, got {text!r}"
         ) from None
     return out
-
-
-def _positive(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
-    return value
 
 
 def _setting(text: str) -> tuple[str, Any]:
