@@ -71,3 +71,10 @@ def test_range_to_depth_and_back_projection():
     idx = np.arange(INTR.width * INTR.height)[::997]
     np.testing.assert_allclose(uv[:, 0], idx % INTR.width, atol=1e-3)
     np.testing.assert_allclose(uv[:, 1], idx // INTR.width, atol=1e-3)
+
+
+def test_intrinsics_accept_numpy_scalars_and_store_python_numbers():
+    intr = Intrinsics(np.float32(525), np.float64(525), 319.5, 239.5, np.int64(640), 480)
+    assert intr == Intrinsics(525.0, 525.0, 319.5, 239.5, 640, 480)
+    assert type(intr.fx) is float and type(intr.width) is int
+    json.dumps(intr.to_dict())

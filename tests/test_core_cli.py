@@ -76,6 +76,15 @@ def _bad_inputs(files, tmp_path):
     np.save(invalid, np.full((480, 640), np.nan, dtype=np.float32))
     neg = tmp_path / "neg.json"
     neg.write_text(json.dumps({**INTR, "fx": -1}))
+    small = tmp_path / "small.npy"
+    np.save(small, np.ones((4, 5), dtype=np.float32))
+    badply = tmp_path / "bad.ply"
+    badply.write_bytes(b"ply\nformat ascii 1.0\nelement vertex x\nend_header")
+    shortpcd = tmp_path / "short.pcd"
+    shortpcd.write_text(
+        "VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 4\n"
+        "HEIGHT 3\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS 2\nDATA ascii\n0 0 1\n0 0 1\n"
+    )
     badtf = tmp_path / "badtf.json"
     badtf.write_text(json.dumps(np.ones((4, 4)).tolist()))
     depth = str(files / "depth.npy")
@@ -87,27 +96,12 @@ def _bad_inputs(files, tmp_path):
         "no valid pixel": (["--depth", str(invalid), *intr], "no valid pixel"),
         "no intrinsics": (["--depth", depth], "--intrinsics"),
         "negative fx": (["--depth", depth, "--intrinsics", str(neg)], "fx"),
-        "size mismatch": (
-            [
-                "--depth",
-                depth,
-                "--fx",
-                "1",
-                "--fy",
-                "1",
-                "--cx",
-                "1",
-                "--cy",
-                "1",
-                "--intrinsics",
-                str(files / "cam.json"),
-                "--depth-kind",
-                "range",
-                "--depth-scale",
-                "-1",
-            ],
-            "depth-scale",
-        ),  # fmt: skip
+        "size mismatch": (["--depth", str(small), *intr], "intrinsics say"),
+        "negative scale": (["--depth", depth, *intr, "--depth-scale", "-1"], "depth-scale"),
+        "infinite opening": (["--depth", depth, *intr, "--gripper-opening-m", "inf"], "opening"),
+        "binary intrinsics": (["--depth", depth, "--intrinsics", str(corrupt)], "intrinsics"),
+        "bad PLY": (["--cloud", str(badply), *intr], "PLY"),
+        "short PCD": (["--depth", str(shortpcd), *intr], "points"),
         "unknown strategy": (["--depth", depth, *intr, "--strategy", "magic"], "strategy"),
         "bad transform": (["--depth", depth, *intr, "--cam-to-base", str(badtf)], "transform"),
         "bad colour": (["--depth", depth, *intr, "--color", str(corrupt)], "colour"),
@@ -119,7 +113,8 @@ def _bad_inputs(files, tmp_path):
 @pytest.mark.parametrize("case", [
     "missing file", "corrupt file", "wrong shape", "no valid pixel", "no intrinsics",
     "negative fx", "size mismatch", "unknown strategy", "bad transform", "bad colour",
-    "bad opening", "bad threshold",
+    "bad opening", "bad threshold", "negative scale", "infinite opening", "binary intrinsics",
+    "bad PLY", "short PCD",
 ])  # fmt: skip
 def test_bad_input_is_one_error_line_and_no_output(case, files, tmp_path, capsys):
     argv, needle = _bad_inputs(files, tmp_path)[case]
@@ -130,6 +125,24 @@ def test_bad_input_is_one_error_line_and_no_output(case, files, tmp_path, capsys
     assert needle in _error_line(capsys)
     assert not out.exists() and not viz.exists()
     assert not list(tmp_path.glob(".*tmp*"))
+
+
+def test_outputs_are_all_or_nothing(files, tmp_path, capsys):
+    # The picture's target is a folder: the JSON must not be written either.
+    (tmp_path / "pic.png").mkdir()
+    rc = main(["detect", "--depth", str(files / "depth.npy"), "--intrinsics",
+               str(files / "cam.json"), "--json", str(tmp_path / "g.json"),
+               "--viz", str(tmp_path / "pic.png")])  # fmt: skip
+    assert rc == 2 and "folder" in _error_line(capsys)
+    assert not (tmp_path / "g.json").exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["pic.png"]
+
+
+def test_demo_into_a_file_is_an_error(tmp_path, capsys):
+    target = tmp_path / "file"
+    target.write_text("x")
+    assert main(["demo", "--out", str(target)]) == 2
+    assert "output folder" in _error_line(capsys)
 
 
 def test_missing_output_folder_is_an_error(files, tmp_path, capsys):

@@ -85,13 +85,18 @@ def test_box_is_grasped_across_its_short_side():
     assert 0.05 < g.opening_m < 0.08  # 5 cm box plus margins
 
 
-def test_all_strategies_and_the_paper_variant_run(demo):
+def test_all_strategies_and_the_paper_variant_find_grasps(demo):
     for strategy in ("skeleton", "centroid", "pca"):
-        for config in (DetectorConfig(strategy), DetectorConfig.paper(strategy)):
-            det = detect(demo.depth, demo.intrinsics, config=config)
-            assert det.strategy == strategy
-            assert det.objects, "every strategy sees the same objects"
-            assert det.grasps or det.reason
+        ours = detect(demo.depth, demo.intrinsics, config=DetectorConfig(strategy))
+        paper = detect(demo.depth, demo.intrinsics, config=DetectorConfig.paper(strategy))
+        assert ours.strategy == paper.strategy == strategy
+        # Six objects: ours grasps most of them, the literal method at least one.
+        assert len(ours.grasps) >= 4
+        assert len(paper.grasps) >= 1
+        for det in (ours, paper):
+            for g in det.grasps:
+                obj = det.objects[g.object_id]
+                assert obj.candidates.valid.any()
 
 
 def test_no_object_is_a_result_not_an_error():

@@ -91,3 +91,8 @@ def test_unknown_format_and_8bit_png(tmp_path):
     cv2.imwrite(str(tmp_path / "d8.png"), np.ones((3, 4), dtype=np.uint8))
     with pytest.raises(InputError, match="16-bit"):
         load_depth(tmp_path / "d8.png")
+
+
+def test_integer_npy_depth_uses_the_depth_scale(tmp_path):
+    np.save(tmp_path / "mm.npy", np.round(DEPTH * 1000).astype(np.uint16))
+    np.testing.assert_allclose(load_depth(tmp_path / "mm.npy"), DEPTH, rtol=1e-6)

@@ -274,6 +274,7 @@ class TestSelection:
 def test_selection_kernel_matches_numpy_reference(demo, demo_detection, placement,
                                                   reference_point):  # fmt: skip
     config = SelectionConfig(finger_placement=placement, clearance_reference=reference_point)
+    n_valid = 0
     for obj in demo_detection.objects[:4]:
         rng = np.random.default_rng(obj.object_id)
         rows, cols = np.nonzero(obj.region)
@@ -290,7 +291,33 @@ def test_selection_kernel_matches_numpy_reference(demo, demo_detection, placemen
         slow = evaluate_candidates(centres, angles, reference=True, **kwargs)
         np.testing.assert_array_equal(fast.reason, slow.reason)
         ok = fast.valid
-        assert ok.any() or (fast.reason > 0).all()
+        n_valid += int(ok.sum())
         for name in ("centres_uv", "opening_px", "opening_m", "surface_depth_m",
                      "grasp_depth_m"):  # fmt: skip
             np.testing.assert_allclose(getattr(fast, name)[ok], getattr(slow, name)[ok])
+    assert n_valid > 0
+
+
+@pytest.mark.parametrize("use_level", [False, True])
+def test_selection_kernel_matches_reference_with_shadows_and_levels(use_level):
+    """Missing depth under the fingers and a separate clearance map agree as well."""
+    intr = Intrinsics(500.0, 500.0, 39.5, 29.5, 80, 60)
+    rng = np.random.default_rng(7)
+    depth = np.full((60, 80), 1.0, dtype=np.float32)
+    region = np.zeros((60, 80), dtype=bool)
+    region[15:45, 30:42] = True
+    depth[region] = 0.93
+    depth[rng.random(depth.shape) < 0.3] = 0.0  # shadows and dropouts, also under fingers
+    depth[:, 44:52] = 0.0  # a whole shadow band right of the bar
+    level = np.where(depth > 0, 10.0 - (1.0 - depth), 0.0).astype(np.float32)
+    centres = np.stack([rng.uniform(30, 42, 80), rng.uniform(15, 45, 80)], axis=1)
+    angles = rng.uniform(-np.pi / 2, np.pi / 2, 80)
+    kwargs = dict(region=region, depth=depth, intrinsics=intr, centroid_uv=(35.5, 29.5),
+                  level=level if use_level else None)  # fmt: skip
+    fast = evaluate_candidates(centres, angles, **kwargs)
+    slow = evaluate_candidates(centres, angles, reference=True, **kwargs)
+    np.testing.assert_array_equal(fast.reason, slow.reason)
+    ok = fast.valid
+    assert ok.sum() > 5
+    for name in ("centres_uv", "opening_m", "surface_depth_m", "grasp_depth_m"):
+        np.testing.assert_allclose(getattr(fast, name)[ok], getattr(slow, name)[ok], atol=1e-6)

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import math
+import numbers
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -56,16 +57,22 @@ class Intrinsics:
     def __post_init__(self) -> None:
         for name in ("fx", "fy", "cx", "cy"):
             value = getattr(self, name)
-            if not isinstance(value, (int, float)) or not math.isfinite(value):
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, numbers.Real)
+                or not math.isfinite(value)
+            ):
                 raise InputError(f"intrinsics {name} must be a finite number, got {value!r}")
+            object.__setattr__(self, name, float(value))  # numpy scalars become floats
         if self.fx <= 0 or self.fy <= 0:
             raise InputError(
                 f"intrinsics fx and fy must be positive, got fx={self.fx!r}, fy={self.fy!r}"
             )
         for name in ("width", "height"):
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
+            if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value <= 0:
                 raise InputError(f"intrinsics {name} must be a positive integer, got {value!r}")
+            object.__setattr__(self, name, int(value))
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -137,6 +144,8 @@ def load_intrinsics(path: str | Path) -> Intrinsics:
         text = path.read_text()
     except OSError as exc:
         raise InputError(f"cannot read intrinsics file {str(path)!r}: {exc.strerror}") from None
+    except UnicodeDecodeError:
+        raise InputError(f"intrinsics file {str(path)!r} is not text (JSON expected)") from None
     try:
         data = json.loads(text)
     except json.JSONDecodeError as exc:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import math
 import sys
 from pathlib import Path
 from typing import NoReturn
@@ -39,8 +40,8 @@ def positive_float(text: str) -> float:
         value = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
+    if not (value > 0 and math.isfinite(value)):
+        raise argparse.ArgumentTypeError(f"expected a positive finite number, got {text!r}")
     return value
 
 
@@ -157,20 +158,33 @@ def _print_grasp(det) -> None:
 
 
 def _write_outputs(det, json_path: Path | None, viz_path: Path | None, color) -> None:
-    from .io import save_json
-    from .viz import save_png, stages_image
+    """Write the JSON and the picture together: both appear, or neither does."""
+    import json
 
-    if viz_path is not None:
-        save_png(viz_path, stages_image(det, color))
+    import cv2
+
+    from .io import write_files
+    from .viz import stages_image
+
+    files: dict[Path, bytes] = {}
     if json_path is not None:
-        save_json(json_path, det.to_dict(version=__version__))
+        files[json_path] = (json.dumps(det.to_dict(version=__version__), indent=2) + "\n").encode()
+    if viz_path is not None:
+        ok, png = cv2.imencode(".png", stages_image(det, color))
+        if not ok:
+            raise InputError(f"cannot encode the picture for {str(viz_path)!r}")
+        files[viz_path] = png.tobytes()
+    write_files(files)
 
 
 def _run_demo(args: argparse.Namespace) -> int:
     from .detector import detect
     from .synthetic import demo_scene
 
-    args.out.mkdir(parents=True, exist_ok=True)
+    try:
+        args.out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"cannot create output folder {str(args.out)!r}: {exc.strerror}") from None
     scene = demo_scene(args.seed)
     det = detect(
         scene.depth, scene.intrinsics, config=_config_from_args(args),

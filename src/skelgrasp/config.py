@@ -7,7 +7,8 @@ and say so. Configs are immutable: derive a variant with :func:`dataclasses.repl
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field, fields, replace
+import math
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any, Literal
 
 from .errors import InputError
@@ -35,11 +36,24 @@ def _check_choice(name: str, value: str, choices: tuple[str, ...]) -> None:
         raise InputError(f"{name} must be one of {', '.join(choices)}; got {value!r}")
 
 
-def _check_positive(obj: object, *names: str) -> None:
+def _check_positive(obj: object, *names: str, most: float = math.inf) -> None:
     for name in names:
         value = getattr(obj, name)
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
-            raise InputError(f"{name} must be a positive number, got {value!r}")
+        if (
+            isinstance(value, bool)
+            or not isinstance(value, (int, float))
+            or not 0 < value <= most
+            or not math.isfinite(value)
+        ):
+            limit = "" if math.isinf(most) else f" and at most {most}"
+            raise InputError(f"{name} must be a positive finite number{limit}, got {value!r}")
+
+
+def _check_int(obj: object, *names: str, least: int = 1) -> None:
+    for name in names:
+        value = getattr(obj, name)
+        if isinstance(value, bool) or not isinstance(value, int) or value < least:
+            raise InputError(f"{name} must be an integer >= {least}, got {value!r}")
 
 
 def parse_setting(text: str) -> tuple[str, Any]:
@@ -82,7 +96,7 @@ class GripperConfig:
     finger_thickness_m: float = 0.012
 
     def __post_init__(self) -> None:
-        _check_positive(self, "max_opening_m", "finger_width_m", "finger_thickness_m")
+        _check_positive(self, "max_opening_m", "finger_width_m", "finger_thickness_m", most=1.0)
         if 2 * self.finger_thickness_m >= self.max_opening_m:
             raise InputError(
                 f"finger_thickness_m={self.finger_thickness_m} leaves no room inside "
@@ -111,7 +125,7 @@ class BoundaryConfig:
     method: Literal["pruned", "exact"] = "pruned"
 
     def __post_init__(self) -> None:
-        _check_positive(self, "radius_m")
+        _check_positive(self, "radius_m", most=0.5)
         if not 0.0 <= self.threshold < 1.0:
             raise InputError(f"threshold must lie in [0, 1), got {self.threshold!r}")
         _check_choice("boundary method", self.method, ("pruned", "exact"))
@@ -131,7 +145,7 @@ class CleanupConfig:
     min_component_px: int = 30
 
     def __post_init__(self) -> None:
-        _check_positive(self, "min_component_px")
+        _check_int(self, "min_component_px")
 
 
 @dataclass(frozen=True)
@@ -147,8 +161,8 @@ class SupportConfig:
     background_window_m : float
         Window of the closing, at the frame's median depth: larger than any object.
     enabled : bool
-        Add the footprint outline of everything higher than ``min_height_m`` above the
-        dominant plane to the boundary points, and keep object regions above the plane.
+        Add the outer contour of every footprint (pixels higher than ``min_height_m``
+        above the support) to the loops, and keep object regions above the support.
     min_height_m : float
         Height above the plane from which a point belongs to an object.
     inlier_m : float
@@ -170,10 +184,12 @@ class SupportConfig:
     seed: int = 0
 
     def __post_init__(self) -> None:
+        _check_choice("support method", self.method, ("background", "plane"))
         _check_positive(
-            self, "min_height_m", "inlier_m", "min_inlier_fraction", "iterations",
-            "sample_points",
-        )  # fmt: skip
+            self, "min_height_m", "inlier_m", "min_inlier_fraction", "background_window_m"
+        )
+        _check_int(self, "iterations", "sample_points")
+        _check_int(self, "seed", least=0)
 
 
 @dataclass(frozen=True)
@@ -195,6 +211,10 @@ class LoopConfig:
         to decide its side of a depth edge.
     layer_jump_m : float
         Depth difference that counts as a depth edge between layers.
+    layer_split : {"jump", "linked"}
+        How the boundary band is split before thinning: ``jump`` (default) into the
+        near side of depth edges and the rest; ``linked`` into 3-D connected
+        components (``link_radius_m``), each thinned on its own.
     max_objects : int
         Stop after this many objects.
     """
@@ -208,15 +228,9 @@ class LoopConfig:
     max_objects: int = 20
 
     def __post_init__(self) -> None:
-        _check_positive(
-            self,
-            "link_radius_m",
-            "link_window_px",
-            "min_loop_points",
-            "layer_window_m",
-            "layer_jump_m",
-            "max_objects",
-        )
+        _check_positive(self, "link_radius_m", "layer_window_m", "layer_jump_m")
+        _check_int(self, "link_window_px", "min_loop_points", "max_objects")
+        _check_choice("layer_split", self.layer_split, ("jump", "linked"))
 
 
 @dataclass(frozen=True)
@@ -254,7 +268,9 @@ class RegionConfig:
 
     def __post_init__(self) -> None:
         _check_choice("region method", self.method, ("enclosed", "flood"))
-        _check_positive(self, "min_region_px", "max_region_fraction", "max_overlap", "hole_depth_m")
+        _check_positive(self, "max_region_fraction", "max_overlap", "hole_depth_m")
+        _check_int(self, "min_region_px")
+        _check_int(self, "border_px", least=0)
 
 
 @dataclass(frozen=True)
@@ -310,7 +326,8 @@ class CandidateConfig:
     with_principal_axis: bool = True
 
     def __post_init__(self) -> None:
-        _check_positive(self, "fit_radius_px", "n_angles", "pca_step_px")
+        _check_positive(self, "fit_radius_px", "pca_step_px")
+        _check_int(self, "n_angles")
         _check_choice("line_fit", self.line_fit, ("tls", "paper"))
 
 
@@ -391,6 +408,8 @@ class DetectorConfig:
 
     def __post_init__(self) -> None:
         _check_choice("strategy", self.strategy, STRATEGIES)
+        if self.selection.clearance_along == "support" and not self.support.enabled:
+            raise InputError("clearance_along='support' needs the support stage (enabled)")
 
     @classmethod
     def paper(cls, strategy: str = "skeleton") -> DetectorConfig:
@@ -431,17 +450,3 @@ class DetectorConfig:
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> DetectorConfig:
-        kwargs: dict[str, Any] = {}
-        types = {f.name: f for f in fields(cls)}
-        for key, value in data.items():
-            if key not in types:
-                raise InputError(f"unknown config key {key!r}")
-            if isinstance(value, dict):
-                sub = getattr(cls(), key).__class__
-                kwargs[key] = sub(**value)
-            else:
-                kwargs[key] = value
-        return cls(**kwargs)

@@ -42,14 +42,11 @@ class Loop(NamedTuple):
     is_rim : bool
         True when most loop points lie on an object's rim (the near side of a depth
         edge); False when the loop runs on the surface around an object.
-    from_footprint : bool
-        True for the outline of a footprint on the support surface.
     """
 
     pixels_rc: np.ndarray
     start_depth_m: float
     is_rim: bool
-    from_footprint: bool = False
 
 
 def layer_masks(
@@ -119,7 +116,7 @@ def link_components(
     return _link_components(mask, points_cam, float(link_radius_m) ** 2)
 
 
-def thin_components(labels: np.ndarray, n: int) -> np.ndarray:
+def thin_components(labels: np.ndarray) -> np.ndarray:
     """Thin every labelled component on its own, so touching layers are not merged."""
     curves = np.zeros(labels.shape, dtype=bool)
     for label, window in enumerate(ndimage.find_objects(labels), start=1):
@@ -245,7 +242,7 @@ def footprint_loops(footprint: np.ndarray, depth: np.ndarray, config: LoopConfig
         z = depth[pix[:, 0], pix[:, 1]]
         z = z[z > 0]
         if len(z):
-            loops.append(Loop(pix, float(z.min()), True, True))
+            loops.append(Loop(pix, float(z.min()), True))
     return loops
 
 
@@ -288,8 +285,8 @@ def find_loops(
     window_px = max(1, int(np.ceil(focal_px * config.layer_window_m / median_z)))
     rim, rest = layer_masks(boundary, depth, window_px=window_px, jump_m=config.layer_jump_m)
     if config.layer_split == "linked":
-        labels, n = link_components(boundary, points_cam, link_radius_m=config.link_radius_m)
-        curves = thin_components(labels, n)
+        labels, _ = link_components(boundary, points_cam, link_radius_m=config.link_radius_m)
+        curves = thin_components(labels)
         rim_curves = curves & rim
     else:
         rim_curves = thin(rim)

@@ -6,7 +6,8 @@ missing, unreadable or malformed file, never a library traceback.
 Depth formats
 -------------
 * 16-bit PNG: integer units times ``depth_scale`` metres (default 0.001, i.e. mm);
-* ``.npy``, ``.tif``/``.tiff``: float metres, ``(H, W)`` or ``(H, W, 1)``;
+* ``.npy``, ``.tif``/``.tiff``: float metres, ``(H, W)`` or ``(H, W, 1)``; integer arrays
+  are units times ``depth_scale``, as for a PNG;
 * organized ``.pcd`` (``height > 1``): the z of each point, in the point cloud's order.
 
 ``depth_kind="range"`` converts range (distance to the camera centre, as in Cornell's
@@ -25,7 +26,7 @@ from .camera import Intrinsics, check_depth, depth_from_range
 from .errors import InputError
 from .transforms import check_transform
 
-__all__ = ["load_cloud", "load_color", "load_depth", "load_transform", "save_json"]
+__all__ = ["load_cloud", "load_color", "load_depth", "load_transform", "save_json", "write_files"]
 
 
 def _exists(path: Path, what: str) -> None:
@@ -46,13 +47,25 @@ def _read_pcd(path: Path):
 
 def _read_ply(path: Path) -> np.ndarray:
     """Vertices of an ASCII or binary little-endian PLY with float x, y, z properties."""
-    data = path.read_bytes()
+    try:
+        return _parse_ply(path.read_bytes())
+    except (ValueError, KeyError, IndexError) as exc:
+        raise InputError(f"cannot parse PLY file {str(path)!r}: {exc}") from None
+
+
+_PLY_TYPES = {"float": "f4", "float32": "f4", "double": "f8", "float64": "f8", "uchar": "u1",
+              "uint8": "u1", "char": "i1", "int8": "i1", "short": "i2", "int16": "i2",
+              "ushort": "u2", "uint16": "u2", "int": "i4", "int32": "i4", "uint": "u4",
+              "uint32": "u4"}  # fmt: skip
+
+
+def _parse_ply(data: bytes) -> np.ndarray:
     end = data.find(b"end_header")
     if not data.startswith(b"ply") or end < 0:
-        raise InputError(f"{str(path)!r} is not a PLY file")
+        raise ValueError("no 'ply' magic or no end_header")
     header = data[:end].decode("ascii", "replace").splitlines()
     body = data[data.index(b"\n", end) + 1 :]
-    fmt = next((ln.split()[1] for ln in header if ln.startswith("format")), "")
+    fmt = next((ln.split()[1] for ln in header if ln.startswith("format ")), "")
     count, props, in_vertex = 0, [], False
     for line in header:
         parts = line.split()
@@ -64,24 +77,18 @@ def _read_ply(path: Path) -> np.ndarray:
             props.append((parts[-1], parts[1]))
     names = [p[0] for p in props]
     if not {"x", "y", "z"} <= set(names):
-        raise InputError(f"PLY file {str(path)!r} has no x, y, z vertex properties")
-    kinds = {"float": "f4", "float32": "f4", "double": "f8", "float64": "f8", "uchar": "u1",
-             "uint8": "u1", "char": "i1", "int8": "i1", "short": "i2", "int16": "i2",
-             "ushort": "u2", "uint16": "u2", "int": "i4", "int32": "i4", "uint": "u4",
-             "uint32": "u4"}  # fmt: skip
-    try:
-        if fmt == "ascii":
-            rows = body.decode("ascii").split("\n")[:count]
-            table = np.array([r.split()[: len(names)] for r in rows], dtype=np.float64)
-            cols = [names.index(a) for a in "xyz"]
-            return table[:, cols]
-        if fmt == "binary_little_endian":
-            dtype = np.dtype([(n, "<" + kinds[t]) for n, t in props])
-            arr = np.frombuffer(body, dtype=dtype, count=count)
-            return np.stack([arr[a].astype(np.float64) for a in "xyz"], axis=1)
-    except (ValueError, KeyError) as exc:
-        raise InputError(f"cannot parse PLY file {str(path)!r}: {exc}") from None
-    raise InputError(f"PLY format {fmt!r} of {str(path)!r} is not supported")
+        raise ValueError("no x, y, z vertex properties")
+    if count == 0:
+        raise ValueError("no vertices")
+    if fmt == "ascii":
+        rows = body.decode("ascii").split("\n")[:count]
+        table = np.array([r.split()[: len(names)] for r in rows], dtype=np.float64)
+        return table[:, [names.index(a) for a in "xyz"]]
+    if fmt == "binary_little_endian":
+        dtype = np.dtype([(n, "<" + _PLY_TYPES[t]) for n, t in props])
+        arr = np.frombuffer(body, dtype=dtype, count=count)
+        return np.stack([arr[a].astype(np.float64) for a in "xyz"], axis=1)
+    raise ValueError(f"format {fmt!r} is not supported (ascii, binary_little_endian)")
 
 
 def _read_npy(path: Path) -> np.ndarray:
@@ -107,7 +114,7 @@ def load_depth(
     intrinsics : Intrinsics, optional
         Checked against the image size; needed for ``depth_kind="range"``.
     depth_scale : float
-        Metres per unit of a 16-bit PNG.
+        Metres per unit of integer depth (a 16-bit PNG, or an integer ``.npy``/``.tiff``).
     depth_kind : {"z", "range"}
         What the file holds: z-depth or range (distance to the camera centre).
     """
@@ -142,12 +149,19 @@ def load_depth(
             raise InputError(
                 f"PCD file {str(path)!r} is unorganized (height 1); pass it with --cloud"
             )
+        if len(xyz) != width * height:
+            raise InputError(
+                f"PCD file {str(path)!r} holds {len(xyz)} points, not width x height = "
+                f"{width} x {height}"
+            )
         depth = xyz[:, 2].reshape(height, width).astype(np.float32)
     else:
         raise InputError(
             f"unknown depth format {suffix!r} of {str(path)!r}; use .png, .npy, .tiff or .pcd"
         )
-    if depth.dtype == np.float64 or np.issubdtype(depth.dtype, np.integer):
+    if np.issubdtype(depth.dtype, np.integer):  # integer units, as in a 16-bit PNG
+        depth = np.asarray(depth, dtype=np.float32) * np.float32(depth_scale)
+    elif depth.dtype == np.float64:
         depth = np.asarray(depth, dtype=np.float32)
     depth = check_depth(depth, intrinsics)
     if depth_kind == "range":
@@ -226,6 +240,31 @@ def _all_float(tokens: list[str]) -> bool:
     except ValueError:
         return False
     return True
+
+
+def write_files(files: dict[Path, bytes]) -> None:
+    """Write several files all-or-nothing: temporary files first, then rename them all.
+
+    On any error the temporaries are removed and none of the targets is touched.
+    """
+    temps: dict[Path, Path] = {}
+    try:
+        for path, data in files.items():
+            if not path.parent.is_dir():
+                raise InputError(f"output folder {str(path.parent)!r} does not exist")
+            tmp = path.with_name(f".{path.name}.tmp")
+            temps[path] = tmp
+            tmp.write_bytes(data)
+        for path in temps:
+            if path.is_dir():
+                raise InputError(f"output {str(path)!r} is a folder")
+        for path, tmp in temps.items():
+            tmp.replace(path)
+    except OSError as exc:
+        raise InputError(f"cannot write {exc.filename or 'output'}: {exc.strerror}") from None
+    finally:
+        for tmp in temps.values():
+            tmp.unlink(missing_ok=True)
 
 
 def save_json(path: str | Path, data: object) -> None:

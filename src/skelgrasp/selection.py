@@ -295,8 +295,8 @@ def _test_rectangles_reference(
     floor_left = floor_depth[:, (t < 0)].reshape(n, -1).max(axis=1) if n else ref_z
     floor_right = floor_depth[:, (t >= 0)].reshape(n, -1).max(axis=1) if n else ref_z
     floor = np.minimum(floor_left, floor_right)
+    # No valid pixel under a finger (a shadow): the floor is unknown, descend the least.
     clear = np.clip(floor - ref_z - clearance[2], clearance[0], clearance[1])
-    clear = np.where(np.isfinite(clear), clear, clearance[1])
     too_shallow = sample_level <= (ref_z + clear)[:, None, None]
     collision = (finger_valid & too_shallow).any(axis=(1, 2))
     reason[(reason == 0) & collision] = REASONS.index("finger_collision")
@@ -432,8 +432,9 @@ def _test_rectangles(
             reason[i] = outside
             continue
         clear = min(floor_l, floor_r) - ref - clearance[2]
+        # No valid pixel under a finger (a shadow): the floor is unknown, descend the least.
         clear = (
-            clearance[1] if not np.isfinite(clear) else min(max(clear, clearance[0]), clearance[1])
+            clearance[0] if not np.isfinite(clear) else min(max(clear, clearance[0]), clearance[1])
         )
         used[i] = clear
         for ti in range(

@@ -1,13 +1,20 @@
 """The support surface (table or bin floor) and each point's height above it (ours).
 
-The paper's score finds convex depth edges: where an object occludes what lies behind it.
-Where the camera looks at an object from the side, its front meets the table in a concave
-corner with no depth jump, the score stays low there, and the boundary loop stays open.
-With the table plane known, the footprint of everything standing on it is a boundary too:
-the pixels higher than ``min_height_m`` above the plane next to pixels that are not.
+The paper's score finds depth edges where an object occludes what lies behind it. Where
+the camera sees an object's front meet the table, the corner is concave with no depth
+jump, the score stays low there, and the boundary loop stays open; an object barely
+taller than the 2 cm radius is outlined only in part. With the height of every pixel
+above its surroundings, the footprint of everything standing on the support is known,
+and its outer contour is a closed loop (:func:`skelgrasp.contour.footprint_loops`).
 
-The plane is the dominant one, found by RANSAC on a fixed, evenly spaced sample of the
-valid points (deterministic), and refined by least squares on its inliers.
+Two ways to get the height (``SupportConfig.method``):
+
+* ``background`` (default): a grey closing of the depth image over a window larger than
+  any object removes the objects and leaves the surface they stand on, however it is
+  tilted or curved (:func:`height_above_background`);
+* ``plane``: the dominant plane by RANSAC on a fixed, evenly spaced sample of the valid
+  points (deterministic), refined by least squares on its inliers
+  (:func:`fit_support_plane`).
 """
 
 from __future__ import annotations
@@ -18,7 +25,7 @@ import numpy as np
 
 from .config import SupportConfig
 
-__all__ = ["SupportPlane", "fit_support_plane", "footprint_edges", "height_above_background"]
+__all__ = ["SupportPlane", "fit_support_plane", "height_above_background"]
 
 
 class SupportPlane(NamedTuple):
@@ -84,22 +91,6 @@ def fit_support_plane(
     return SupportPlane(normal, offset, fraction, height.astype(np.float32))
 
 
-def footprint_edges(height_m: np.ndarray, valid: np.ndarray, min_height_m: float) -> np.ndarray:
-    """Pixels above ``min_height_m`` with a 4-neighbour that is not: lower, or missing
-    (the shadow beside an object), so that the outline closes.
-
-    Returns an ``(H, W)`` bool mask: the inner outline of everything on the support.
-    """
-    above = valid & (height_m > min_height_m)
-    low = ~above
-    edge = np.zeros_like(above)
-    edge[1:, :] |= low[:-1, :]
-    edge[:-1, :] |= low[1:, :]
-    edge[:, 1:] |= low[:, :-1]
-    edge[:, :-1] |= low[:, 1:]
-    return above & edge
-
-
 def height_above_background(depth: np.ndarray, window_px: int) -> np.ndarray:
     """Height of each pixel above the local background, by a grey closing of the depth.
 
@@ -114,8 +105,9 @@ def height_above_background(depth: np.ndarray, window_px: int) -> np.ndarray:
     # A 5x5 median first: the closing's max filter would otherwise follow the noise peaks.
     smooth = cv2.medianBlur(np.where(valid, depth, np.float32(0)).astype(np.float32), 5)
     # The background is smooth: close a 4x subsampled image, then interpolate it back.
+    # Sampling every 4th pixel from the 3rd aligns the grids to within half a pixel.
     step = 4 if window_px >= 16 else 1
-    coarse = smooth[::step, ::step]
+    coarse = smooth[step // 2 :: step, step // 2 :: step]
     size = max(3, window_px // step) | 1
     kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (size, size))
     background = cv2.morphologyEx(coarse, cv2.MORPH_CLOSE, kernel)

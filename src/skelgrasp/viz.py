@@ -122,7 +122,10 @@ def save_png(path: str | Path, image: np.ndarray) -> None:
         ok = cv2.imwrite(str(tmp), image)
     except cv2.error:
         ok = False
-    if not ok:
+    try:
+        if not ok:
+            raise OSError("the encoder failed")
+        tmp.replace(path)
+    except OSError as exc:
         tmp.unlink(missing_ok=True)
-        raise InputError(f"cannot write image {str(path)!r}")
-    tmp.replace(path)
+        raise InputError(f"cannot write image {str(path)!r}: {exc}") from None

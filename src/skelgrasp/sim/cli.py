@@ -102,12 +102,12 @@ def run(args: argparse.Namespace) -> int:
     from .runner import BenchSpec, run_benchmark
 
     settings = tuple(parse_setting(text) for text in args.settings)
-    for s in strategies:
-        detector_config(s, settings)  # an unknown field fails here, before any work
     spec = BenchSpec(
         args.scenario, args.objects, rounds, k, strategies, seed, _urdfs(args.objects),
         noise=not args.no_noise, settings=settings,
     )  # fmt: skip
+    for s in strategies:
+        detector_config(s, settings)  # an unknown field fails here, before any work
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise InputError(f"--out {str(out)!r} is not a folder")
