@@ -253,6 +253,7 @@ def find_loops(
     *,
     focal_px: float,
     footprint: np.ndarray | None = None,
+    median_depth_m: float | None = None,
     max_loops: int | None = None,
 ) -> tuple[list[Loop], np.ndarray]:
     """Every closed loop of a boundary mask, the nearest to the camera first.
@@ -269,6 +270,8 @@ def find_loops(
     footprint : (H, W) bool, optional
         Pixels standing above the support surface (:mod:`skelgrasp.support`); the outer
         contour of each of its components is a loop too.
+    median_depth_m : float, optional
+        Median valid depth of the frame, if the caller has it (else computed here).
     max_loops : int, optional
         Stop after this many loops (default: ``4 * config.max_objects``, since region
         checks drop duplicates later).
@@ -280,8 +283,10 @@ def find_loops(
         The thinned boundary curves the walks ran on.
     """
     depth = points_cam[:, :, 2]
-    valid_z = depth[depth > 0]
-    median_z = float(np.median(valid_z)) if len(valid_z) else 1.0
+    median_z = median_depth_m
+    if median_z is None:
+        valid_z = depth[depth > 0]
+        median_z = float(np.median(valid_z)) if len(valid_z) else 1.0
     window_px = max(1, int(np.ceil(focal_px * config.layer_window_m / median_z)))
     rim, rest = layer_masks(boundary, depth, window_px=window_px, jump_m=config.layer_jump_m)
     if config.layer_split == "linked":

@@ -153,6 +153,7 @@ def _detect_from_score(
     start: float,
 ) -> Detection:
     points_cam = points_from_depth(depth, intrinsics)
+    median_z = float(np.median(depth[depth > 0]))  # sizes the support and layer windows
     with timer.stage("cleanup"):
         raw = score > config.boundary.threshold
         if config.cleanup.enabled:
@@ -162,12 +163,13 @@ def _detect_from_score(
     above = cut = level = None
     if config.support.enabled:
         with timer.stage("support"):
-            height = _support_height(depth, points_cam, intrinsics, config)
+            height = _support_height(depth, points_cam, intrinsics, config, median_z)
             if height is not None:
                 above = (depth > 0) & (height > config.support.min_height_m)
                 cut = _border_components(above, config.region.border_px)
-                # Clearance in height above the support: depth-like, larger = lower.
-                level = np.where(depth > 0, _LEVEL_TOP_M - height, 0).astype(np.float32)
+                if config.selection.clearance_along == "support":
+                    # Clearance in height above the support: depth-like, larger = lower.
+                    level = np.where(depth > 0, _LEVEL_TOP_M - height, 0).astype(np.float32)
     with timer.stage("loops"):
         loops, curves = find_loops(
             boundary,
@@ -175,6 +177,7 @@ def _detect_from_score(
             config.loops,
             focal_px=max(intrinsics.fx, intrinsics.fy),
             footprint=above,
+            median_depth_m=median_z,
         )
 
     with timer.stage("regions"):
@@ -206,12 +209,15 @@ def _detect_from_score(
 
 
 def _support_height(
-    depth: np.ndarray, points_cam: np.ndarray, intrinsics: Intrinsics, config: DetectorConfig
+    depth: np.ndarray,
+    points_cam: np.ndarray,
+    intrinsics: Intrinsics,
+    config: DetectorConfig,
+    median_z: float,
 ) -> np.ndarray | None:
     if config.support.method == "plane":
         plane = fit_support_plane(points_cam, config.support)
         return None if plane is None else plane.height_m
-    median_z = float(np.median(depth[depth > 0]))
     window = int(round(config.support.background_window_m * intrinsics.fx / median_z)) | 1
     return height_above_background(depth, window)
 
@@ -298,7 +304,7 @@ def _object(
             centroid_uv=centroid,
             gripper=config.gripper,
             config=config.selection,
-            level=level if config.selection.clearance_along == "support" else None,
+            level=level,
         )
     return ObjectRegion(object_id, loop, region, centroid, skeleton, cands)
 
