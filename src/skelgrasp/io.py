@@ -17,6 +17,7 @@ Depth formats
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from pathlib import Path
 
 import cv2
@@ -221,7 +222,7 @@ def load_transform(path: str | Path) -> np.ndarray:
             matrix = np.asarray(data["matrix"] if isinstance(data, dict) else data, dtype=float)
         else:
             lines = [ln.split() for ln in path.read_text().splitlines() if ln.strip()]
-            numeric = [ln for ln in lines if _all_float(ln)]
+            numeric = [ln for ln in lines if all_numbers(ln)]
             if suffix == ".tf" or (len(numeric) == 4 and all(len(r) == 3 for r in numeric)):
                 t = np.asarray(numeric[0], dtype=float)
                 rot = np.asarray(numeric[1:4], dtype=float)
@@ -234,7 +235,8 @@ def load_transform(path: str | Path) -> np.ndarray:
     return check_transform(matrix, f"transform in {str(path)!r}")
 
 
-def _all_float(tokens: list[str]) -> bool:
+def all_numbers(tokens: Sequence[str]) -> bool:
+    """Whether every token parses as a float (a numeric row of a text file)."""
     try:
         [float(t) for t in tokens]
     except ValueError:

@@ -310,14 +310,19 @@ _COLLISION = REASONS.index("finger_collision")
 
 
 @nb.njit(cache=True, inline="always")
+def _sample_pixel(cu, cv, ca, sa, t, si):
+    """Pixel ``(u, v)`` of the rectangle sample ``t`` px along and ``si`` px across."""
+    return int(np.rint(cu + t * ca - si * sa)), int(np.rint(cv + t * sa + si * ca))
+
+
+@nb.njit(cache=True, inline="always")
 def _occupied(region, cu, cv, ca, sa, t, half_s, half_b):
     """Whether the object region crosses the rectangle's row at ``t`` (px along)."""
     h, w = region.shape
     for si in range(-half_s, half_s + 1):
         if abs(si) > half_b:
             continue
-        uu = int(np.rint(cu + t * ca - si * sa))
-        vv = int(np.rint(cv + t * sa + si * ca))
+        uu, vv = _sample_pixel(cu, cv, ca, sa, t, si)
         if 0 <= uu < w and 0 <= vv < h and region[vv, uu]:
             return True
     return False
@@ -403,8 +408,7 @@ def _test_rectangles(
             for si in range(-half_s, half_s + 1):
                 if abs(si) > breadth_px[i] / 2:
                     continue
-                uu = int(np.rint(cu + t * ca - si * sa))
-                vv = int(np.rint(cv + t * sa + si * ca))
+                uu, vv = _sample_pixel(cu, cv, ca, sa, t, si)
                 if not (0 <= uu < w and 0 <= vv < h):
                     continue
                 zd = depth[vv, uu]
@@ -446,8 +450,7 @@ def _test_rectangles(
             for si in range(-half_s, half_s + 1):
                 if abs(si) > breadth_px[i] / 2:
                     continue
-                uu = int(np.rint(cu + t * ca - si * sa))
-                vv = int(np.rint(cv + t * sa + si * ca))
+                uu, vv = _sample_pixel(cu, cv, ca, sa, t, si)
                 if 0 <= uu < w and 0 <= vv < h:
                     z = level[vv, uu]
                     if z > 0 and z <= ref + clear:

@@ -35,6 +35,7 @@ import numpy as np
 from ..camera import Intrinsics
 from ..config import DetectorConfig
 from ..errors import InputError
+from ..io import all_numbers
 from .metrics import MAX_ANGLE_RAD, MIN_IOU, Match, match_rectangle
 
 _DEFAULT_CONFIG = DetectorConfig()
@@ -153,7 +154,7 @@ def load_cornell_rectangles(path: str | Path) -> tuple[np.ndarray, int]:
     except ValueError:
         rows = None
     if rows is None or len(rows) != len(lines):
-        bad = next(i for i, ln in enumerate(lines) if len(ln) != 2 or not _floats(ln))
+        bad = next(i for i, ln in enumerate(lines) if len(ln) != 2 or not all_numbers(ln))
         raise InputError(
             f"rectangle file {str(path)!r} row {bad + 1} is {' '.join(lines[bad])!r}; "
             "expected two numbers 'x y'"
@@ -162,14 +163,6 @@ def load_cornell_rectangles(path: str | Path) -> tuple[np.ndarray, int]:
     nan_rows = ~np.isfinite(rects).all(axis=2)
     keep = ~nan_rows.any(axis=1)
     return rects[keep], int(nan_rows.sum())
-
-
-def _floats(tokens: Sequence[str]) -> bool:
-    try:
-        [float(t) for t in tokens]
-    except ValueError:
-        return False
-    return True
 
 
 def _read_cloud_txt(path: Path) -> tuple[np.ndarray, np.ndarray]:
@@ -182,7 +175,7 @@ def _read_cloud_txt(path: Path) -> tuple[np.ndarray, np.ndarray]:
     for line in text.splitlines():
         parts = line.split()
         # Header lines (FIELDS, SIZE, ..., DATA ascii) are not five numbers.
-        if len(parts) == 5 and _floats(parts):
+        if len(parts) == 5 and all_numbers(parts):
             rows.append(parts)
     if not rows:
         raise InputError(f"Cornell cloud {str(path)!r} has no point rows ('x y z rgb index')")
