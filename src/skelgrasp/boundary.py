@@ -20,7 +20,10 @@ Paths:
   computes is exact; the screen is an approximation (see its docstring and
   ``docs/speed.md`` for the measured agreement);
 * unorganized (:func:`boundary_score_cloud`): a uniform grid of cells of size
-  ``radius_m``, exact.
+  ``radius_m``, exact;
+* height map (:func:`boundary_score_heightmap`): the points of an orthographic height
+  map, one per cell, exact. A neighbour's cell offset is fixed, so the kernel sweeps
+  the disc of offsets and scores a whole row of centres per offset (SIMD over columns).
 
 The paper's k-d tree version (:func:`boundary_score_kdtree`) is the reference for the
 tests and the speed benchmark. Departures: float32 arithmetic, so a neighbour at
@@ -41,6 +44,7 @@ from .errors import InputError
 __all__ = [
     "boundary_score",
     "boundary_score_cloud",
+    "boundary_score_heightmap",
     "boundary_score_kdtree",
     "boundary_score_pruned",
     "check_cloud",
@@ -540,3 +544,77 @@ def boundary_score_kdtree(
         r_hat = resultant / np.linalg.norm(resultant) if np.any(resultant) else resultant
         score[i] = float(np.sum(d @ r_hat) / k)  # eq. (4)
     return score, count
+
+
+_UNKNOWN_HEIGHT = np.float32(-1e4)  # farther than any radius from every known height
+
+
+@nb.njit(cache=True, parallel=True, fastmath=_FASTMATH, error_model="numpy")
+def _score_heightmap(
+    height: np.ndarray, off_r: np.ndarray, off_c: np.ndarray, cell: float, radius: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Score of every cell of ``height`` (float32, unknown = ``_UNKNOWN_HEIGHT``).
+
+    Rows are independent (one thread each); within a row the offsets are summed in a
+    fixed order, so the result does not depend on the thread count.
+    """
+    rows, cols = height.shape
+    score = np.zeros((rows, cols), dtype=np.float32)
+    count = np.zeros((rows, cols), dtype=np.int32)
+    r2 = np.float32(radius * radius)
+    cell32 = np.float32(cell)
+    for i in nb.prange(rows):
+        sx = np.zeros(cols, dtype=np.float32)
+        sy = np.zeros(cols, dtype=np.float32)
+        sz = np.zeros(cols, dtype=np.float32)
+        k = np.zeros(cols, dtype=np.float32)
+        centre = height[i]
+        for o in range(off_r.shape[0]):
+            ii = i + off_r[o]
+            if ii < 0 or ii >= rows:
+                continue
+            oc = off_c[o]
+            dx = np.float32(oc) * cell32
+            dy = np.float32(off_r[o]) * cell32
+            flat2 = dx * dx + dy * dy
+            other = height[ii]
+            for j in range(max(0, -oc), min(cols, cols - oc)):
+                dz = other[j + oc] - centre[j]
+                d2 = flat2 + dz * dz
+                inside = np.float32(d2 <= r2)
+                w = inside / np.sqrt(d2)
+                sx[j] += dx * w
+                sy[j] += dy * w
+                sz[j] += dz * w
+                k[j] += inside
+        for j in range(cols):
+            if centre[j] > _UNKNOWN_HEIGHT and k[j] > 0:
+                score[i, j] = math.sqrt(sx[j] ** 2 + sy[j] ** 2 + sz[j] ** 2) / k[j]
+                count[i, j] = np.int32(k[j])
+    return score, count
+
+
+def heightmap_offsets(cell_m: float, radius_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Cell offsets ``(rows, cols)`` whose in-plane distance is within ``radius_m``
+    (the centre left out), in raster order."""
+    reach = int(math.floor(radius_m / cell_m))
+    r, c = np.mgrid[-reach : reach + 1, -reach : reach + 1]
+    keep = ((r * cell_m) ** 2 + (c * cell_m) ** 2 <= radius_m**2 * _RADIUS_SLACK) & (
+        (r != 0) | (c != 0)
+    )
+    return r[keep].astype(np.int64), c[keep].astype(np.int64)
+
+
+def boundary_score_heightmap(
+    height_m: np.ndarray, known: np.ndarray, *, cell_m: float, radius_m: float = 0.02
+) -> tuple[np.ndarray, np.ndarray]:
+    """Exact boundary score of the points of an orthographic height map.
+
+    Cell ``(row, col)`` holds the point ``(col * cell_m, row * cell_m, height_m)``; cells
+    that are not ``known`` hold no point. Returns ``(score, count)``, both ``(R, C)``,
+    like :func:`boundary_score`.
+    """
+    radius_m = _check_radius(radius_m)
+    h = np.where(known, height_m, _UNKNOWN_HEIGHT).astype(np.float32)
+    off_r, off_c = heightmap_offsets(cell_m, radius_m)
+    return _score_heightmap(np.ascontiguousarray(h), off_r, off_c, float(cell_m), radius_m)

@@ -54,10 +54,18 @@ def _add_detector_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--finger-clearance-m", type=positive_float, help="clearance (0.03)")
     g.add_argument("--radius-m", type=positive_float, help="boundary radius (0.02)")
     g.add_argument("--threshold", type=float, help="boundary threshold (0.35)")
+    g.add_argument("--plan-in", choices=("support", "camera"),
+                   help="plan on a height map over the support (default) or in the image")  # fmt: skip
+    g.add_argument("--cell-m", type=positive_float, help="height-map cell size (0.0025)")
+    g.add_argument("--workspace", metavar="XMIN,XMAX,YMIN,YMAX,ZMIN,ZMAX",
+                   help="workspace box in metres: base frame with --cam-to-base, else the "
+                   "support frame")  # fmt: skip
+    g.add_argument("--table-z-m", type=float,
+                   help="with --cam-to-base: the support's height in the base frame")  # fmt: skip
 
 
 def _config_from_args(args: argparse.Namespace):
-    from .config import DetectorConfig
+    from .config import DetectorConfig, parse_workspace
 
     config = DetectorConfig.paper(args.strategy) if args.paper else DetectorConfig(args.strategy)
     changes = {
@@ -66,6 +74,10 @@ def _config_from_args(args: argparse.Namespace):
         "selection__finger_clearance_m": args.finger_clearance_m,
         "boundary__radius_m": args.radius_m,
         "boundary__threshold": args.threshold,
+        "plan_in": args.plan_in,
+        "plan__cell_m": args.cell_m,
+        "plan__table_z_m": args.table_z_m,
+        "plan__workspace_box": None if args.workspace is None else parse_workspace(args.workspace),
     }
     return config.with_options(**{k: v for k, v in changes.items() if v is not None})
 
@@ -93,6 +105,8 @@ def _build_parser() -> _Parser:
     det.add_argument("--depth-scale", type=positive_float, default=0.001, help="m per PNG unit")
     det.add_argument("--depth-kind", choices=("z", "range"), default="z")
     det.add_argument("--cam-to-base", type=Path, help="4x4 camera pose in the robot base")
+    det.add_argument("--workspace-mask", type=Path,
+                     help="PNG of the depth's size, non-zero = workspace")  # fmt: skip
     det.add_argument("--json", type=Path, help="write the result JSON here")
     det.add_argument("--viz", type=Path, help="write the stages picture (PNG) here")
     _add_detector_options(det)
@@ -198,7 +212,7 @@ def _run_demo(args: argparse.Namespace) -> int:
 
 def _run_detect(args: argparse.Namespace) -> int:
     from .detector import detect, detect_cloud
-    from .io import load_cloud, load_color, load_depth, load_transform
+    from .io import load_cloud, load_color, load_depth, load_mask, load_transform
 
     _check_out(args.json)
     _check_out(args.viz)
@@ -210,8 +224,11 @@ def _run_detect(args: argparse.Namespace) -> int:
         depth = load_depth(
             args.depth, intrinsics=intr, depth_scale=args.depth_scale, depth_kind=args.depth_kind
         )
-        det = detect(depth, intr, config=config, cam_to_base=cam_to_base)
+        mask = None if args.workspace_mask is None else load_mask(args.workspace_mask, depth.shape)
+        det = detect(depth, intr, config=config, cam_to_base=cam_to_base, workspace_mask=mask)
     else:
+        if args.workspace_mask is not None:
+            raise InputError("--workspace-mask needs --depth (a cloud has no image grid)")
         intr = _intrinsics_from_args(args, None)
         det = detect_cloud(load_cloud(args.cloud), intr, config=config, cam_to_base=cam_to_base)
     color = load_color(args.color, det.depth.shape) if args.color else None

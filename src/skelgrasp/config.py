@@ -25,10 +25,13 @@ __all__ = [
     "SkeletonConfig",
     "STRATEGIES",
     "SupportConfig",
+    "PLAN_IN",
+    "PlanConfig",
     "parse_setting",
 ]
 
 STRATEGIES = ("skeleton", "centroid", "pca")
+PLAN_IN = ("support", "camera")
 
 
 def _check_choice(name: str, value: str, choices: tuple[str, ...]) -> None:
@@ -392,10 +395,104 @@ class SelectionConfig:
 
 
 @dataclass(frozen=True)
+class PlanConfig:
+    """Planning on the support surface (``DetectorConfig.plan_in="support"``; ours).
+
+    The support (table or bin floor) is found in 3-D, the cloud is re-gridded into an
+    orthographic height map over the workspace, and every stage after the boundary
+    score runs on that grid (see :mod:`skelgrasp.plan`). Pixel-valued settings of the
+    later stages (``min_region_px``, ``prune_px``, ``fit_radius_px``, ...) then count
+    height-map cells of ``cell_m``.
+
+    Attributes
+    ----------
+    cell_m : float
+        Height-map cell size: the resolution follows the gripper, not the camera.
+    margin_m : float
+        The grid reaches this far beyond the workspace, so fingers beside an object at
+        the workspace's edge are still tested against what is there (a bin wall).
+    min_plane_fraction : float
+        Least share of the valid points on the RANSAC support plane; below it no
+        support is found (an error that suggests ``--cam-to-base``).
+    below_m : float
+        Points lower than this under the plane are below the support.
+    max_below_fraction : float
+        A plane is the support only when at most this share of the height map inside
+        the support's extent lies below it (nothing lies below a table). Otherwise the
+        support is not flat, and a smooth surface under the plane's normal is used
+        (``model="smooth"``).
+    smooth_window_m : float
+        Window of the grey opening that gives the smooth support: wider than any object.
+    wall_margin_m : float
+        The automatic workspace (the support's extent) is shrunk by this much, which
+        keeps the foot of a bin's walls out.
+    table_z_m : float or None
+        With ``cam_to_base``: the support's height in the base frame (base z is the
+        support normal). The support is then taken as given, not fitted.
+    workspace_box : six floats or None
+        ``(xmin, xmax, ymin, ymax, zmin, zmax)`` in metres: the base frame when
+        ``cam_to_base`` is given, else the support frame. None finds the workspace.
+    """
+
+    cell_m: float = 0.0025
+    margin_m: float = 0.05
+    min_plane_fraction: float = 0.08
+    below_m: float = 0.015
+    max_below_fraction: float = 0.03
+    smooth_window_m: float = 0.15
+    wall_margin_m: float = 0.01
+    table_z_m: float | None = None
+    workspace_box: tuple[float, float, float, float, float, float] | None = None
+
+    def __post_init__(self) -> None:
+        _check_positive(self, "cell_m", most=0.05)
+        _check_positive(self, "margin_m", "smooth_window_m", "below_m", most=10.0)
+        _check_positive(self, "min_plane_fraction", "max_below_fraction", most=1.0)
+        if not (math.isfinite(self.wall_margin_m) and 0 <= self.wall_margin_m <= 1.0):
+            raise InputError(f"wall_margin_m must lie in [0, 1], got {self.wall_margin_m!r}")
+        if self.table_z_m is not None and not (
+            isinstance(self.table_z_m, (int, float)) and math.isfinite(self.table_z_m)
+        ):
+            raise InputError(f"table_z_m must be a finite number, got {self.table_z_m!r}")
+        if self.workspace_box is not None:
+            object.__setattr__(self, "workspace_box", check_workspace_box(self.workspace_box))
+
+
+def check_workspace_box(box: object) -> tuple[float, float, float, float, float, float]:
+    """Validate ``(xmin, xmax, ymin, ymax, zmin, zmax)``: six finite numbers, min < max."""
+    try:
+        values = tuple(float(v) for v in box)  # type: ignore[union-attr]
+    except (TypeError, ValueError):
+        raise InputError(f"workspace must be 6 numbers, got {box!r}") from None
+    if len(values) != 6 or not all(math.isfinite(v) for v in values):
+        raise InputError(f"workspace must be 6 finite numbers, got {box!r}")
+    for axis, lo, hi in zip("xyz", values[0::2], values[1::2]):
+        if not lo < hi:
+            raise InputError(f"workspace {axis}min={lo} is not below {axis}max={hi}")
+    return values  # type: ignore[return-value]
+
+
+def parse_workspace(text: str) -> tuple[float, float, float, float, float, float]:
+    """Parse ``xmin,xmax,ymin,ymax,zmin,zmax`` (metres), as ``--workspace`` takes it."""
+    parts = [p.strip() for p in text.split(",")]
+    try:
+        values = [float(p) for p in parts]
+    except ValueError:
+        raise InputError(f"workspace must be 6 comma-separated numbers, got {text!r}") from None
+    return check_workspace_box(values)
+
+
+@dataclass(frozen=True)
 class DetectorConfig:
-    """All settings of the detector. ``DetectorConfig.paper()`` gives the literal paper."""
+    """All settings of the detector. ``DetectorConfig.paper()`` gives the literal paper.
+
+    ``plan_in`` chooses where the stages after the boundary score run: ``"support"``
+    (default) on a metric height map over the support surface, seen from straight
+    above as the paper's robot grasps; ``"camera"`` in the camera image.
+    """
 
     strategy: str = "skeleton"
+    plan_in: str = "support"
     gripper: GripperConfig = field(default_factory=GripperConfig)
     boundary: BoundaryConfig = field(default_factory=BoundaryConfig)
     cleanup: CleanupConfig = field(default_factory=CleanupConfig)
@@ -405,9 +502,11 @@ class DetectorConfig:
     skeleton: SkeletonConfig = field(default_factory=SkeletonConfig)
     candidates: CandidateConfig = field(default_factory=CandidateConfig)
     selection: SelectionConfig = field(default_factory=SelectionConfig)
+    plan: PlanConfig = field(default_factory=PlanConfig)
 
     def __post_init__(self) -> None:
         _check_choice("strategy", self.strategy, STRATEGIES)
+        _check_choice("plan_in", self.plan_in, PLAN_IN)
         if self.selection.clearance_along == "support" and not self.support.enabled:
             raise InputError("clearance_along='support' needs the support stage (enabled)")
 
@@ -415,9 +514,10 @@ class DetectorConfig:
     def paper(cls, strategy: str = "skeleton") -> DetectorConfig:
         """The method as printed: exact score everywhere, no cleanup, no support stage,
         flood fill, morphological skeleton, eq. (10) literally, fingers at the maximum
-        opening, a fixed 3 cm clearance from the centroid."""
+        opening, a fixed 3 cm clearance from the centroid, planned in the camera image."""
         return cls(
             strategy=strategy,
+            plan_in="camera",
             boundary=BoundaryConfig(method="exact"),
             cleanup=CleanupConfig(enabled=False),
             support=SupportConfig(enabled=False),

@@ -255,6 +255,7 @@ def find_loops(
     footprint: np.ndarray | None = None,
     median_depth_m: float | None = None,
     max_loops: int | None = None,
+    footprint_last: bool = False,
 ) -> tuple[list[Loop], np.ndarray]:
     """Every closed loop of a boundary mask, the nearest to the camera first.
 
@@ -275,6 +276,10 @@ def find_loops(
     max_loops : int, optional
         Stop after this many loops (default: ``4 * config.max_objects``, since region
         checks drop duplicates later).
+    footprint_last : bool
+        Order the footprint loops after all walked loops (each group nearest first)
+        instead of among them: a footprint that holds a whole pile then only fills in
+        what the walked loops left.
 
     Returns
     -------
@@ -299,6 +304,10 @@ def find_loops(
     limit = 4 * config.max_objects if max_loops is None else max_loops
     loops = _walk_curves(curves, rim_curves, points_cam, config, limit)
     if footprint is not None:
-        loops += footprint_loops(footprint, depth, config)
-        loops.sort(key=lambda loop: loop.start_depth_m)
+        outlines = footprint_loops(footprint, depth, config)
+        if footprint_last:
+            loops += sorted(outlines, key=lambda loop: loop.start_depth_m)
+        else:
+            loops += outlines
+            loops.sort(key=lambda loop: loop.start_depth_m)
     return loops, curves

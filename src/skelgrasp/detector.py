@@ -6,6 +6,15 @@ Stages, in the paper's order (Fig. 3), each in its own module:
 2. :mod:`~skelgrasp.contour` closed loops, nearest the camera first;
 3. :mod:`~skelgrasp.region` object regions and centroids, :mod:`~skelgrasp.skeleton`;
 4. :mod:`~skelgrasp.candidates` per strategy, :mod:`~skelgrasp.selection` validity and choice.
+
+``DetectorConfig.plan_in`` says on which grid the stages run. ``"support"`` (default)
+first finds the support surface and re-grids the cloud into a metric height map over
+the workspace (:mod:`~skelgrasp.plan`); the boundary score is computed on the height
+map's points and every later stage works on its cells, as if seen by an orthographic
+camera straight above (the paper's view pose). ``"camera"`` runs them in the image.
+On the height map the stages see a depth-like image ``_TOP_M - height``: nearest the
+camera becomes highest above the support, the paper's start rule for a camera that
+looks straight down.
 """
 
 from __future__ import annotations
@@ -17,13 +26,20 @@ from contextlib import contextmanager
 import cv2
 import numpy as np
 
-from .boundary import boundary_score, boundary_score_cloud, boundary_score_pruned, check_cloud
-from .camera import Intrinsics, check_depth, points_from_depth
+from .boundary import (
+    boundary_score,
+    boundary_score_cloud,
+    boundary_score_heightmap,
+    boundary_score_pruned,
+    check_cloud,
+)
+from .camera import Intrinsics, check_depth, points_from_depth, project_points
 from .candidates import centroid_candidates, pca_candidates, skeleton_candidates
 from .cleanup import clean_boundary, inside_view
 from .config import DetectorConfig
 from .contour import Loop, find_loops
 from .errors import InputError
+from .plan import HeightMap, Support, build_heightmap, find_support
 from .region import loop_region, loop_window, region_centroid
 from .result import Detection, Grasp, ObjectRegion
 from .selection import REASONS, CandidateSet, evaluate_candidates
@@ -36,6 +52,7 @@ __all__ = ["detect", "detect_cloud"]
 
 
 _LEVEL_TOP_M = 10.0  # any height above the support stays below this
+_TOP_M = _LEVEL_TOP_M  # height of the height map's virtual orthographic camera
 
 
 class _Timer:
@@ -55,6 +72,7 @@ def detect(
     *,
     config: DetectorConfig = DetectorConfig(),
     cam_to_base: np.ndarray | None = None,
+    workspace_mask: np.ndarray | None = None,
 ) -> Detection:
     """Detect top-down grasps in one z-depth image.
 
@@ -67,22 +85,31 @@ def detect(
     config : DetectorConfig
         All thresholds and the strategy (``skeleton``, ``centroid`` or ``pca``).
     cam_to_base : (4, 4) array, optional
-        Camera pose in the robot base frame; adds ``*_base`` fields to every grasp.
+        Camera pose in the robot base frame; adds ``*_base`` fields to every grasp. With
+        ``config.plan.table_z_m`` it also gives the support (base z up).
+    workspace_mask : (H, W) bool array, optional
+        Support planning: image pixels that belong to the workspace (as GraspNet's
+        ``workspace_mask.png``).
 
     Returns
     -------
     Detection
-        Ranked grasps, one per object, nearest object first, and all intermediates.
+        Ranked grasps, one per object, nearest (highest) object first, and all
+        intermediates.
 
     Raises
     ------
     InputError
-        On a bad depth image, a size mismatch or a bad transform.
+        On a bad depth image, a size mismatch, a bad transform or workspace mask, or
+        (support planning) a scene where no support plane is found.
     """
     timer = _Timer()
     start = time.perf_counter()
     depth = check_depth(depth, intrinsics)
     cam_to_base = None if cam_to_base is None else check_transform(cam_to_base, "cam_to_base")
+    mask = _check_workspace_mask(workspace_mask, depth.shape)
+    if config.plan_in == "support":
+        return _detect_on_support(depth, intrinsics, config, cam_to_base, mask, timer, start)
     with timer.stage("boundary"):
         if config.boundary.method == "exact":
             score, _ = boundary_score(depth, intrinsics, radius_m=config.boundary.radius_m)
@@ -107,7 +134,8 @@ def detect_cloud(
 
     The boundary score is computed on the cloud itself (uniform grid, exact). The points
     are then splatted into the image of ``intrinsics`` (nearest point wins), and the
-    image stages run as for a depth image.
+    image stages run as for a depth image. With ``plan_in="support"`` the splatted
+    depth goes through the support path of :func:`detect`.
     """
     timer = _Timer()
     start = time.perf_counter()
@@ -116,12 +144,18 @@ def detect_cloud(
     if len(pts) == 0:
         raise InputError("the point cloud has no point in front of the camera (z > 0)")
     cam_to_base = None if cam_to_base is None else check_transform(cam_to_base, "cam_to_base")
+    on_support = config.plan_in == "support"  # the score comes from the height map's points
     with timer.stage("boundary"):
-        score_pts, _ = boundary_score_cloud(pts, radius_m=config.boundary.radius_m)
+        if on_support:
+            score_pts = np.zeros(len(pts), dtype=np.float32)
+        else:
+            score_pts, _ = boundary_score_cloud(pts, radius_m=config.boundary.radius_m)
     with timer.stage("splat"):
         depth, score = splat_cloud(pts, score_pts, intrinsics)
     if not (depth > 0).any():
         raise InputError("no point of the cloud projects into the image of the intrinsics")
+    if on_support:
+        return _detect_on_support(depth, intrinsics, config, cam_to_base, None, timer, start)
     return _detect_from_score(depth, intrinsics, score, config, cam_to_base, timer, start)
 
 
@@ -208,6 +242,134 @@ def _detect_from_score(
     )
 
 
+def _check_workspace_mask(mask: object, shape: tuple[int, ...]) -> np.ndarray | None:
+    if mask is None:
+        return None
+    arr = np.asarray(mask)
+    if arr.ndim == 3 and arr.shape[2] == 1:
+        arr = arr[:, :, 0]
+    if arr.shape != shape:
+        raise InputError(
+            f"workspace mask is {arr.shape[1] if arr.ndim > 1 else '?'}x{arr.shape[0] if arr.ndim else '?'} "
+            f"(WxH) but depth is {shape[1]}x{shape[0]}"
+        )
+    if not (np.issubdtype(arr.dtype, np.number) or arr.dtype == bool):
+        raise InputError(f"workspace mask must be numeric, got dtype {arr.dtype}")
+    return np.ascontiguousarray(arr != 0)
+
+
+def _detect_on_support(
+    depth: np.ndarray,
+    intrinsics: Intrinsics,
+    config: DetectorConfig,
+    cam_to_base: np.ndarray | None,
+    workspace_mask: np.ndarray | None,
+    timer: _Timer,
+    start: float,
+) -> Detection:
+    """The stages on a height map over the support (see the module docstring)."""
+    plan = config.plan
+    with timer.stage("support"):
+        points_cam = points_from_depth(depth, intrinsics)
+        support = find_support(points_cam, config.support, plan, cam_to_base, workspace_mask)
+    with timer.stage("heightmap"):
+        hm, support = build_heightmap(
+            depth, intrinsics, support, plan, config.support,
+            border_px=config.region.border_px, cam_to_base=cam_to_base,
+            workspace_mask_px=workspace_mask,
+        )  # fmt: skip
+    cell = hm.cell_m
+    with timer.stage("boundary"):
+        score, _ = boundary_score_heightmap(
+            hm.height_m, hm.known, cell_m=cell, radius_m=config.boundary.radius_m
+        )
+    depth_g = np.where(hm.known, _TOP_M - hm.height_m, 0).astype(np.float32)
+    with timer.stage("cleanup"):
+        raw = score > config.boundary.threshold
+        if config.cleanup.enabled:
+            raw &= _inside_grid(hm.shape, int(np.ceil(config.boundary.radius_m / cell)))
+        boundary = clean_boundary(raw, config.cleanup)
+    with timer.stage("footprint"):
+        z_lo, z_hi = hm.z_limits_m
+        above = hm.known & (hm.height_m > max(config.support.min_height_m, z_lo))
+        above &= hm.height_m <= z_hi
+        cut = _components_touching(above, hm.border)
+        footprint = above & hm.workspace
+    rows, cols = hm.shape
+    points_g = np.empty((rows, cols, 3), dtype=np.float32)
+    points_g[:, :, 0] = np.arange(cols, dtype=np.float32)[None, :] * np.float32(cell)
+    points_g[:, :, 1] = np.arange(rows, dtype=np.float32)[:, None] * np.float32(cell)
+    points_g[:, :, 2] = depth_g
+    if footprint.any():
+        with timer.stage("loops"):
+            loops, curves = find_loops(
+                boundary, points_g, config.loops, focal_px=1.0 / cell,
+                footprint=footprint, median_depth_m=1.0, footprint_last=True,
+            )  # fmt: skip
+        with timer.stage("regions"):
+            accepted = _accept_regions(loops, depth_g, config, footprint, cut)
+    else:
+        loops, curves, accepted = [], np.zeros(hm.shape, dtype=bool), []
+    level = (_TOP_M - hm.hidden_m).astype(np.float32)  # unknown cells: their hidden height
+    objects = [
+        _object(i, loop, region, win, depth_g, intrinsics, config, level, timer, 1.0 / cell)
+        for i, (loop, region, win) in enumerate(accepted)
+    ]
+    grasps = []
+    for obj in objects:
+        order = obj.candidates.ranking(config.selection.opening_weight)
+        if len(order):
+            grasps.append(
+                _make_grasp_on_support(
+                    obj, int(order[0]), hm, support, intrinsics, cam_to_base, config
+                )
+            )
+    timer.ms["total"] = (time.perf_counter() - start) * 1e3
+    if grasps:
+        reason = None
+    elif not footprint.any():
+        reason = (
+            "the workspace holds no valid point"
+            if not (hm.workspace & hm.known).any()
+            else "nothing stands above the support in the workspace"
+        )
+    else:
+        reason = _no_grasp_reason(boundary | footprint, loops, objects)
+    return Detection(
+        grasps=tuple(grasps),
+        objects=tuple(objects),
+        depth=depth,
+        intrinsics=intrinsics,
+        boundary_score=score,
+        boundary_raw=raw,
+        boundary=boundary,
+        curves=curves,
+        strategy=config.strategy,
+        timings_ms=dict(timer.ms),
+        reason=reason,
+        plan_in="support",
+        support=support,
+        heightmap=hm,
+    )
+
+
+def _inside_grid(shape: tuple[int, int], reach: int) -> np.ndarray:
+    """Cells whose score disc lies wholly in the grid (the others lack neighbours)."""
+    rows, cols = shape
+    inside = np.zeros(shape, dtype=bool)
+    inside[reach : rows - reach, reach : cols - reach] = True
+    return inside
+
+
+def _components_touching(mask: np.ndarray, seeds: np.ndarray) -> np.ndarray | None:
+    """The 8-connected components of ``mask`` that hold a ``seeds`` cell."""
+    if not (mask & seeds).any():
+        return None
+    _, labels = cv2.connectedComponents(mask.astype(np.uint8), connectivity=8)
+    touching = np.unique(labels[mask & seeds])
+    return np.isin(labels, touching[touching > 0])
+
+
 def _support_height(
     depth: np.ndarray,
     points_cam: np.ndarray,
@@ -281,6 +443,7 @@ def _object(
     config: DetectorConfig,
     level: np.ndarray | None,
     timer: _Timer,
+    px_per_m: float | None = None,
 ) -> ObjectRegion:
     """Centroid, skeleton and evaluated candidates of one object region."""
     part = region[win]
@@ -305,6 +468,7 @@ def _object(
             gripper=config.gripper,
             config=config.selection,
             level=level,
+            px_per_m=px_per_m,
         )
     return ObjectRegion(object_id, loop, region, centroid, skeleton, cands)
 
@@ -387,5 +551,79 @@ def _make_grasp(
         object_id=obj.object_id,
         centroid_distance_px=float(c.centroid_distance_px[i]),
         pose_cam=pose_cam,
+        **extra,  # type: ignore[arg-type]
+    )
+
+
+def _make_grasp_on_support(
+    obj: ObjectRegion,
+    i: int,
+    hm: HeightMap,
+    support: Support,
+    intr: Intrinsics,
+    cam_to_base: np.ndarray | None,
+    config: DetectorConfig,
+) -> Grasp:
+    """A grasp from height-map cell coordinates: the pose in the support frame (approach
+    down the normal), then the camera and base frames, and its rectangle projected back
+    into the camera image."""
+    c: CandidateSet = obj.candidates
+    gu, gv = (float(x) for x in c.centres_uv[i])
+    angle_g = float(c.angles_rad[i])
+    x, y = hm.cell_to_support(np.array(gu), np.array(gv))
+    top = _TOP_M - float(c.surface_depth_m[i])
+    position_s = np.array([x, y, top])
+    closing_s = np.array([np.cos(angle_g), -np.sin(angle_g), 0.0])  # rows run along -y
+    approach_s = np.array([0.0, 0.0, -1.0])
+    pose_s = gripper_pose(position_s, closing_s, approach_s)
+    support_to_cam = support.support_to_cam
+    pose_cam = support_to_cam @ pose_s
+    position = pose_cam[:3, 3].copy()
+    closing = pose_cam[:3, 0].copy()
+    approach = pose_cam[:3, 2].copy()
+    # The rectangle in the image: project its centre and the ends of its axes.
+    across_s = np.array([np.sin(angle_g), np.cos(angle_g), 0.0])
+    half_len = config.gripper.max_opening_m / 2
+    half_open = float(c.opening_m[i]) / 2
+    half_b = config.gripper.finger_width_m / 2
+    ends_s = position_s + np.array(
+        [closing_s * half_len, -closing_s * half_len, closing_s * half_open,
+         -closing_s * half_open, across_s * half_b, -across_s * half_b]
+    )  # fmt: skip
+    ends_cam = ends_s @ support_to_cam[:3, :3].T + support_to_cam[:3, 3]
+    uv = project_points(np.vstack([position[None], ends_cam]), intr)
+    centre_uv = uv[0]
+    dir_uv = uv[1] - uv[2]
+    angle = float(np.arctan2(dir_uv[1], dir_uv[0]))
+    angle = (angle + np.pi / 2) % np.pi - np.pi / 2  # [-pi/2, pi/2)
+    extra: dict[str, object] = {}
+    if cam_to_base is not None:
+        pose_base = cam_to_base @ pose_cam
+        extra = {
+            "pose_base": pose_base,
+            "position_base_m": pose_base[:3, 3].copy(),
+            "yaw_base_rad": float(np.arctan2(pose_base[1, 0], pose_base[0, 0])),
+            "approach_base": pose_base[:3, 2].copy(),
+        }
+    cu, cv = hm.cell_to_support(np.array(obj.centroid_uv[0]), np.array(obj.centroid_uv[1]))
+    return Grasp(
+        u_px=float(centre_uv[0]),
+        v_px=float(centre_uv[1]),
+        angle_rad=angle,
+        length_px=float(np.linalg.norm(dir_uv)),
+        breadth_px=float(np.linalg.norm(uv[5] - uv[6])),
+        opening_px=float(np.linalg.norm(uv[3] - uv[4])),
+        opening_m=float(c.opening_m[i]),
+        position_cam_m=position,
+        grasp_depth_m=float(c.grasp_depth_m[i]),
+        closing_cam=closing,
+        approach_cam=approach,
+        yaw_cam_rad=float(np.arctan2(closing[1], closing[0])),
+        object_id=obj.object_id,
+        centroid_distance_px=float(c.centroid_distance_px[i]),
+        pose_cam=pose_cam,
+        position_support_m=position_s,
+        yaw_support_rad=float(np.arctan2(closing_s[1], closing_s[0])),
+        centroid_distance_m=float(np.hypot(x - cu, y - cv)),
         **extra,  # type: ignore[arg-type]
     )

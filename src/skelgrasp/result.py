@@ -52,8 +52,14 @@ class Grasp:
         Distance from the centre to the object's centroid.
     pose_cam : (4, 4) float64
         Gripper pose in the camera frame.
-    pose_base, position_base_m, yaw_base_rad
+    pose_base, position_base_m, yaw_base_rad, approach_base
         The same in the robot base frame, when ``cam_to_base`` was given; else None.
+    position_support_m, yaw_support_rad : optional
+        Support planning: the grasp point and the closing direction's angle about the
+        support normal, in the support frame (z along the normal, see
+        :class:`~skelgrasp.plan.Support`).
+    centroid_distance_m : float, optional
+        Support planning: distance from the centre to the object's centroid.
     """
 
     u_px: float
@@ -74,6 +80,10 @@ class Grasp:
     pose_base: np.ndarray | None = None
     position_base_m: np.ndarray | None = None
     yaw_base_rad: float | None = None
+    approach_base: np.ndarray | None = None
+    position_support_m: np.ndarray | None = None
+    yaw_support_rad: float | None = None
+    centroid_distance_m: float | None = None
 
     def corners_uv(self, length_px: float | None = None) -> np.ndarray:
         """Rectangle corners ``(4, 2)`` as ``(u, v)``; length defaults to ``length_px``."""
@@ -102,6 +112,12 @@ class Grasp:
             out["position_base_m"] = _list(self.position_base_m)
             out["pose_base"] = _list(self.pose_base)
             out["yaw_base_rad"] = round(float(self.yaw_base_rad), 6)  # type: ignore[arg-type]
+            if self.approach_base is not None:
+                out["approach_base"] = _list(self.approach_base)
+        if self.position_support_m is not None:
+            out["position_support_m"] = _list(self.position_support_m)
+            out["yaw_support_rad"] = round(float(self.yaw_support_rad), 6)  # type: ignore[arg-type]
+            out["centroid_distance_m"] = round(float(self.centroid_distance_m), 6)  # type: ignore[arg-type]
         return out
 
 
@@ -153,7 +169,9 @@ class Detection:
     grasps : tuple of Grasp
         The best grasp of every object that has one, nearest object first.
     objects : tuple of ObjectRegion
-        Every object, in the loop order (nearest the camera first).
+        Every object, in the loop order (nearest the camera first). With
+        ``plan_in="support"`` their regions, skeletons and candidates are in height-map
+        cells (``u`` = column, ``v`` = row of :attr:`heightmap`).
     depth : (H, W) float32
         The z-depth the detector saw, 0 where invalid.
     intrinsics : Intrinsics
@@ -161,12 +179,19 @@ class Detection:
     boundary_raw, boundary : (H, W) bool
         Boundary mask before and after cleanup.
     curves : (H, W) bool
-        Thinned boundary curves that the loop walk follows.
+        Thinned boundary curves that the loop walk follows. These four are height-map
+        sized with ``plan_in="support"``.
     timings_ms : dict
         Milliseconds per stage and ``"total"``.
     strategy : str
     reason : str or None
         Why no grasp was found, when none was.
+    plan_in : {"camera", "support"}
+        Where the stages ran.
+    support : Support or None
+        The support surface and frame (support planning).
+    heightmap : HeightMap or None
+        The height map the stages ran on (support planning), with its workspace.
     """
 
     grasps: tuple[Grasp, ...]
@@ -180,6 +205,9 @@ class Detection:
     strategy: str
     timings_ms: dict[str, float] = field(default_factory=dict)
     reason: str | None = None
+    plan_in: str = "camera"
+    support: Any = None
+    heightmap: Any = None
 
     @property
     def best(self) -> Grasp | None:
@@ -194,8 +222,13 @@ class Detection:
             "strategy": self.strategy,
             "timing_ms": {k: round(v, 3) for k, v in self.timings_ms.items()},
             "rejections": [o.rejection_counts() for o in self.objects],
+            "plan_in": self.plan_in,
             "skelgrasp_version": version,
         }
+        if self.support is not None:
+            out["support"] = self.support.to_dict()
+        if self.heightmap is not None:
+            out["heightmap"] = self.heightmap.to_dict()
         if not self.grasps:
             out["reason"] = self.reason
         return out

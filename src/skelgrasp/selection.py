@@ -124,6 +124,7 @@ def evaluate_candidates(
     gripper: GripperConfig = GripperConfig(),
     config: SelectionConfig = SelectionConfig(),
     level: np.ndarray | None = None,
+    px_per_m: float | None = None,
     reference: bool = False,
 ) -> CandidateSet:
     """Test every candidate of one object and measure what it needs.
@@ -149,6 +150,10 @@ def evaluate_candidates(
         support surface, so that clearance means height, also for a camera that looks
         at the table obliquely (where the table in front of an object is nearer the
         camera than the object's top).
+    px_per_m : float, optional
+        Pixels per metre of an orthographic image (a height map); the rectangle sizes
+        are then the same everywhere. Defaults to the perspective scale ``f / z`` of
+        ``intrinsics`` at each candidate's depth.
     reference : bool
         Use the vectorized numpy implementation instead of the numba kernel (tests).
     """
@@ -170,13 +175,16 @@ def evaluate_candidates(
         fallback_z = float(np.median(region_depth)) if len(region_depth) else np.nan
         z0 = np.where(z0 > 0, z0, fallback_z)
 
-    f_along = focal_along(intrinsics, angles)
-    f_across = focal_along(intrinsics, angles + np.pi / 2)
     with np.errstate(invalid="ignore"):
-        length_px = gripper.max_opening_m * f_along / z0
-        breadth_px = gripper.finger_width_m * f_across / z0
-        thick_px = gripper.finger_thickness_m * f_along / z0
-        margin_px = config.finger_margin_m * f_along / z0
+        if px_per_m is None:
+            along = focal_along(intrinsics, angles) / z0  # px per metre at each candidate
+            across = focal_along(intrinsics, angles + np.pi / 2) / z0
+        else:
+            along = across = np.where(np.isfinite(z0), px_per_m, np.nan)
+        length_px = gripper.max_opening_m * along
+        breadth_px = gripper.finger_width_m * across
+        thick_px = gripper.finger_thickness_m * along
+        margin_px = config.finger_margin_m * along
     no_depth = ~np.isfinite(z0)
     reason[(reason == 0) & no_depth] = REASONS.index("no_depth")
     length_px = np.where(no_depth, 0.0, length_px)
@@ -208,7 +216,10 @@ def evaluate_candidates(
         shift = (run_lo + run_hi) / 2
         centres = centres + shift[:, None] * np.stack([np.cos(angles), np.sin(angles)], axis=1)
     with np.errstate(invalid="ignore"):
-        opening_m = needed_px * surface_z / f_along
+        if px_per_m is None:
+            opening_m = needed_px * surface_z / focal_along(intrinsics, angles)
+        else:
+            opening_m = needed_px / px_per_m
     dist = np.hypot(centres[:, 0] - centroid_uv[0], centres[:, 1] - centroid_uv[1])
     return CandidateSet(
         centres_uv=centres,

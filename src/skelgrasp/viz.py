@@ -8,6 +8,10 @@
 4. the chosen grasp of each object on the colour image (or the depth image), the first
    one thick.
 
+With support planning the first three panels show the height map the stages ran on
+(bright = high, black = unknown) with the workspace's outline (cyan); the fourth shows
+the grasps and the workspace projected back into the camera image.
+
 Drawn with OpenCV only, so the core needs no plotting library.
 """
 
@@ -21,12 +25,49 @@ import numpy as np
 from .errors import InputError
 from .result import Detection, rectangle_corners
 
-__all__ = ["depth_to_bgr", "draw_grasp", "save_png", "stages_image"]
+__all__ = ["depth_to_bgr", "draw_grasp", "heightmap_to_bgr", "save_png", "stages_image"]
 
 _MAGENTA = (255, 0, 255)
 _GREEN = (60, 200, 60)
 _RED = (50, 50, 230)
 _YELLOW = (0, 220, 255)
+_CYAN = (255, 220, 0)
+
+
+def heightmap_to_bgr(height_m: np.ndarray, known: np.ndarray) -> np.ndarray:
+    """Grey-scale picture of a height map, high = bright, unknown = black."""
+    img = np.zeros(height_m.shape + (3,), dtype=np.uint8)
+    if known.any():
+        lo, hi = np.percentile(height_m[known], [1, 99.5])
+        scaled = np.clip((height_m - lo) / max(hi - lo, 1e-6), 0, 1)
+        grey = (40 + 200 * scaled).astype(np.uint8)
+        img[known] = grey[known][:, None]
+    return img
+
+
+def _outline(img: np.ndarray, mask: np.ndarray, color: tuple[int, int, int]) -> None:
+    contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    cv2.drawContours(img, contours, -1, color, 1)
+
+
+def _workspace_in_image(det: Detection) -> list[np.ndarray]:
+    """The workspace outline projected from the support (height 0) into the image."""
+    from .camera import project_points
+
+    hm = det.heightmap
+    contours, _ = cv2.findContours(
+        hm.workspace.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE
+    )
+    out = []
+    s2c = det.support.support_to_cam
+    for contour in contours:
+        uv = contour[:, 0, :].astype(np.float64)
+        xy = hm.cell_to_support(uv[:, 0], uv[:, 1])
+        pts = np.concatenate([xy, np.zeros((len(xy), 1))], axis=1) @ s2c[:3, :3].T + s2c[:3, 3]
+        pts = pts[pts[:, 2] > 0]
+        if len(pts) >= 2:
+            out.append(np.round(project_points(pts, det.intrinsics)).astype(np.int32))
+    return out
 
 
 def depth_to_bgr(depth: np.ndarray) -> np.ndarray:
@@ -66,15 +107,19 @@ def _label(img: np.ndarray, text: str) -> None:
 
 
 def stages_image(det: Detection, color: np.ndarray | None = None) -> np.ndarray:
-    """The four-panel picture ``(H, 4 W, 3)`` BGR uint8 of one detection."""
-    base = depth_to_bgr(det.depth)
+    """The four-panel picture ``(H, ..., 3)`` BGR uint8 of one detection."""
+    hm = det.heightmap
+    base = depth_to_bgr(det.depth) if hm is None else heightmap_to_bgr(hm.height_m, hm.known)
     p1 = (base // 2).copy()
     p1[det.boundary_raw & ~det.boundary] = (120, 120, 120)
     p1[det.boundary] = _YELLOW
     for obj in det.objects:
         pix = obj.loop.pixels_rc
         p1[pix[:, 0], pix[:, 1]] = _MAGENTA
-    _label(p1, f"1 boundary ({int(det.boundary.sum())} px) + {len(det.objects)} loops")
+    if hm is not None:
+        _outline(p1, hm.workspace, _CYAN)
+    unit = "px" if hm is None else "cells"
+    _label(p1, f"1 boundary ({int(det.boundary.sum())} {unit}) + {len(det.objects)} loops")
 
     p2 = (base // 3).copy()
     for obj in det.objects:
@@ -102,16 +147,23 @@ def stages_image(det: Detection, color: np.ndarray | None = None) -> np.ndarray:
                        c.breadth_px[i], _GREEN if ok else _RED)  # fmt: skip
     _label(p3, f"3 candidates ({n_valid} valid)")
 
-    p4 = color.copy() if color is not None else base.copy()
+    p4 = color.copy() if color is not None else depth_to_bgr(det.depth)
     if p4.shape[:2] != det.depth.shape:
         p4 = cv2.resize(p4, (det.depth.shape[1], det.depth.shape[0]))
+    if hm is not None:
+        cv2.polylines(p4, _workspace_in_image(det), True, _CYAN, 1, cv2.LINE_AA)
     for rank, g in enumerate(det.grasps):
         thick = 3 if rank == 0 else 1
         draw_grasp(p4, g.u_px, g.v_px, g.angle_rad, g.opening_px, g.breadth_px, _GREEN, thick)
         cv2.putText(p4, str(rank + 1), (int(g.u_px) + 6, int(g.v_px) - 6),
                     cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1)  # fmt: skip
     _label(p4, "4 chosen grasps" if det.grasps else f"4 no grasp: {det.reason}")
-    return np.concatenate([p1, p2, p3, p4], axis=1)
+    panels = [p1, p2, p3]
+    if hm is not None:  # height-map panels at the image's height, aspect kept
+        h = p4.shape[0]
+        w = max(1, int(round(p1.shape[1] * h / p1.shape[0])))
+        panels = [cv2.resize(p, (w, h), interpolation=cv2.INTER_NEAREST) for p in panels]
+    return np.concatenate([*panels, p4], axis=1)
 
 
 def save_png(path: str | Path, image: np.ndarray) -> None:

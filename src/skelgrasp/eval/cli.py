@@ -46,6 +46,8 @@ def _detector_options(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("detector")
     g.add_argument("--strategy", choices=_STRATEGIES, default="skeleton")
     g.add_argument("--paper", action="store_true", help="the paper's literal method")
+    g.add_argument("--plan-in", choices=("support", "camera"),
+                   help="plan on a height map over the support (default) or in the image")  # fmt: skip
     g.add_argument(
         "--set",
         dest="settings",
@@ -101,8 +103,11 @@ def _config(args: argparse.Namespace) -> Any:
     from ..config import DetectorConfig
 
     base = DetectorConfig.paper(args.strategy) if args.paper else DetectorConfig(args.strategy)
+    settings = dict(args.settings)
+    if args.plan_in is not None:
+        settings["plan_in"] = args.plan_in
     try:
-        return base.with_options(**dict(args.settings))
+        return base.with_options(**settings)
     except (TypeError, AttributeError) as exc:
         raise InputError(f"bad --set: {exc}") from None
 

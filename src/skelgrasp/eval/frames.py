@@ -9,10 +9,11 @@ Proxy metrics of the top-ranked grasp:
 
 * ``found``: the detector returned a grasp;
 * ``centre_in_mask``: its centre pixel lies on the segmentation mask;
-* ``fingers_outside_mask``: neither finger region touches the mask;
-* ``fingers_free``: every valid depth pixel under both finger regions lies deeper than
-  the grasp surface by more than the detector's ``finger_clearance_m``, so the fingers
-  can descend there (measured on the raw depth, independently of the detector's regions);
+* ``fingers_outside_mask``: neither finger's footprint (its box from the grasp surface
+  down to ``grasp_depth_m``, projected into the image) touches the mask;
+* ``fingers_free``: no point of the raw depth lies in either finger's column above the
+  fingertips at the grasp's own descent (:func:`fingers_free`; in 3-D, in the grasp's
+  frame, independently of the detector's regions and of its planning grid);
 * ``success``: all of the above (mask metrics count only where a mask exists).
 
 The finger regions are placed as the detector places them: at the needed opening for
@@ -34,7 +35,6 @@ import numpy as np
 from ..camera import Intrinsics
 from ..config import DetectorConfig
 from ..errors import InputError
-from ..result import rectangle_corners
 
 _DEFAULT_CONFIG = DetectorConfig()
 
@@ -45,6 +45,7 @@ __all__ = [
     "evaluate_frames",
     "find_frames",
     "finger_regions",
+    "fingers_free",
     "frames_summary",
     "load_segmask",
 ]
@@ -95,6 +96,18 @@ def _natural_key(name: str) -> list[Any]:
     return [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", name)]
 
 
+def _finger_extent(grasp: Any, config: DetectorConfig) -> tuple[float, float, float]:
+    """Inner face, outer face (metres from the centre along the closing direction) and
+    half width of each finger, placed as the detector places them: at the needed
+    opening (adaptive placement) or at the full opening's ends."""
+    thick = config.gripper.finger_thickness_m
+    if config.selection.finger_placement == "adaptive":
+        inner = grasp.opening_m / 2
+    else:
+        inner = config.gripper.max_opening_m / 2 - thick
+    return inner, inner + thick, config.gripper.finger_width_m / 2
+
+
 def finger_regions(
     grasp: Any,
     shape: tuple[int, int],
@@ -102,31 +115,58 @@ def finger_regions(
     *,
     config: DetectorConfig = _DEFAULT_CONFIG,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Masks ``(H, W)`` bool of the two finger footprints of a grasp.
+    """Masks ``(H, W)`` bool of the two finger footprints of a grasp in the image.
 
-    Each is a rectangle ``finger_thickness_m`` deep along the closing direction and
-    ``breadth_px`` wide, at the needed opening (adaptive placement) or at the full
-    opening's ends, converted to pixels at the grasp's depth.
+    Each finger is a box ``finger_thickness_m`` deep along the closing direction and
+    ``finger_width_m`` wide, from the grasp surface down to ``grasp_depth_m`` along the
+    approach, in the grasp's own frame (``pose_cam``); the mask is the convex hull of
+    its eight corners projected into the image.
     """
-    from ..selection import focal_along
+    from ..camera import project_points
 
-    z = float(grasp.position_cam_m[2])
-    f_along = float(focal_along(intrinsics, np.array([grasp.angle_rad]))[0])
-    thick_px = config.gripper.finger_thickness_m * f_along / z
-    if config.selection.finger_placement == "adaptive":
-        inner = grasp.opening_px / 2
-    else:
-        inner = grasp.length_px / 2 - thick_px
-    mid = inner + thick_px / 2
-    du, dv = np.cos(grasp.angle_rad), np.sin(grasp.angle_rad)
+    inner, outer, half_w = _finger_extent(grasp, config)
+    pose = np.asarray(grasp.pose_cam, dtype=np.float64)
     masks = []
     for side in (-1.0, 1.0):
-        cu, cv = grasp.u_px + side * mid * du, grasp.v_px + side * mid * dv
-        corners = rectangle_corners(cu, cv, grasp.angle_rad, thick_px, grasp.breadth_px)
+        corners = np.array(
+            [[side * x, y, z] for x in (inner, outer) for y in (-half_w, half_w)
+             for z in (0.0, grasp.grasp_depth_m)]
+        )  # fmt: skip
+        cam = corners @ pose[:3, :3].T + pose[:3, 3]
+        uv = project_points(cam[cam[:, 2] > 0], intrinsics)
         m = np.zeros(shape, dtype=np.uint8)
-        cv2.fillConvexPoly(m, np.round(corners * 16).astype(np.int32), 1, cv2.LINE_8, 4)
+        if len(uv) >= 3:
+            hull = cv2.convexHull(np.round(uv * 16).astype(np.int32))
+            cv2.fillConvexPoly(m, hull, 1, cv2.LINE_8, 4)
         masks.append(m.astype(bool))
     return masks[0], masks[1]
+
+
+def fingers_free(
+    grasp: Any,
+    depth: np.ndarray,
+    intrinsics: Intrinsics,
+    *,
+    config: DetectorConfig = _DEFAULT_CONFIG,
+) -> bool:
+    """Whether both fingers can descend to ``grasp_depth_m`` without touching a point.
+
+    Every valid depth pixel is back-projected and expressed in the grasp frame (x =
+    closing, z = approach, origin on the grasp surface); the fingers are free when no
+    point lies in either finger's column (``inner <= |x| <= outer``, ``|y| <= w/2``)
+    above the fingertips (``z < grasp_depth_m``). Measured on the raw depth, in 3-D, so
+    it holds for an approach along the optical axis and along a tilted table's normal.
+    """
+    from ..camera import points_from_depth
+
+    inner, outer, half_w = _finger_extent(grasp, config)
+    pose = np.asarray(grasp.pose_cam, dtype=np.float64)
+    pts = points_from_depth(depth, intrinsics)[depth > 0].astype(np.float64)
+    local = (pts - pose[:3, 3]) @ pose[:3, :3]  # rows: points in the grasp frame
+    ax = np.abs(local[:, 0])
+    blocked = (ax >= inner) & (ax <= outer) & (np.abs(local[:, 1]) <= half_w)
+    blocked &= local[:, 2] < grasp.grasp_depth_m
+    return not bool(blocked.any())
 
 
 @dataclass(frozen=True)
@@ -208,12 +248,9 @@ def evaluate_frame(
         return result, det
     left, right = finger_regions(g, depth.shape, intrinsics, config=config)
     fingers = left | right
-    surface_z = float(g.position_cam_m[2])
-    under = depth[fingers]
-    under = under[under > 0]
     # Free: the fingertips can reach the grasp's own descent (grasp_depth_m, between the
     # configured minimum and maximum clearance) without touching anything.
-    free = bool((under > surface_z + g.grasp_depth_m).all())
+    free = fingers_free(g, depth, intrinsics, config=config)
     in_mask = outside = None
     if mask is not None:
         h, w = depth.shape

@@ -1,0 +1,602 @@
+"""Planning on the support surface: the support frame, the workspace and the height map (ours).
+
+The paper's robot grasps top-down onto a table from a view pose. Planning in the camera
+image knows nothing of the table, a bin's walls, the robot or the camera's tilt, so with
+``DetectorConfig.plan_in="support"`` (the default) the detector first finds the support in
+3-D and then plans on an orthographic, metric height map of it:
+
+1. **Support** (:func:`find_support`): the table or the bin's floor. With no transform, a
+   RANSAC plane on an evenly spaced sample of the cloud, refined by least squares on its
+   inliers. A plane with points *below* it over its own extent does not explain the scene
+   (a sagging bin, cloth, Cornell's table), and the support becomes a smooth surface under
+   the plane's normal: a grey opening of the height map, wider than any object. With
+   ``cam_to_base`` and ``PlanConfig.table_z_m`` the support is the base frame's plane at
+   that height, taken as given.
+2. **Height map** (:func:`build_heightmap`): every valid pixel's point in the support frame
+   (z along the normal, away from the surface), binned into square cells of
+   ``PlanConfig.cell_m``; a cell keeps its highest point (what a gripper coming from above
+   meets first). Cells with no point are *unknown*. Each unknown cell gets the highest
+   height that the camera could not have seen there (:func:`hidden_heights`): behind an
+   object, that is nearly the object's own height. The clearance test counts unknown cells
+   as occupied up to that height.
+3. **Workspace** (:func:`workspace_cells`): a box, a mask, or, by default, the support's
+   extent: the convex hull of the cells that lie on the support, shrunk by
+   ``wall_margin_m``. It leaves out what is below the support (the floor beyond a table's
+   edge) and the walls of a bin (they rise at the border of its floor). Structure that the
+   image border cuts (often the robot) is dropped later, as in the camera path.
+
+Grid coordinates: column ``u`` runs along the support frame's +x, row ``v`` along its -y,
+so that a camera looking down sees the grid the right way round. The support frame's x
+axis is the camera's x axis projected onto the support, its origin the foot of the camera
+centre, so the camera stands at ``(0, 0, camera_height_m)``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numba as nb
+import numpy as np
+
+from .camera import Intrinsics
+from .config import PlanConfig, SupportConfig
+from .errors import InputError
+
+__all__ = [
+    "HeightMap",
+    "Support",
+    "build_heightmap",
+    "find_support",
+    "hidden_heights",
+]
+
+SUPPORT_MODELS = ("plane", "smooth", "given")
+
+
+@dataclass(frozen=True, eq=False)
+class Support:
+    """The support surface and its frame.
+
+    Attributes
+    ----------
+    model : {"plane", "smooth", "given"}
+        Which support model was used: the fitted plane, a smooth surface under the
+        plane's normal (the plane explained too little), or the base frame at
+        ``table_z_m``.
+    cam_to_support : (4, 4) float64
+        Camera pose in the support frame (z along the normal, away from the surface).
+    normal_cam : (3,) float64
+        Unit normal in the camera frame; the plane is ``normal_cam . p + offset_m = 0``.
+    offset_m : float
+    inlier_fraction : float
+        Share of the sampled valid points within ``SupportConfig.inlier_m`` of the plane.
+    below_fraction : float
+        Share of the support's extent lying more than ``below_m`` below the plane.
+    sample_points : int
+        How many points the plane was fitted on.
+    extent_m : (2, 2) float64
+        Support-frame ``[[xmin, ymin], [xmax, ymax]]`` of the sampled points on the
+        support (of those in the workspace mask, when one is given): where the grid goes.
+    """
+
+    model: str
+    cam_to_support: np.ndarray
+    normal_cam: np.ndarray
+    offset_m: float
+    inlier_fraction: float
+    below_fraction: float
+    sample_points: int
+    extent_m: np.ndarray
+
+    @property
+    def support_to_cam(self) -> np.ndarray:
+        return _invert(self.cam_to_support)
+
+    @property
+    def camera_support_m(self) -> np.ndarray:
+        """The camera centre in the support frame."""
+        return self.cam_to_support[:3, 3].copy()
+
+    def to_dict(self) -> dict[str, object]:
+        return {
+            "model": self.model,
+            "normal_cam": np.round(self.normal_cam, 6).tolist(),
+            "offset_m": round(float(self.offset_m), 6),
+            "inlier_fraction": round(float(self.inlier_fraction), 4),
+            "below_fraction": round(float(self.below_fraction), 4),
+            "sample_points": int(self.sample_points),
+            "cam_to_support": np.round(self.cam_to_support, 6).tolist(),
+        }
+
+
+def _invert(pose: np.ndarray) -> np.ndarray:
+    out = np.eye(4)
+    rot = pose[:3, :3]
+    out[:3, :3] = rot.T
+    out[:3, 3] = -rot.T @ pose[:3, 3]
+    return out
+
+
+def _valid_sample(points_cam: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """An evenly spaced sample of about ``n`` valid points (deterministic), float64, and
+    their flat pixel indices."""
+    flat = points_cam.reshape(-1, 3)
+    idx = np.flatnonzero(flat[:, 2] > 0)
+    idx = idx[:: max(1, len(idx) // n)]
+    return flat[idx].astype(np.float64), idx
+
+
+def ransac_plane(
+    sample: np.ndarray, config: SupportConfig
+) -> tuple[np.ndarray, float, np.ndarray] | None:
+    """Dominant plane of ``sample (N, 3)``: ``(normal, offset, inlier mask)``, normal
+    towards the camera (negative z), refined by least squares on the inliers.
+
+    All ``config.iterations`` hypotheses are scored at once; the seed fixes them.
+    """
+    if len(sample) < 3:
+        return None
+    rng = np.random.default_rng(config.seed)
+    tri = sample[rng.integers(0, len(sample), size=(config.iterations, 3))]
+    normals = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    norms = np.linalg.norm(normals, axis=1)
+    good = norms > 1e-12
+    if not good.any():
+        return None
+    normals = normals[good] / norms[good, None]
+    origins = tri[good, 0]
+    dist = np.abs(sample @ normals.T - np.sum(normals * origins, axis=1))
+    counts = np.sum(dist <= config.inlier_m, axis=0)
+    best = int(np.argmax(counts))  # first best: deterministic
+    inliers = dist[:, best] <= config.inlier_m
+    centre = sample[inliers].mean(axis=0)
+    _, _, vt = np.linalg.svd(sample[inliers] - centre, full_matrices=False)
+    normal = vt[2] if vt[2][2] <= 0 else -vt[2]
+    offset = float(-normal @ centre)
+    return normal, offset, np.abs(sample @ normal + offset) <= config.inlier_m
+
+
+def _frame_from_plane(normal: np.ndarray, offset: float) -> np.ndarray:
+    """``cam_to_support`` for the plane ``normal . p + offset = 0`` (normal towards the
+    camera): z = normal, x = the camera's x projected onto the plane, origin = the foot
+    of the camera centre."""
+    z = normal / np.linalg.norm(normal)
+    x = np.array([1.0, 0.0, 0.0]) - z * z[0]
+    if np.linalg.norm(x) < 1e-6:  # the camera's x axis is along the normal
+        x = np.array([0.0, 1.0, 0.0]) - z * z[1]
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    rot = np.stack([x, y, z])  # rows: support axes in camera coordinates
+    origin = -offset * z
+    pose = np.eye(4)
+    pose[:3, :3] = rot
+    pose[:3, 3] = -rot @ origin
+    return pose
+
+
+def find_support(
+    points_cam: np.ndarray,
+    support: SupportConfig,
+    plan: PlanConfig,
+    cam_to_base: np.ndarray | None = None,
+    workspace_mask_px: np.ndarray | None = None,
+) -> Support:
+    """The support plane and frame of an organized cloud ``points_cam (H, W, 3)``.
+
+    The smooth model is decided later, on the height map (:func:`build_heightmap`);
+    this returns ``model="plane"`` or ``"given"``.
+
+    Raises
+    ------
+    InputError
+        When no plane holds ``plan.min_plane_fraction`` of the sampled points, or the
+        workspace mask holds no valid point.
+    """
+    sample, sample_px = _valid_sample(points_cam, support.sample_points)
+    if cam_to_base is not None and plan.table_z_m is not None:
+        base_to_support = np.eye(4)
+        base_to_support[2, 3] = -plan.table_z_m
+        cam_to_support = base_to_support @ cam_to_base
+        # The plane z_support = 0 in the camera frame: normal = 3rd row of the rotation.
+        normal = cam_to_support[2, :3].copy()
+        offset = float(cam_to_support[2, 3])
+        on_plane = np.abs(sample @ normal + offset) <= support.inlier_m
+        model, fraction = "given", float(np.mean(on_plane))
+    else:
+        fit = ransac_plane(sample, support)
+        fraction = 0.0 if fit is None else float(np.mean(fit[2]))
+        if fit is None or fraction < plan.min_plane_fraction:
+            raise InputError(
+                f"no support plane found: {fraction:.0%} of {len(sample)} fitted points lie "
+                f"on the best plane (at least {plan.min_plane_fraction:.0%} needed); give "
+                "--cam-to-base with --table-z-m, or plan in the camera image "
+                "(--plan-in camera)"
+            )
+        normal, offset, on_plane = fit
+        model, cam_to_support = "plane", _frame_from_plane(normal, offset)
+    chosen = on_plane if workspace_mask_px is None else workspace_mask_px.reshape(-1)[sample_px]
+    if not chosen.any():
+        if workspace_mask_px is not None:
+            raise InputError("the workspace mask holds no valid depth pixel")
+        chosen = np.ones(len(sample), dtype=bool)  # nothing on the plane: all points
+    xy = sample[chosen] @ cam_to_support[:2, :3].T + cam_to_support[:2, 3]
+    extent = np.stack([xy.min(axis=0), xy.max(axis=0)])
+    return Support(model, cam_to_support, normal, offset, fraction, 0.0, len(sample), extent)
+
+
+@dataclass(frozen=True, eq=False)
+class HeightMap:
+    """An orthographic height map over the support, in the support frame.
+
+    Attributes
+    ----------
+    height_m : (R, C) float32
+        Height of each cell's highest point above the support; 0 where unknown.
+    known : (R, C) bool
+        Cells that hold at least one point.
+    hidden_m : (R, C) float32
+        For unknown cells, the highest height the camera could not have seen there
+        (:func:`hidden_heights`); equal to ``height_m`` where known.
+    cell_m : float
+    x0_m, y1_m : float
+        Support-frame x of the grid's left edge and y of its top edge: cell
+        ``(row, col)`` has its centre at ``(x0 + (col + 0.5) cell, y1 - (row + 0.5) cell)``.
+    source_px : (R, C) int64
+        Flat camera pixel index (``row * W + col``) of each cell's highest point; -1
+        where unknown.
+    border : (R, C) bool
+        Cells holding a point seen within the border band of the camera image.
+    workspace : (R, C) bool
+        Cells inside the workspace.
+    z_limits_m : (float, float)
+        Heights (support frame) outside which nothing is an object.
+    """
+
+    height_m: np.ndarray
+    known: np.ndarray
+    hidden_m: np.ndarray
+    cell_m: float
+    x0_m: float
+    y1_m: float
+    source_px: np.ndarray
+    border: np.ndarray
+    workspace: np.ndarray
+    z_limits_m: tuple[float, float]
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.height_m.shape  # type: ignore[return-value]
+
+    def cell_to_support(self, u_px: np.ndarray, v_px: np.ndarray) -> np.ndarray:
+        """Support-frame ``(x, y)`` of grid coordinates ``(u, v)`` (``(..., 2)``)."""
+        u = np.asarray(u_px, dtype=np.float64)
+        v = np.asarray(v_px, dtype=np.float64)
+        return np.stack(
+            [self.x0_m + (u + 0.5) * self.cell_m, self.y1_m - (v + 0.5) * self.cell_m], -1
+        )
+
+    def support_to_cell(self, xy: np.ndarray) -> np.ndarray:
+        """Grid ``(u, v)`` of support-frame ``(x, y)`` points (``(..., 2)``)."""
+        xy = np.asarray(xy, dtype=np.float64)
+        return np.stack(
+            [
+                (xy[..., 0] - self.x0_m) / self.cell_m - 0.5,
+                (self.y1_m - xy[..., 1]) / self.cell_m - 0.5,
+            ],
+            -1,
+        )
+
+    def to_dict(self) -> dict[str, object]:
+        rows, cols = self.shape
+        return {
+            "cell_m": self.cell_m,
+            "rows": int(rows),
+            "cols": int(cols),
+            "x0_m": round(float(self.x0_m), 6),
+            "y1_m": round(float(self.y1_m), 6),
+            "known_fraction": round(float(self.known.mean()), 4),
+            "workspace_cells": int(self.workspace.sum()),
+        }
+
+
+@nb.njit(cache=True)
+def _grid_points(
+    depth, rx, ry, rot, trans, x0, y1, cell, rows, cols, border_px, stride
+):  # pragma: no cover
+    """Bin the points of every ``stride``-th pixel of ``depth`` into the grid; each cell
+    keeps its highest point."""
+    h, w = depth.shape
+    height = np.full((rows, cols), -np.inf, dtype=np.float32)
+    source = np.full((rows, cols), -1, dtype=np.int64)
+    border = np.zeros((rows, cols), dtype=np.bool_)
+    inv = 1.0 / cell
+    for r in range(0, h, stride):
+        for c in range(0, w, stride):
+            z = np.float64(depth[r, c])
+            if z <= 0:
+                continue
+            px = rx[c] * z
+            py = ry[r] * z
+            qx = rot[0, 0] * px + rot[0, 1] * py + rot[0, 2] * z + trans[0]
+            qy = rot[1, 0] * px + rot[1, 1] * py + rot[1, 2] * z + trans[1]
+            qz = rot[2, 0] * px + rot[2, 1] * py + rot[2, 2] * z + trans[2]
+            fj = (qx - x0) * inv
+            fi = (y1 - qy) * inv
+            if fj < 0 or fi < 0 or fj >= cols or fi >= rows:
+                continue
+            i = int(fi)
+            j = int(fj)
+            if qz > height[i, j]:
+                height[i, j] = qz
+                source[i, j] = r * w + c
+            if r < border_px or c < border_px or r >= h - border_px or c >= w - border_px:
+                border[i, j] = True
+    return height, source, border
+
+
+@nb.njit(cache=True)
+def _fill_pinholes(height, known):  # pragma: no cover
+    """Unknown cells with at least 6 of their 8 neighbours known take the highest of
+    them: the gaps a sparse camera leaves between its pixels, not shadows."""
+    rows, cols = height.shape
+    out_h = height.copy()
+    out_k = known.copy()
+    for i in range(1, rows - 1):
+        for j in range(1, cols - 1):
+            if known[i, j]:
+                continue
+            n = 0
+            top = -np.inf
+            for a in range(i - 1, i + 2):
+                for b in range(j - 1, j + 2):
+                    if known[a, b]:
+                        n += 1
+                        top = max(top, height[a, b])
+            if n >= 6:
+                out_h[i, j] = top
+                out_k[i, j] = True
+    return out_h, out_k
+
+
+@nb.njit(cache=True)
+def _hidden_heights(height, known, cam_u, cam_v, cam_h, top):  # pragma: no cover
+    rows, cols = height.shape
+    out = height.copy()
+    for i in range(rows):
+        for j in range(cols):
+            if known[i, j]:
+                continue
+            du = cam_u - j
+            dv = cam_v - i
+            dist = np.sqrt(du * du + dv * dv)
+            best = -np.inf
+            s = 1
+            while s < dist:
+                t = s / dist
+                if (top - t * cam_h) / (1.0 - t) <= best:
+                    break  # nothing higher along the ray can hide more
+                a = int(np.floor(i + dv * t + 0.5))
+                b = int(np.floor(j + du * t + 0.5))
+                if a < 0 or b < 0 or a >= rows or b >= cols:
+                    break
+                if known[a, b]:
+                    hidden = (height[a, b] - t * cam_h) / (1.0 - t)
+                    if hidden > best:
+                        best = hidden
+                s += 1
+            out[i, j] = best if best > -np.inf else top
+    return out
+
+
+def hidden_heights(
+    height_m: np.ndarray, known: np.ndarray, camera_cell: tuple[float, float, float]
+) -> np.ndarray:
+    """Highest height each unknown cell may hold unseen, from the camera's line of sight.
+
+    A point at height z in cell p is hidden when the ray from the camera to it passes
+    below the surface somewhere on its way. Along that ray, at the fraction t of the
+    horizontal way from p towards the camera's foot, the ray is at ``z + t (H - z)`` with
+    H the camera's height; a known cell there of height h hides every z up to
+    ``(h - t H) / (1 - t)``. The maximum over the ray is the cell's hidden height. A cell
+    that nothing along its ray explains (a sensor dropout under the camera) gets the
+    scene's highest height. ``camera_cell = (u, v, height_m)`` of the camera centre.
+    """
+    if known.all():
+        return height_m.copy()
+    top = float(height_m[known].max()) if known.any() else 0.0
+    u, v, cam_h = camera_cell
+    return _hidden_heights(height_m, known, float(u), float(v), float(cam_h), top)
+
+
+def _grid_extent(
+    lo: np.ndarray, hi: np.ndarray, margin_m: float, cell_m: float, max_cells: int
+) -> tuple[float, float, int, int]:
+    lo = lo - margin_m
+    hi = hi + margin_m
+    cols = int(np.ceil((hi[0] - lo[0]) / cell_m))
+    rows = int(np.ceil((hi[1] - lo[1]) / cell_m))
+    if rows * cols > max_cells:
+        raise InputError(
+            f"the workspace needs a {cols}x{rows} height map of {cell_m * 1000:.1f} mm cells "
+            f"(at most {max_cells} cells): give a smaller --workspace or a larger --cell-m"
+        )
+    return float(lo[0]), float(hi[1]), max(rows, 1), max(cols, 1)
+
+
+_MAX_CELLS = 4_000_000
+
+
+def build_heightmap(
+    depth: np.ndarray,
+    intrinsics: Intrinsics,
+    support: Support,
+    plan: PlanConfig,
+    support_config: SupportConfig,
+    *,
+    border_px: int,
+    cam_to_base: np.ndarray | None = None,
+    workspace_mask_px: np.ndarray | None = None,
+) -> tuple[HeightMap, Support]:
+    """Grid the frame over its workspace; returns the height map and the support, whose
+    model becomes ``"smooth"`` when the plane leaves part of its own extent below it."""
+    rx = ((np.arange(intrinsics.width) - intrinsics.cx) / intrinsics.fx).astype(np.float64)
+    ry = ((np.arange(intrinsics.height) - intrinsics.cy) / intrinsics.fy).astype(np.float64)
+    rot = np.ascontiguousarray(support.cam_to_support[:3, :3])
+    trans = np.ascontiguousarray(support.cam_to_support[:3, 3])
+    box = plan.workspace_box
+    if box is not None and workspace_mask_px is None:
+        lo, hi = _box_extent(box, support, cam_to_base)
+    else:
+        lo, hi = support.extent_m
+    x0, y1, rows, cols = _grid_extent(lo, hi, plan.margin_m, plan.cell_m, _MAX_CELLS)
+    # A camera finer than the grid is sampled: every stride-th pixel still leaves about
+    # 1.5 pixels per cell on the support, and the pinhole fill closes the rest.
+    pixel_m = abs(support.offset_m) / max(intrinsics.fx, intrinsics.fy)
+    stride = max(1, int(plan.cell_m / (1.5 * pixel_m))) if pixel_m > 0 else 1
+    height, source, border = _grid_points(
+        depth, rx, ry, rot, trans, x0, y1, plan.cell_m, rows, cols, max(border_px, stride), stride
+    )
+    known = np.isfinite(height)
+    height = np.where(known, height, 0).astype(np.float32)
+    height, known = _fill_pinholes(height, known)
+
+    below_fraction = 0.0
+    hull = _support_hull(height, known, support_config.inlier_m)
+    inside = hull & known
+    if support.model == "plane" and inside.any():
+        below_fraction = float(np.mean(height[inside] < -plan.below_m))
+        if below_fraction > plan.max_below_fraction:
+            surface = _smooth_support(height, known, plan)
+            height = np.where(known, height - surface, 0).astype(np.float32)
+            support = _replace_model(support, "smooth", below_fraction)
+            hull = _support_hull(height, known, support_config.inlier_m)
+        else:
+            support = _replace_model(support, "plane", below_fraction)
+
+    z_limits = (-np.inf, np.inf)
+    if workspace_mask_px is not None:
+        flat_mask = workspace_mask_px.reshape(-1)
+        workspace = np.where(source >= 0, flat_mask[np.maximum(source, 0)], False)
+        workspace = _fill_holes(workspace)
+    elif box is not None:
+        workspace, z_limits = _box_cells(
+            box, support, cam_to_base, x0, y1, plan.cell_m, (rows, cols)
+        )
+    else:
+        workspace = _shrink(hull, plan.wall_margin_m / plan.cell_m)
+    cam = support.camera_support_m
+    camera_cell = ((cam[0] - x0) / plan.cell_m - 0.5, (y1 - cam[1]) / plan.cell_m - 0.5, cam[2])
+    hidden = hidden_heights(height, known, camera_cell)
+    hm = HeightMap(
+        height_m=height,
+        known=known,
+        hidden_m=hidden,
+        cell_m=plan.cell_m,
+        x0_m=x0,
+        y1_m=y1,
+        source_px=source,
+        border=border,
+        workspace=workspace,
+        z_limits_m=z_limits,
+    )
+    return hm, support
+
+
+def _replace_model(support: Support, model: str, below_fraction: float) -> Support:
+    return Support(
+        model,
+        support.cam_to_support,
+        support.normal_cam,
+        support.offset_m,
+        support.inlier_fraction,
+        below_fraction,
+        support.sample_points,
+        support.extent_m,
+    )
+
+
+def _support_hull(height: np.ndarray, known: np.ndarray, inlier_m: float) -> np.ndarray:
+    """The convex hull of the cells on the support (speckles of fewer than 20 cells
+    left out): the support's extent."""
+    on = (known & (np.abs(height) <= inlier_m)).astype(np.uint8)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(on, connectivity=8)
+    keep = stats[:, cv2.CC_STAT_AREA] >= 20
+    keep[0] = False
+    on = keep[labels]
+    hull = np.zeros(height.shape, dtype=np.uint8)
+    if on.any():
+        contours, _ = cv2.findContours(
+            on.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE
+        )
+        cv2.fillConvexPoly(hull, cv2.convexHull(np.concatenate(contours)), 1)
+    return hull.astype(bool)
+
+
+def _shrink(mask: np.ndarray, cells: float) -> np.ndarray:
+    k = int(round(cells))
+    if k <= 0 or not mask.any():
+        return mask
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * k + 1, 2 * k + 1))
+    return cv2.erode(mask.astype(np.uint8), kernel, borderValue=0).astype(bool)
+
+
+def _fill_holes(mask: np.ndarray) -> np.ndarray:
+    from scipy import ndimage
+
+    return np.asarray(ndimage.binary_fill_holes(mask), dtype=bool)
+
+
+def _smooth_support(height: np.ndarray, known: np.ndarray, plan: PlanConfig) -> np.ndarray:
+    """A smooth support under everything: the grey opening of the height map over
+    ``smooth_window_m`` (min filter, then max filter), on a 4x subsampled grid."""
+    step = 4
+    big = np.float32(1e3)
+    filled = np.where(known, height, big).astype(np.float32)
+    coarse = cv2.resize(filled, None, fx=1 / step, fy=1 / step, interpolation=cv2.INTER_NEAREST)
+    size = max(3, int(round(plan.smooth_window_m / plan.cell_m / step))) | 1
+    kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (size, size))
+    low = cv2.erode(coarse, kernel)
+    low = np.where(low >= big, 0, low).astype(np.float32)  # nothing seen in the window
+    surface = cv2.dilate(low, kernel)
+    return cv2.resize(
+        surface, (height.shape[1], height.shape[0]), interpolation=cv2.INTER_LINEAR
+    ).astype(np.float32)
+
+
+def _box_extent(
+    box: tuple[float, ...], support: Support, cam_to_base: np.ndarray | None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Support-frame ``(x, y)`` bounds of a workspace box's corners."""
+    xs, ys, zs = box[0:2], box[2:4], box[4:6]
+    corners = np.array([[x, y, z] for x in xs for y in ys for z in zs], dtype=np.float64)
+    if cam_to_base is not None:
+        b2s = support.cam_to_support @ _invert(cam_to_base)
+        corners = corners @ b2s[:3, :3].T + b2s[:3, 3]
+    return corners[:, :2].min(axis=0), corners[:, :2].max(axis=0)
+
+
+def _box_cells(
+    box: tuple[float, ...],
+    support: Support,
+    cam_to_base: np.ndarray | None,
+    x0: float,
+    y1: float,
+    cell: float,
+    shape: tuple[int, int],
+) -> tuple[np.ndarray, tuple[float, float]]:
+    rows, cols = shape
+    u, v = np.meshgrid(np.arange(cols), np.arange(rows))
+    x = x0 + (u + 0.5) * cell
+    y = y1 - (v + 0.5) * cell
+    if cam_to_base is None:
+        inside = (x >= box[0]) & (x <= box[1]) & (y >= box[2]) & (y <= box[3])
+        return inside, (box[4], box[5])
+    s2b = cam_to_base @ support.support_to_cam
+    bx = s2b[0, 0] * x + s2b[0, 1] * y + s2b[0, 3]
+    by = s2b[1, 0] * x + s2b[1, 1] * y + s2b[1, 3]
+    inside = (bx >= box[0]) & (bx <= box[1]) & (by >= box[2]) & (by <= box[3])
+    # Heights: base z = s2b[2] . (x, y, h, 1); along the normal when base z is the normal.
+    bz0 = float(np.median(s2b[2, 0] * x + s2b[2, 1] * y + s2b[2, 3]))
+    scale = s2b[2, 2] if abs(s2b[2, 2]) > 1e-6 else 1.0
+    return inside, ((box[4] - bz0) / scale, (box[5] - bz0) / scale)
