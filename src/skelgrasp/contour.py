@@ -27,7 +27,14 @@ from scipy import ndimage
 from .config import LoopConfig
 from .skeleton import thin
 
-__all__ = ["Loop", "find_loops", "footprint_loops", "layer_masks", "link_components"]
+__all__ = [
+    "Loop",
+    "core_loops",
+    "find_loops",
+    "footprint_loops",
+    "layer_masks",
+    "link_components",
+]
 
 
 class Loop(NamedTuple):
@@ -255,7 +262,6 @@ def find_loops(
     footprint: np.ndarray | None = None,
     median_depth_m: float | None = None,
     max_loops: int | None = None,
-    footprint_last: bool = False,
 ) -> tuple[list[Loop], np.ndarray]:
     """Every closed loop of a boundary mask, the nearest to the camera first.
 
@@ -276,10 +282,6 @@ def find_loops(
     max_loops : int, optional
         Stop after this many loops (default: ``4 * config.max_objects``, since region
         checks drop duplicates later).
-    footprint_last : bool
-        Order the footprint loops after all walked loops (each group nearest first)
-        instead of among them: a footprint that holds a whole pile then only fills in
-        what the walked loops left.
 
     Returns
     -------
@@ -304,10 +306,45 @@ def find_loops(
     limit = 4 * config.max_objects if max_loops is None else max_loops
     loops = _walk_curves(curves, rim_curves, points_cam, config, limit)
     if footprint is not None:
-        outlines = footprint_loops(footprint, depth, config)
-        if footprint_last:
-            loops += sorted(outlines, key=lambda loop: loop.start_depth_m)
-        else:
-            loops += outlines
-            loops.sort(key=lambda loop: loop.start_depth_m)
+        loops += footprint_loops(footprint, depth, config)
+        loops.sort(key=lambda loop: loop.start_depth_m)
     return loops, curves
+
+
+def core_loops(
+    footprint: np.ndarray,
+    boundary: np.ndarray,
+    depth: np.ndarray,
+    *,
+    reach_px: int,
+    min_core_px: int,
+) -> list[tuple[Loop, np.ndarray]]:
+    """Objects of a footprint split by its boundary band (ours, support planning).
+
+    In a pile the footprint is one component, and the walk closes few loops through the
+    network of boundary curves. The score's band runs along every depth edge, so the
+    footprint without it falls apart into cores, one per object top (objects that touch
+    at the same height stay one). Each core takes back the footprint cells within
+    ``reach_px`` that lie nearer to it than to any other core. Returns ``(loop,
+    region)`` pairs: the outer contour of each grown core, and the core's cells.
+    """
+    cores = footprint & ~boundary
+    cores = cv2.morphologyEx(cores.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(cores, connectivity=4)
+    keep = stats[:, cv2.CC_STAT_AREA] >= min_core_px
+    keep[0] = False
+    if not keep.any():
+        return []
+    labels = np.where(keep[labels], labels, 0)
+    dist, (ir, ic) = ndimage.distance_transform_edt(labels == 0, return_indices=True)
+    grown = np.where(footprint & (dist <= reach_px), labels[ir, ic], 0)
+    out = []
+    for label, window in enumerate(ndimage.find_objects(grown), start=1):
+        if window is None or not keep[label]:
+            continue
+        region = np.zeros(footprint.shape, dtype=bool)
+        region[window] = grown[window] == label
+        for loop in footprint_loops(region, depth, LoopConfig(min_loop_points=1)):
+            out.append((loop, region))
+            break  # the first outer contour: the core's own (regions are connected)
+    return out

@@ -37,7 +37,7 @@ from .camera import Intrinsics, check_depth, points_from_depth, project_points
 from .candidates import centroid_candidates, pca_candidates, skeleton_candidates
 from .cleanup import clean_boundary, inside_view
 from .config import DetectorConfig
-from .contour import Loop, find_loops
+from .contour import Loop, core_loops, find_loops, footprint_loops
 from .errors import InputError
 from .plan import HeightMap, Support, build_heightmap, find_support
 from .region import loop_region, loop_window, region_centroid
@@ -293,8 +293,8 @@ def _detect_on_support(
         z_lo, z_hi = hm.z_limits_m
         above = hm.known & (hm.height_m > max(config.support.min_height_m, z_lo))
         above &= hm.height_m <= z_hi
-        cut = _components_touching(above, hm.border)
         footprint = above & hm.workspace
+        cut = _components_touching(footprint, hm.border)
     rows, cols = hm.shape
     points_g = np.empty((rows, cols, 3), dtype=np.float32)
     points_g[:, :, 0] = np.arange(cols, dtype=np.float32)[None, :] * np.float32(cell)
@@ -302,12 +302,23 @@ def _detect_on_support(
     points_g[:, :, 2] = depth_g
     if footprint.any():
         with timer.stage("loops"):
-            loops, curves = find_loops(
-                boundary, points_g, config.loops, focal_px=1.0 / cell,
-                footprint=footprint, median_depth_m=1.0, footprint_last=True,
-            )  # fmt: skip
+            walked, curves = find_loops(
+                boundary, points_g, config.loops, focal_px=1.0 / cell, median_depth_m=1.0
+            )
+            reach = int(np.ceil(config.boundary.radius_m / cell))
+            cores = core_loops(footprint, boundary, depth_g, reach_px=reach,
+                               min_core_px=config.cleanup.min_component_px)  # fmt: skip
+            outlines = footprint_loops(footprint, depth_g, config.loops)
         with timer.stage("regions"):
-            accepted = _accept_regions(loops, depth_g, config, footprint, cut)
+            # Walked loops and cores by height, highest first; a whole footprint only
+            # fills in what they left.
+            given: list[tuple[Loop, np.ndarray | None]] = [(lp, None) for lp in walked]
+            given = sorted(given + cores, key=lambda pair: pair[0].start_depth_m)
+            given += sorted(((lp, None) for lp in outlines), key=lambda p: p[0].start_depth_m)
+            loops = [lp for lp, _ in given]
+            accepted = _accept_regions(
+                loops, depth_g, config, footprint, cut, [r for _, r in given]
+            )
     else:
         loops, curves, accepted = [], np.zeros(hm.shape, dtype=bool), []
     level = (_TOP_M - hm.hidden_m).astype(np.float32)  # unknown cells: their hidden height
@@ -393,26 +404,29 @@ def _accept_regions(
     config: DetectorConfig,
     above: np.ndarray | None,
     cut: np.ndarray | None,
+    regions: list[np.ndarray | None] | None = None,
 ) -> list[tuple[Loop, np.ndarray, _Window]]:
     """The object region of each loop that passes the region checks, in loop order.
 
-    Regions that mostly overlap earlier ones are duplicates (the surround of an object,
-    its footprint after its rim) and are dropped.
+    ``regions`` may give a loop's region ready made (None: from the loop). Regions that
+    mostly overlap earlier ones are duplicates (the surround of an object, its footprint
+    after its rim) and are dropped.
     """
     accepted: list[tuple[Loop, np.ndarray, _Window]] = []
     taken = np.zeros(depth.shape, dtype=bool)
     max_px = config.region.max_region_fraction * depth.size
     enclosed = config.region.method == "enclosed"
-    for loop in loops:
+    for k, loop in enumerate(loops):
         if len(accepted) == config.loops.max_objects:
             break
-        region = loop_region(
+        given = None if regions is None else regions[k]
+        region = given.copy() if given is not None else loop_region(
             loop.pixels_rc,
             depth,
             config.region,
             is_rim=loop.is_rim,
             layer_jump_m=config.loops.layer_jump_m,
-        )
+        )  # fmt: skip
         # The enclosed region lies in the loop's box; the paper's flood fill may not.
         win = loop_window(loop.pixels_rc, depth.shape) if enclosed else (slice(None), slice(None))
         if above is not None and enclosed:

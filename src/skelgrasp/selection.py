@@ -215,6 +215,11 @@ def evaluate_candidates(
     if config.finger_placement == "adaptive":
         shift = (run_lo + run_hi) / 2
         centres = centres + shift[:, None] * np.stack([np.cos(angles), np.sin(angles)], axis=1)
+        # Re-centred across a gap (the two arms of a U): the fingers would close on
+        # nothing in the middle. The centre must stay on the object.
+        ri = np.clip(np.rint(centres[:, 1]).astype(np.int64), 0, h - 1)
+        rj = np.clip(np.rint(centres[:, 0]).astype(np.int64), 0, w - 1)
+        reason[(reason == 0) & ~region[ri, rj]] = REASONS.index("center_off_object")
     with np.errstate(invalid="ignore"):
         if px_per_m is None:
             opening_m = needed_px * surface_z / focal_along(intrinsics, angles)
