@@ -33,3 +33,14 @@ def demo_detection(demo):
     from skelgrasp import detect
 
     return detect(demo.depth, demo.intrinsics, cam_to_base=demo.cam_to_world)
+
+
+@pytest.fixture(scope="session")
+def demo_detection_camera(demo):
+    """The demo planned in the camera image: stage outputs indexed like ``demo.depth``."""
+    from skelgrasp import DetectorConfig, detect
+
+    return detect(
+        demo.depth, demo.intrinsics, config=DetectorConfig(plan_in="camera"),
+        cam_to_base=demo.cam_to_world,
+    )  # fmt: skip

@@ -47,7 +47,8 @@ def test_detect_writes_json_and_picture(files, tmp_path, capsys):
         assert key in g
     assert -np.pi / 2 <= g["angle_rad"] < np.pi / 2
     assert set(doc["timing_ms"]) >= {"boundary", "loops", "total"}
-    assert cv2.imread(str(viz)).shape == (480, 4 * 640, 3)
+    picture = cv2.imread(str(viz))  # three height-map panels and the 640 x 480 image
+    assert picture.shape[0] == 480 and picture.shape[1] > 640 + 3 * 300
     assert "grasp on object" in capsys.readouterr().out
 
 

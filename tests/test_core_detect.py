@@ -38,9 +38,10 @@ def test_demo_grasps_lie_on_objects_with_free_fingers(demo, demo_detection):
             fr, fc = int(round(fv)), int(round(fu))
             if 0 <= fr < h and 0 <= fc < w and demo.depth[fr, fc] > 0:
                 assert demo.depth[fr, fc] > g.position_cam_m[2] + 0.03
-        # Base frame: the table is z = 0 in the demo's world, the grasp above it.
+        # Base frame: the table is z = 0 in the demo's world, the grasp above it; the
+        # approach is down the fitted table normal (within a degree of the world's -z).
         assert 0.0 < g.position_base_m[2] < 0.2
-        np.testing.assert_allclose(g.pose_base[:3, 2], [0, 0, -1], atol=1e-9)
+        np.testing.assert_allclose(g.pose_base[:3, 2], [0, 0, -1], atol=0.02)
 
 
 def test_first_grasp_is_on_the_object_nearest_the_camera(demo_detection):

@@ -271,11 +271,11 @@ class TestSelection:
 
 @pytest.mark.parametrize("placement", ["adaptive", "max_opening"])
 @pytest.mark.parametrize("reference_point", ["surface", "centroid"])
-def test_selection_kernel_matches_numpy_reference(demo, demo_detection, placement,
+def test_selection_kernel_matches_numpy_reference(demo, demo_detection_camera, placement,
                                                   reference_point):  # fmt: skip
     config = SelectionConfig(finger_placement=placement, clearance_reference=reference_point)
     n_valid = 0
-    for obj in demo_detection.objects[:4]:
+    for obj in demo_detection_camera.objects[:4]:
         rng = np.random.default_rng(obj.object_id)
         rows, cols = np.nonzero(obj.region)
         pick = rng.choice(len(rows), size=min(60, len(rows)), replace=False)
