@@ -414,13 +414,17 @@ class PlanConfig:
     min_plane_fraction : float
         Least share of the valid points on the RANSAC support plane; below it no
         support is found (an error that suggests ``--cam-to-base``).
-    below_m : float
-        Points lower than this under the plane are below the support.
-    max_below_fraction : float
-        A plane is the support only when at most this share of the height map inside
-        the support's extent lies below it (nothing lies below a table). Otherwise the
-        support is not flat, and a smooth surface under the plane's normal is used
-        (``model="smooth"``).
+    extent_band_m : float
+        The grid covers the points within this height of the plane (and the margin):
+        the support, also where it curves away from the plane, but not the floor beyond
+        a table's edge nor the top of a bin's walls.
+    max_deviation_m : float
+        The plane is the support when the smooth surface under everything (the grey
+        opening below) stays within this of it, as the median over the cells on that
+        surface. Otherwise the support is not flat (a sagging bin, cloth, Cornell's
+        table; measured medians: 0.4-2 mm on the shared Primesense and PhoXi frames and
+        the synthetic scene, 9-11 mm on Cornell) and the smooth surface, under the
+        plane's normal, is used (``model="smooth"``).
     smooth_window_m : float
         Window of the grey opening that gives the smooth support: wider than any object.
     wall_margin_m : float
@@ -437,8 +441,8 @@ class PlanConfig:
     cell_m: float = 0.0025
     margin_m: float = 0.05
     min_plane_fraction: float = 0.08
-    below_m: float = 0.015
-    max_below_fraction: float = 0.03
+    extent_band_m: float = 0.05
+    max_deviation_m: float = 0.005
     smooth_window_m: float = 0.15
     wall_margin_m: float = 0.01
     table_z_m: float | None = None
@@ -446,8 +450,10 @@ class PlanConfig:
 
     def __post_init__(self) -> None:
         _check_positive(self, "cell_m", most=0.05)
-        _check_positive(self, "margin_m", "smooth_window_m", "below_m", most=10.0)
-        _check_positive(self, "min_plane_fraction", "max_below_fraction", most=1.0)
+        _check_positive(
+            self, "margin_m", "smooth_window_m", "extent_band_m", "max_deviation_m", most=10.0
+        )
+        _check_positive(self, "min_plane_fraction", most=1.0)
         if not (math.isfinite(self.wall_margin_m) and 0 <= self.wall_margin_m <= 1.0):
             raise InputError(f"wall_margin_m must lie in [0, 1], got {self.wall_margin_m!r}")
         if self.table_z_m is not None and not (

@@ -291,8 +291,9 @@ def _detect_on_support(
         boundary = clean_boundary(raw, config.cleanup)
     with timer.stage("footprint"):
         z_lo, z_hi = hm.z_limits_m
-        above = hm.known & (hm.height_m > max(config.support.min_height_m, z_lo))
-        above &= hm.height_m <= z_hi
+        # Objects rise above their local background, within the workspace's heights.
+        above = hm.known & (hm.height_m - hm.background_m > config.support.min_height_m)
+        above &= (hm.height_m > z_lo) & (hm.height_m <= z_hi)
         footprint = above & hm.workspace
         cut = _components_touching(footprint, hm.border)
     rows, cols = hm.shape

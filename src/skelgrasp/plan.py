@@ -7,9 +7,10 @@ image knows nothing of the table, a bin's walls, the robot or the camera's tilt,
 
 1. **Support** (:func:`find_support`): the table or the bin's floor. With no transform, a
    RANSAC plane on an evenly spaced sample of the cloud, refined by least squares on its
-   inliers. A plane with points *below* it over its own extent does not explain the scene
-   (a sagging bin, cloth, Cornell's table), and the support becomes a smooth surface under
-   the plane's normal: a grey opening of the height map, wider than any object. With
+   inliers. Under everything the camera sees lies a smooth surface, the grey opening of
+   the height map over a window wider than any object. Where it strays from the plane
+   (a sagging bin, cloth, Cornell's table), the plane does not explain the support and
+   the smooth surface, under the plane's normal, is the support. With
    ``cam_to_base`` and ``PlanConfig.table_z_m`` the support is the base frame's plane at
    that height, taken as given.
 2. **Height map** (:func:`build_heightmap`): every valid pixel's point in the support frame
@@ -33,7 +34,7 @@ centre, so the camera stands at ``(0, 0, camera_height_m)``.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numba as nb
@@ -71,8 +72,10 @@ class Support:
     offset_m : float
     inlier_fraction : float
         Share of the sampled valid points within ``SupportConfig.inlier_m`` of the plane.
-    below_fraction : float
-        Share of the support's extent lying more than ``below_m`` below the plane.
+    deviation_m : float
+        How far the smooth surface under the scene strays from the plane: the median
+        over the height map's cells that lie on that surface within
+        ``PlanConfig.extent_band_m`` of the plane.
     sample_points : int
         How many points the plane was fitted on.
     extent_m : (2, 2) float64
@@ -85,7 +88,7 @@ class Support:
     normal_cam: np.ndarray
     offset_m: float
     inlier_fraction: float
-    below_fraction: float
+    deviation_m: float
     sample_points: int
     extent_m: np.ndarray
 
@@ -104,7 +107,7 @@ class Support:
             "normal_cam": np.round(self.normal_cam, 6).tolist(),
             "offset_m": round(float(self.offset_m), 6),
             "inlier_fraction": round(float(self.inlier_fraction), 4),
-            "below_fraction": round(float(self.below_fraction), 4),
+            "deviation_m": round(float(self.deviation_m), 4),
             "sample_points": int(self.sample_points),
             "cam_to_support": np.round(self.cam_to_support, 6).tolist(),
         }
@@ -215,7 +218,8 @@ def find_support(
             )
         normal, offset, on_plane = fit
         model, cam_to_support = "plane", _frame_from_plane(normal, offset)
-    chosen = on_plane if workspace_mask_px is None else workspace_mask_px.reshape(-1)[sample_px]
+    near = np.abs(sample @ normal + offset) <= plan.extent_band_m
+    chosen = near if workspace_mask_px is None else workspace_mask_px.reshape(-1)[sample_px]
     if not chosen.any():
         if workspace_mask_px is not None:
             raise InputError("the workspace mask holds no valid depth pixel")
@@ -238,6 +242,10 @@ class HeightMap:
     hidden_m : (R, C) float32
         For unknown cells, the highest height the camera could not have seen there
         (:func:`hidden_heights`); equal to ``height_m`` where known.
+    background_m : (R, C) float32
+        The local background under each cell: the grey opening of the height map over
+        ``PlanConfig.smooth_window_m``. Objects are what rises above it; in a pile that
+        is the top layer, as each object's neighbours below it are background.
     cell_m : float
     x0_m, y1_m : float
         Support-frame x of the grid's left edge and y of its top edge: cell
@@ -256,6 +264,7 @@ class HeightMap:
     height_m: np.ndarray
     known: np.ndarray
     hidden_m: np.ndarray
+    background_m: np.ndarray
     cell_m: float
     x0_m: float
     y1_m: float
@@ -439,7 +448,7 @@ def build_heightmap(
     workspace_mask_px: np.ndarray | None = None,
 ) -> tuple[HeightMap, Support]:
     """Grid the frame over its workspace; returns the height map and the support, whose
-    model becomes ``"smooth"`` when the plane leaves part of its own extent below it."""
+    model becomes ``"smooth"`` when the surface under the scene strays from the plane."""
     rx = ((np.arange(intrinsics.width) - intrinsics.cx) / intrinsics.fx).astype(np.float64)
     ry = ((np.arange(intrinsics.height) - intrinsics.cy) / intrinsics.fy).astype(np.float64)
     rot = np.ascontiguousarray(support.cam_to_support[:3, :3])
@@ -459,21 +468,21 @@ def build_heightmap(
     )
     known = np.isfinite(height)
     height = np.where(known, height, 0).astype(np.float32)
+    border |= _view_edge(intrinsics, support, x0, y1, plan.cell_m, (rows, cols), max(border_px, 1))
     height, known = _fill_pinholes(height, known)
 
-    below_fraction = 0.0
-    hull = _support_hull(height, known, support_config.inlier_m)
-    inside = hull & known
-    if support.model == "plane" and inside.any():
-        below_fraction = float(np.mean(height[inside] < -plan.below_m))
-        if below_fraction > plan.max_below_fraction:
-            surface = _smooth_support(height, known, plan)
+    surface = _smooth_support(height, known, plan)
+    if support.model == "plane":
+        # The cells that lie on the smooth surface near the plane: the seen support.
+        on = known & (np.abs(height - surface) <= support_config.inlier_m)
+        on &= np.abs(height) <= plan.extent_band_m
+        deviation = float(np.median(np.abs(surface[on]))) if on.any() else 0.0
+        model = "smooth" if deviation > plan.max_deviation_m else "plane"
+        if model == "smooth":
             height = np.where(known, height - surface, 0).astype(np.float32)
-            support = _replace_model(support, "smooth", below_fraction)
-            hull = _support_hull(height, known, support_config.inlier_m)
-        else:
-            support = _replace_model(support, "plane", below_fraction)
-
+            surface = np.zeros_like(surface)
+        support = replace(support, model=model, deviation_m=deviation)
+    hull = _support_hull(height, known, support_config.inlier_m)
     z_limits = (-np.inf, np.inf)
     if workspace_mask_px is not None:
         flat_mask = workspace_mask_px.reshape(-1)
@@ -492,6 +501,7 @@ def build_heightmap(
         height_m=height,
         known=known,
         hidden_m=hidden,
+        background_m=np.where(known, surface, 0).astype(np.float32),
         cell_m=plan.cell_m,
         x0_m=x0,
         y1_m=y1,
@@ -503,17 +513,50 @@ def build_heightmap(
     return hm, support
 
 
-def _replace_model(support: Support, model: str, below_fraction: float) -> Support:
-    return Support(
-        model,
-        support.cam_to_support,
-        support.normal_cam,
-        support.offset_m,
-        support.inlier_fraction,
-        below_fraction,
-        support.sample_points,
-        support.extent_m,
-    )
+def _view_edge(
+    intrinsics: Intrinsics,
+    support: Support,
+    x0: float,
+    y1: float,
+    cell: float,
+    shape: tuple[int, int],
+    width_cells: int,
+) -> np.ndarray:
+    """Cells along the edge of the camera's view on the support: the image border's
+    rays meet the support plane there. Something that reaches them is cut by the image
+    border even where the border pixels themselves hold no depth."""
+    w, h = intrinsics.width, intrinsics.height
+    step = 8
+    us = np.arange(0, w, step, dtype=np.float64)
+    vs = np.arange(0, h, step, dtype=np.float64)
+    ring = np.concatenate([
+        np.stack([us, np.zeros_like(us)], 1),
+        np.stack([np.full_like(vs, w - 1), vs], 1),
+        np.stack([us[::-1], np.full_like(us, h - 1)], 1),
+        np.stack([np.zeros_like(vs), vs[::-1]], 1),
+    ])  # fmt: skip
+    rays = np.stack(
+        [(ring[:, 0] - intrinsics.cx) / intrinsics.fx, (ring[:, 1] - intrinsics.cy) / intrinsics.fy,
+         np.ones(len(ring))], 1,
+    )  # fmt: skip
+    rot, origin = support.cam_to_support[:3, :3], support.cam_to_support[:3, 3]
+    dirs = rays @ rot.T  # in the support frame, from the camera at ``origin``
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = -origin[2] / dirs[:, 2]
+    hits = origin[None, :2] + t[:, None] * dirs[:, :2]
+    ok = np.isfinite(t) & (t > 0)
+    edge = np.zeros(shape, dtype=np.uint8)
+    cols = (hits[:, 0] - x0) / cell - 0.5
+    rows = (y1 - hits[:, 1]) / cell - 0.5
+    pts = np.stack([cols, rows], 1)
+    # Consecutive hits in front of the camera form the edge; stay within int32.
+    lim = 4 * max(shape)
+    for a, b in zip(range(len(pts)), list(range(1, len(pts))) + [0]):
+        if ok[a] and ok[b] and np.all(np.abs(pts[[a, b]]) < lim):
+            pa = tuple(int(round(v)) for v in pts[a])
+            pb = tuple(int(round(v)) for v in pts[b])
+            cv2.line(edge, pa, pb, 1, 2 * width_cells + 1)
+    return edge.astype(bool)
 
 
 def _support_hull(height: np.ndarray, known: np.ndarray, inlier_m: float) -> np.ndarray:
@@ -552,7 +595,8 @@ def _smooth_support(height: np.ndarray, known: np.ndarray, plan: PlanConfig) -> 
     ``smooth_window_m`` (min filter, then max filter), on a 4x subsampled grid."""
     step = 4
     big = np.float32(1e3)
-    filled = np.where(known, height, big).astype(np.float32)
+    # What lies far below the plane (the floor beyond a table's edge) is not support.
+    filled = np.where(known & (height >= -plan.extent_band_m), height, big).astype(np.float32)
     coarse = cv2.resize(filled, None, fx=1 / step, fy=1 / step, interpolation=cv2.INTER_NEAREST)
     size = max(3, int(round(plan.smooth_window_m / plan.cell_m / step))) | 1
     kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (size, size))
