@@ -10,7 +10,7 @@ import pytest
 import tifffile
 
 from skelgrasp import InputError, Intrinsics
-from skelgrasp.io import load_cloud, load_depth, load_transform
+from skelgrasp.io import fit_color, load_cloud, load_color, load_depth, load_transform
 
 INTR = Intrinsics(100.0, 100.0, 1.5, 1.0, 4, 3)
 DEPTH = np.array([[1.0, 1.25, 0.0, 2.0], [0.5, 0.75, 1.0, 1.5], [3.0, 0.0, 1.0, 1.0]],
@@ -96,3 +96,59 @@ def test_unknown_format_and_8bit_png(tmp_path):
 def test_integer_npy_depth_uses_the_depth_scale(tmp_path):
     np.save(tmp_path / "mm.npy", np.round(DEPTH * 1000).astype(np.uint16))
     np.testing.assert_allclose(load_depth(tmp_path / "mm.npy"), DEPTH, rtol=1e-6)
+
+
+# ---- colour of another size --------------------------------------------------------------
+def _blocks(rows: int, cols: int, k: int) -> np.ndarray:
+    """BGR image of ``rows x cols`` constant ``k x k`` blocks; block (r, c) is 10 r + c."""
+    small = (10 * np.arange(rows)[:, None] + np.arange(cols)[None, :]).astype(np.uint8)
+    big = np.kron(small, np.ones((k, k), dtype=np.uint8))
+    return np.repeat(big[:, :, None], 3, axis=2)
+
+
+def test_colour_of_twice_the_size_is_shrunk_by_area(tmp_path, capsys):
+    cv2.imwrite(str(tmp_path / "c.png"), _blocks(3, 4, 2))  # 8 x 6 colour, depth 4 x 3
+    got = load_color(tmp_path / "c.png", (3, 4))
+    assert got.shape == (3, 4, 3) and got.dtype == np.uint8
+    np.testing.assert_array_equal(got, _blocks(3, 4, 1))  # each 2x2 block averaged
+    err = capsys.readouterr().err.splitlines()
+    assert err == ["note: colour image c.png is 8x6, resized to the depth's 4x3"]
+
+
+def test_colour_of_the_depth_size_is_untouched_and_silent(tmp_path, capsys):
+    img = _blocks(3, 4, 1)
+    cv2.imwrite(str(tmp_path / "c.png"), img)
+    np.testing.assert_array_equal(load_color(tmp_path / "c.png", (3, 4)), img)
+    assert capsys.readouterr().err == ""
+
+
+def test_smaller_colour_is_enlarged_to_the_depth_size():
+    got = fit_color(_blocks(3, 4, 1), (6, 8))
+    assert got.shape == (6, 8, 3)
+
+
+@pytest.mark.parametrize("size", [(8, 8), (12, 6), (10, 6)])
+def test_colour_of_another_aspect_ratio_is_input_error(tmp_path, size):
+    cols, rows = size
+    cv2.imwrite(str(tmp_path / "c.png"), np.zeros((rows, cols, 3), np.uint8))
+    with pytest.raises(InputError, match=f"colour image is {cols}x{rows} but depth is 4x3"):
+        load_color(tmp_path / "c.png", (3, 4))
+
+
+def test_cli_detect_with_colour_of_another_aspect_ratio_is_one_error_line(tmp_path, capsys):
+    from skelgrasp.cli import main
+
+    np.save(tmp_path / "d.npy", DEPTH)
+    (tmp_path / "cam.json").write_text(json.dumps(INTR.to_dict()))
+    cv2.imwrite(str(tmp_path / "c.png"), np.zeros((8, 8, 3), np.uint8))
+    rc = main(["detect", "--depth", str(tmp_path / "d.npy"), "--intrinsics",
+               str(tmp_path / "cam.json"), "--color", str(tmp_path / "c.png"),
+               "--viz", str(tmp_path / "v.png")])  # fmt: skip
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and err[0].startswith("error: colour image is 8x8")
+    assert not (tmp_path / "v.png").exists()
+
+
+def test_colour_one_pixel_off_the_aspect_ratio_is_resized():
+    # 1280x720 over three is 426.7x240: a depth of 427x240 shows the same view.
+    assert fit_color(np.zeros((720, 1280, 3), np.uint8), (240, 427)).shape == (240, 427, 3)

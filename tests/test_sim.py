@@ -25,9 +25,14 @@ from skelgrasp.sim.config import SimConfig  # noqa: E402
 from skelgrasp.sim.cycle import execute_grasp, grasp_tip_z  # noqa: E402
 from skelgrasp.sim.noise import kinect_noise  # noqa: E402
 from skelgrasp.sim.objects import BUILTIN_KINDS, box_object, builtin_object  # noqa: E402
-from skelgrasp.sim.protocol import ObjectSource, build_round_scene  # noqa: E402
+from skelgrasp.sim.protocol import (  # noqa: E402
+    ObjectSource,
+    build_round_scene,
+    round_bin,
+    round_objects,
+)
 from skelgrasp.sim.runner import BenchSpec, run_benchmark  # noqa: E402
-from skelgrasp.sim.scene import Placement, SimScene  # noqa: E402
+from skelgrasp.sim.scene import SURFACES, Bin, Placement, SimScene  # noqa: E402
 from skelgrasp.sim.urdf import find_urdfs, load_mesh_groups, load_urdf  # noqa: E402
 
 CFG = SimConfig()
@@ -337,7 +342,7 @@ def test_smoke_clutter(tmp_path):
 @pytest.mark.parametrize(
     ("kw", "message"),
     [
-        ({"scenario": "pile"}, "--scenario"),
+        ({"scenario": "pile"}, "--scenario must be one of isolated, clutter, bin"),
         ({"rounds": "x"}, "--rounds must be an integer"),
         ({"rounds": 0}, "--rounds must be at least 1"),
         ({"strategy": "magic"}, "unknown strategy"),
@@ -391,3 +396,103 @@ def test_settings_reach_the_detector_and_bad_ones_are_errors(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and err[0].startswith("error: ") and "no_such" in err[0]
     assert not (tmp_path / "x").exists()
+
+
+# ---- bin scenario -----------------------------------------------------------------------
+def _bin(height=0.12) -> Bin:
+    s = CFG.scene
+    return Bin(s.bin_center_m, s.bin_inner_half_m, height, s.bin_wall_thickness_m,
+               s.bin_floor_thickness_m)  # fmt: skip
+
+
+def test_bin_walls_are_seeded_in_range_and_independent_of_the_objects():
+    low, high = CFG.scene.bin_wall_height_range_m
+    heights = [round_bin(0, r, CFG).wall_height_m for r in range(20)]
+    assert all(low <= h <= high for h in heights) and len(set(heights)) == 20
+    assert round_bin(0, 3, CFG) == round_bin(0, 3, CFG)
+    src = ObjectSource("builtin")
+    assert repr(round_objects("bin", src, 0, 3, 5)) == repr(round_objects("clutter", src, 0, 3, 5))
+
+
+def test_bin_geometry_by_hand():
+    b = _bin()  # inner 0.38 x 0.28 m, walls 1.5 cm thick, floor 1 cm
+    assert b.floor_z_m == pytest.approx(0.01)
+    assert b.outer_half_m == pytest.approx((0.205, 0.155))
+    assert b.wall_distance_m((0.1975, 0.0, 0.05)) == 0.0  # inside the +x wall
+    assert b.wall_distance_m((0.18, 0.0, 0.05)) == pytest.approx(0.01)  # 1 cm inside
+    assert b.wall_distance_m((0.1975, 0.0, 0.15)) == pytest.approx(0.03)  # 3 cm above rim
+    assert b.holds_xy((0.2, 0.15)) and not b.holds_xy((0.21, 0.0))
+
+
+def test_bin_scene_builds_with_every_object_inside():
+    scene = build_round_scene("bin", ObjectSource("builtin"), 0, 1, 5, CFG)
+    b = scene.bin
+    assert b is not None and b == round_bin(0, 1, CFG)
+    assert len(scene.active()) >= 4
+    for i in scene.active():
+        pos = scene.object_com(i)
+        assert abs(pos[0]) < b.inner_half_m[0] and abs(pos[1]) < b.inner_half_m[1], pos
+        assert b.floor_z_m < pos[2] < b.wall_height_m + 0.05, pos
+    depth = scene.render_depth()
+    rim = CFG.camera.height_m - b.wall_height_m
+    v, u = 240, 320 + int(round(525 * 0.1975 / rim))  # image +u is world +x
+    assert depth[v, u] == pytest.approx(rim, abs=1e-3)  # the +x wall's rim, seen from above
+
+
+def test_wall_grasp_flag_on_a_hand_made_bin():
+    scene = SimScene(CFG, [box_object(BOX)], [Placement((0.0, 0.0, 0.01))], bin=_bin(0.12))
+    scene.settle(0.5, 0.01)
+    top = scene.object_pos(0)[2] + BOX[2]
+    assert scene.grasp_on((0.0, 0.0, top)) == "object"
+    assert scene.grasp_on((0.1975, 0.0, 0.12)) == "wall"  # on the rim
+    assert scene.grasp_on((0.0, -0.15, 0.12)) == "wall"  # on the -y rim
+    assert scene.grasp_on((0.19 - 0.006, 0.05, 0.118)) == "wall"  # 6 mm in from the rim
+    assert scene.grasp_on((0.1, 0.05, 0.011)) == "floor"  # the bin's floor
+    assert scene.grasp_on((0.1, 0.05, 0.12)) == "floor"  # 9 cm in: not the wall
+    assert scene.grasp_on((0.19 - 0.02, 0.05, 0.12)) == "floor"  # 2 cm in, at rim height
+    assert scene.grasp_on((0.3, 0.0, 0.0)) == "table"  # outside the bin
+    assert scene.grasp_on((0.7, 0.0, 0.0)) == "tote"
+
+
+def test_finger_on_the_rim_is_blocked_on_descent():
+    scene = SimScene(CFG, [box_object(BOX)], [Placement((0.0, 0.0, 0.01))], bin=_bin(0.12))
+    scene.settle(0.5, 0.01)
+    # Fingers open 8 cm along x around a point 3 cm in from the +x wall: the +x finger
+    # comes down on the rim.
+    out = execute_grasp(scene, np.array([0.16, 0.0, 0.02]), 0.0, 0.07, CFG)
+    assert not out.success and out.reason == "blocked on descent"
+    assert "bin" in out.hit
+
+
+def test_grasp_in_the_bin_lifts_over_the_wall_into_the_tote():
+    scene = SimScene(CFG, [box_object(BOX, mass_kg=0.1)], [Placement((0.0, 0.0, 0.01))],
+                     bin=_bin(0.15))  # fmt: skip
+    scene.settle(0.5, 0.01)
+    top = scene.object_pos(0)[2] + BOX[2]
+    out = execute_grasp(scene, np.array([0.0, 0.0, top]), 0.0, BOX[0] + 0.01, CFG)
+    assert out.success, out
+    assert out.tip_z_m == pytest.approx(top - 0.03)
+
+
+def test_grasp_depth_counts_from_the_bin_floor():
+    assert grasp_tip_z(0.03, CFG, floor_z_m=0.01) == pytest.approx(0.02)  # half of 2 cm
+    assert grasp_tip_z(0.012, CFG, floor_z_m=0.01) == pytest.approx(0.014)  # clearance
+
+
+def test_smoke_bin(tmp_path):
+    out = tmp_path / "bin"
+    args = _args(out, scenario="bin", rounds=2, objects_per_round=3, strategy="skeleton", seed=0)
+    assert cli.run(args) == 0
+    strategies, rows = _stable(out)
+    s = strategies["skeleton"]
+    assert s["rounds"] == 2 and 1 <= s["objects"] <= 6 and s["attempts"] == len(rows)
+    assert s["wall_grasps"] == sum(r["grasp_on"] == "wall" for r in rows)
+    assert s["wall_grasp_rate"] == pytest.approx(s["wall_grasps"] / s["attempts"], abs=1e-4)
+    assert sum(s["grasp_on"].values()) == s["attempts"]
+    assert all(r["grasp_on"] in SURFACES for r in rows)
+    report = (out / "report.md").read_text()
+    assert "wall grasps" in report and "Bin walls" in report
+    rounds = [json.loads(p.read_text()) for p in sorted((out / "rounds").glob("*.json"))]
+    assert [r["bin_wall_height_m"] for r in rounds] == [
+        round(round_bin(0, i, CFG).wall_height_m, 4) for i in range(2)
+    ]

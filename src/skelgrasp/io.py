@@ -17,6 +17,7 @@ Depth formats
 from __future__ import annotations
 
 import json
+import sys
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -27,7 +28,15 @@ from .camera import Intrinsics, check_depth, depth_from_range
 from .errors import InputError
 from .transforms import check_transform
 
-__all__ = ["load_cloud", "load_color", "load_depth", "load_transform", "save_json", "write_files"]
+__all__ = [
+    "fit_color",
+    "load_cloud",
+    "load_color",
+    "load_depth",
+    "load_transform",
+    "save_json",
+    "write_files",
+]
 
 
 def _exists(path: Path, what: str) -> None:
@@ -193,18 +202,55 @@ def load_cloud(path: str | Path) -> np.ndarray:
     return check_cloud(xyz)
 
 
-def load_color(path: str | Path, shape: tuple[int, int] | None = None) -> np.ndarray:
-    """Load a colour image (PNG/JPG) as BGR uint8 ``(H, W, 3)``; grey is expanded."""
+def load_color(
+    path: str | Path, shape: tuple[int, int] | None = None, *, quiet: bool = False
+) -> np.ndarray:
+    """Load a colour image (PNG/JPG) as BGR uint8 ``(H, W, 3)``; grey is expanded.
+
+    With ``shape`` (the depth's ``(rows, cols)``), an image of another size with the same
+    aspect ratio is resized to it (:func:`fit_color`), saying so on stderr unless
+    ``quiet``; another aspect ratio is an :class:`InputError`.
+    """
     path = Path(path)
     _exists(path, "colour")
     img = cv2.imread(str(path), cv2.IMREAD_COLOR)
     if img is None:
         raise InputError(f"cannot read {str(path)!r} as a colour image")
-    if shape is not None and img.shape[:2] != tuple(shape):
-        raise InputError(
-            f"colour image is {img.shape[1]}x{img.shape[0]} but depth is {shape[1]}x{shape[0]}"
+    if shape is None:
+        return img
+    fitted = fit_color(img, shape)
+    if fitted.shape[:2] != img.shape[:2] and not quiet:
+        print(
+            f"note: colour image {path.name} is {img.shape[1]}x{img.shape[0]}, "
+            f"resized to the depth's {shape[1]}x{shape[0]}",
+            file=sys.stderr,
         )
-    return img
+    return fitted
+
+
+def fit_color(img: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """``img`` ``(H, W, C)`` at the depth's size ``shape = (rows, cols)``.
+
+    A colour camera often has a multiple of the depth camera's resolution (gqcnn's PhoXi
+    frames: colour 1032x772, depth 516x386). When the aspect ratios agree to within one
+    pixel of width at the larger size, the image is resized (``INTER_AREA`` when
+    shrinking, which averages instead of skipping pixels; ``INTER_LINEAR`` when
+    enlarging); otherwise the two do not show the same view and an :class:`InputError`
+    says so.
+    """
+    rows, cols = int(shape[0]), int(shape[1])
+    h, w = img.shape[:2]
+    if (h, w) == (rows, cols):
+        return img
+    # Same aspect ratio: w / h == cols / rows, up to one pixel of width at the larger size
+    # (a depth image a third of 1280x720 is 427x240 or 426x240).
+    if abs(w / h - cols / rows) * max(h, rows) > 1.0:
+        raise InputError(
+            f"colour image is {w}x{h} but depth is {cols}x{rows}, another aspect ratio; "
+            "give a colour image registered to the depth"
+        )
+    interp = cv2.INTER_AREA if w * h > cols * rows else cv2.INTER_LINEAR
+    return cv2.resize(img, (cols, rows), interpolation=interp)
 
 
 def load_transform(path: str | Path) -> np.ndarray:

@@ -14,7 +14,10 @@ __all__ = ["add_arguments", "main", "run"]
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the options of ``bench sim`` to ``parser`` (validated in :func:`run`)."""
     parser.add_argument(
-        "--scenario", default="isolated", metavar="isolated|clutter", help="(default isolated)"
+        "--scenario",
+        default="isolated",
+        metavar="isolated|clutter|bin",
+        help="bin = the clutter pile inside a bin with 10-15 cm walls (default isolated)",
     )
     parser.add_argument(
         "--objects",
@@ -24,7 +27,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--rounds", default="10", metavar="N", help="rounds (default 10)")
     parser.add_argument(
-        "--objects-per-round", default="5", metavar="K", help="objects per clutter round (5)"
+        "--objects-per-round", default="5", metavar="K", help="objects per clutter or bin round (5)"
     )
     parser.add_argument(
         "--strategy",

@@ -1,8 +1,10 @@
 """Frozen settings of the simulated benchmark: camera, gripper, motion, protocol.
 
-World frame: origin on the table top below the camera, z up. The tote stands on the
-table beside the camera's view. Every length is in metres, every time in seconds of
-simulated time, every force in newtons.
+World frame: origin on the table top below the camera, z up. The tote (where grasped
+objects are placed) stands on the table beside the camera's view; in the ``bin``
+scenario a second, deeper bin holding the pile stands on the table below the camera.
+Every length is in metres, every time in seconds of simulated time, every force in
+newtons.
 """
 
 from __future__ import annotations
@@ -24,7 +26,7 @@ __all__ = [
     "SimConfig",
 ]
 
-SCENARIOS = ("isolated", "clutter")
+SCENARIOS = ("isolated", "clutter", "bin")
 
 
 def _positive(obj: object, *names: str) -> None:
@@ -134,6 +136,9 @@ class MotionConfig:
         The target counts as held when it rose at least this much during the lift.
     blocked_tolerance_m : float
         A descent that ends higher than this above its goal was blocked.
+    bin_exit_clearance_m : float
+        ``bin`` scenario: after the lift the fingertips rise to this much above the bin's
+        rim before moving sideways, so a held object clears the wall.
     """
 
     pregrasp_height_m: float = 0.10
@@ -144,6 +149,7 @@ class MotionConfig:
     lift_height_m: float = 0.20
     held_rise_m: float = 0.15
     blocked_tolerance_m: float = 0.01
+    bin_exit_clearance_m: float = 0.15
     descend_s: float = 0.5
     close_s: float = 0.4
     lift_s: float = 0.6
@@ -160,7 +166,16 @@ class MotionConfig:
 
 @dataclass(frozen=True)
 class SceneConfig:
-    """Table, tote and where objects are dropped."""
+    """Table, tote, the ``bin`` scenario's bin, and where objects are dropped.
+
+    The bin (``bin`` scenario only) stands on the table centred below the camera: inner
+    size ``2 * bin_inner_half_m``, walls ``bin_wall_thickness_m`` thick and, per round, a
+    seeded height drawn uniformly from ``bin_wall_height_range_m`` (above the table), and
+    a floor ``bin_floor_thickness_m`` thick on the table top. The defaults are a
+    38 x 28 cm tote, about a Euro container. A grasp centre that is not on an object and
+    lies within ``wall_grasp_tolerance_m`` (one wall thickness) of a wall counts as a
+    wall grasp: depth noise puts a centre on the rim's edge a few millimetres off it.
+    """
 
     table_half_m: tuple[float, float] = (1.0, 0.6)
     tote_center_m: tuple[float, float] = (0.70, 0.0)
@@ -170,6 +185,21 @@ class SceneConfig:
     pile_radius_m: float = 0.06
     drop_height_m: float = 0.12
     timestep_s: float = 0.002
+    bin_center_m: tuple[float, float] = (0.0, 0.0)
+    bin_inner_half_m: tuple[float, float] = (0.19, 0.14)
+    bin_wall_height_range_m: tuple[float, float] = (0.10, 0.15)
+    bin_wall_thickness_m: float = 0.015
+    bin_floor_thickness_m: float = 0.01
+    wall_grasp_tolerance_m: float = 0.015
+
+    def __post_init__(self) -> None:
+        _positive(self, "bin_wall_thickness_m", "bin_floor_thickness_m", "wall_grasp_tolerance_m")
+        lo, hi = self.bin_wall_height_range_m
+        if not 0 < lo <= hi or not all(v > 0 for v in self.bin_inner_half_m):
+            raise InputError(
+                "bin_wall_height_range_m must be 0 < low <= high and bin_inner_half_m "
+                f"positive, got {self.bin_wall_height_range_m!r}, {self.bin_inner_half_m!r}"
+            )
 
 
 @dataclass(frozen=True)

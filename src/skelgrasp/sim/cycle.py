@@ -11,7 +11,10 @@ below the surface, where ``h`` is the surface's height above the table and
 ``Grasp.grasp_depth_m`` the depth the detector found free under both fingers, and never
 closer than ``table_clearance_m`` to the table. So a flat object is held at half its
 height, a tall one 3 cm below its top, and an object on a pile no deeper than the floor
-the detector saw beside it.
+the detector saw beside it. In a bin, heights count from the bin's floor, and after the
+lift the hand rises straight up until the fingertips are ``bin_exit_clearance_m`` above
+the rim before it moves over the tote. The walls are solid: a finger that lands on a
+wall is blocked on descent, as on a robot.
 """
 
 from __future__ import annotations
@@ -57,16 +60,21 @@ class AttemptOutcome:
 
 
 def grasp_tip_z(
-    surface_z_m: float, cfg: SimConfig, *, allowed_below_m: float | None = None
+    surface_z_m: float,
+    cfg: SimConfig,
+    *,
+    allowed_below_m: float | None = None,
+    floor_z_m: float = 0.0,
 ) -> float:
-    """Fingertip height for a grasp whose top-surface point is ``surface_z_m`` above the
-    table; ``allowed_below_m`` is the detector's ``Grasp.grasp_depth_m`` when it has one."""
+    """Fingertip height for a grasp whose top-surface point is at ``surface_z_m`` (world);
+    ``allowed_below_m`` is the detector's ``Grasp.grasp_depth_m`` when it has one, and
+    ``floor_z_m`` the height of what the objects lie on (the table, or a bin's floor)."""
     m = cfg.motion
-    height = max(surface_z_m, 0.0)
+    height = max(surface_z_m - floor_z_m, 0.0)
     below = min(m.grasp_depth_m, m.grasp_depth_fraction * height)
     if allowed_below_m is not None:
         below = min(below, allowed_below_m)
-    return max(surface_z_m - below, m.table_clearance_m)
+    return max(surface_z_m - below, floor_z_m + m.table_clearance_m)
 
 
 def _in_tote(pos: np.ndarray, cfg: SimConfig) -> bool:
@@ -96,14 +104,15 @@ def _nearest_object(scene: SimScene, xy: np.ndarray) -> int | None:
 
 
 def sweep(scene: SimScene, cfg: SimConfig) -> tuple[tuple[int, ...], tuple[int, ...]]:
-    """Remove objects in the tote (placed) and off the table (fell); return both."""
+    """Remove objects in the tote (placed) and off the table or out of the bin (fell);
+    return both."""
     placed, fell = [], []
     for i in scene.active():
         pos = scene.object_com(i)
         if _in_tote(pos, cfg):
             placed.append(i)
             scene.remove(i)
-        elif _off_table(pos, cfg):
+        elif _off_table(pos, cfg) or (scene.bin is not None and not scene.bin.holds_xy(pos)):
             fell.append(i)
             scene.remove(i)
     return tuple(placed), tuple(fell)
@@ -127,7 +136,9 @@ def execute_grasp(
     """
     m, h = cfg.motion, cfg.hand
     pos = np.asarray(position_world_m, dtype=np.float64)
-    tip_z = grasp_tip_z(float(pos[2]), cfg, allowed_below_m=allowed_below_m)
+    tip_z = grasp_tip_z(
+        float(pos[2]), cfg, allowed_below_m=allowed_below_m, floor_z_m=scene.floor_z_m
+    )
     open_m = float(min(h.max_opening_m, opening_m + m.opening_margin_m))
     target = scene.ray_object(pos)
     if target is None:
@@ -190,6 +201,11 @@ def execute_grasp(
 
     tx, ty = cfg.scene.tote_center_m
     carry_z = max(lift[2], cfg.scene.tote_wall_height_m + 0.1)
+    if scene.bin is not None:
+        exit_z = scene.bin.wall_height_m + m.bin_exit_clearance_m
+        if exit_z > lift[2]:
+            scene.move(m.lift_s, xyz=(lift[0], lift[1], exit_z))
+        carry_z = max(carry_z, exit_z)
     scene.move(m.transport_s, xyz=(tx, ty, carry_z))
     scene.step(0.1)
     if target not in scene.objects_between_fingers():

@@ -1,10 +1,14 @@
 """The clutter-removal protocol (VGN, Breyer et al. 2020, experiments/clutter_removal.py).
 
-A round spawns objects (one in ``isolated``, K dropped as a pile in ``clutter``) and
-repeats view -> detect -> pick-and-place until the table is empty, the detector finds no
-grasp, or ``max_consecutive_failures`` attempts in a row failed. Everything is a pure
-function of ``(seed, round)``: the scene never depends on the strategy, so every
-strategy meets the same scenes, and a round gives the same result in any process.
+A round spawns objects (one in ``isolated``, K dropped as a pile in ``clutter``, K
+dropped as the same pile into a bin with seeded 10-15 cm walls in ``bin``) and repeats
+view -> detect -> pick-and-place until the table (or bin) is empty, the detector finds
+no grasp, or ``max_consecutive_failures`` attempts in a row failed. Each attempt also
+records, from the simulator's geometry, what the chosen grasp's centre lies on
+(``AttemptRecord.grasp_on``: an object, a bin wall, the bin's floor, the table).
+Everything is a pure function of ``(seed, round)``: the scene never depends on the
+strategy, so every strategy meets the same scenes, and a round gives the same result in
+any process.
 """
 
 from __future__ import annotations
@@ -19,9 +23,16 @@ from .config import SimConfig
 from .cycle import execute_grasp, sweep
 from .noise import kinect_noise
 from .objects import BUILTIN_KINDS, ObjectModel, builtin_object
-from .scene import Placement, SimScene, random_quat_yaw
+from .scene import Bin, Placement, SimScene, random_quat_yaw
 
-__all__ = ["AttemptRecord", "ObjectSource", "RoundResult", "round_objects", "run_round"]
+__all__ = [
+    "AttemptRecord",
+    "ObjectSource",
+    "RoundResult",
+    "round_bin",
+    "round_objects",
+    "run_round",
+]
 
 
 @dataclass(frozen=True)
@@ -62,6 +73,7 @@ class AttemptRecord:
     yaw_rad: float
     detect_ms: float
     picture: str = ""
+    grasp_on: str = ""
 
 
 @dataclass(frozen=True)
@@ -77,12 +89,15 @@ class RoundResult:
     objects: tuple[str, ...] = field(default=())
     wall_s: float = 0.0
     pictures: dict = field(default_factory=dict, repr=False)
+    bin_wall_height_m: float | None = None
 
     def to_dict(self) -> dict:
         d = {k: getattr(self, k) for k in ("round", "strategy", "spawned", "cleared", "end")}
         d["objects"] = list(self.objects)
         d["wall_s"] = round(self.wall_s, 3)
         d["attempts"] = [a.__dict__ for a in self.attempts]
+        if self.bin_wall_height_m is not None:
+            d["bin_wall_height_m"] = round(self.bin_wall_height_m, 4)
         return d
 
     @classmethod
@@ -90,7 +105,7 @@ class RoundResult:
         return cls(
             d["round"], d["strategy"], d["spawned"], d["cleared"], d["end"],
             tuple(AttemptRecord(**a) for a in d["attempts"]), tuple(d["objects"]),
-            d.get("wall_s", 0.0),
+            d.get("wall_s", 0.0), bin_wall_height_m=d.get("bin_wall_height_m"),
         )  # fmt: skip
 
 
@@ -121,10 +136,26 @@ def _radius(obj: ObjectModel) -> float:
     return r
 
 
+def round_bin(seed: int, round_index: int, cfg: SimConfig) -> Bin:
+    """The bin of a ``bin`` round: the configured size, a seeded wall height.
+
+    Its own random stream, so the objects and their drop poses are those of the
+    ``clutter`` round with the same seed and index.
+    """
+    s = cfg.scene
+    rng = np.random.default_rng(np.random.SeedSequence([seed, round_index, 0xB1A]))
+    low, high = s.bin_wall_height_range_m
+    return Bin(
+        s.bin_center_m, s.bin_inner_half_m, float(rng.uniform(low, high)),
+        s.bin_wall_thickness_m, s.bin_floor_thickness_m,
+    )  # fmt: skip
+
+
 def round_objects(
     scenario: str, source: ObjectSource, seed: int, round_index: int, k: int
 ) -> tuple[list[ObjectModel], list[tuple[float, float, float, tuple]]]:
-    """The objects of a round and their drop poses ``(x, y, z_lift, quat)``."""
+    """The objects of a round and their drop poses ``(x, y, z_lift, quat)`` (x, y about
+    the drop centre: the table's origin, or the bin's centre)."""
     rng = _round_rng(seed, round_index)
     n = 1 if scenario == "isolated" else k
     objs = source.sample(rng, n)
@@ -145,19 +176,22 @@ def round_objects(
 def build_round_scene(
     scenario: str, source: ObjectSource, seed: int, round_index: int, k: int, cfg: SimConfig
 ) -> SimScene:
-    """The settled scene of a round; objects that fell off the table are removed."""
+    """The settled scene of a round; objects that fell off the table (or out of the bin)
+    are removed."""
     objs, poses = round_objects(scenario, source, seed, round_index, k)
     storage = [Placement((5.0 + 0.5 * i, 5.0, 1.0)) for i in range(len(objs))]
-    scene = SimScene(cfg, objs, storage)
+    bin = round_bin(seed, round_index, cfg) if scenario == "bin" else None
+    scene = SimScene(cfg, objs, storage, bin=bin)
     for i in range(len(objs)):
         scene.remove(i)
-    pile_top = 0.0
+    ox, oy = bin.center_m if bin is not None else (0.0, 0.0)
+    pile_top = scene.floor_z_m
     for i, (x, y, lift, quat) in enumerate(poses):
         z = pile_top - _bottom_z(objs[i]) + 0.005 + lift
-        scene.restore(i, (x, y, z), quat)
-        if scenario == "clutter":
+        scene.restore(i, (ox + x, oy + y, z), quat)
+        if scenario != "isolated":
             pile_top = max(pile_top, z + _radius(objs[i]) * 0.5)
-    scene.settle(2.0 if scenario == "clutter" else 1.0, cfg.motion.settle_speed_m_s)
+    scene.settle(1.0 if scenario == "isolated" else 2.0, cfg.motion.settle_speed_m_s)
     sweep(scene, cfg)
     return scene
 
@@ -190,7 +224,7 @@ def run_round(
     spawned = len(scene.active())
     names = tuple(o.kind for o in scene.objects)
     attempts: list[AttemptRecord] = []
-    consecutive, cleared, end = 0, 0, "table empty"
+    consecutive, cleared, end = 0, 0, "bin empty" if scenario == "bin" else "table empty"
     cam = cfg.camera
     intr = cam.intrinsics
     max_attempts = 2 * max(spawned, 1) + 2
@@ -212,6 +246,7 @@ def run_round(
         if g.position_base_m is None or g.yaw_base_rad is None:  # pragma: no cover
             raise RuntimeError("detect() returned no base-frame pose despite cam_to_base")
         position, yaw = g.position_base_m, float(g.yaw_base_rad)
+        grasp_on = scene.grasp_on(position)  # before the hand moves anything
         outcome = execute_grasp(
             scene,
             position,
@@ -245,6 +280,7 @@ def run_round(
                 yaw_rad=round(yaw, 4),
                 detect_ms=round(det.timings_ms.get("total", 0.0), 1),
                 picture=picture,
+                grasp_on=grasp_on,
             )
         )
         consecutive = 0 if outcome.success else consecutive + 1
@@ -252,9 +288,10 @@ def run_round(
             end = f"{consecutive} failures in a row"
             break
     scene.close()
+    wall_height = scene.bin.wall_height_m if scene.bin is not None else None
     return RoundResult(
         round_index, strategy, spawned, cleared, end, tuple(attempts), names,
-        time.perf_counter() - start, pictures,
+        time.perf_counter() - start, pictures, wall_height,
     )  # fmt: skip
 
 

@@ -14,7 +14,8 @@ __all__ = ["CSV_FIELDS", "write_outputs"]
 
 CSV_FIELDS = (
     "round", "attempt", "strategy", "object", "success", "reason", "hit",
-    "u_px", "v_px", "angle_rad", "opening_m", "x_m", "y_m", "z_m", "yaw_rad", "picture",
+    "u_px", "v_px", "angle_rad", "opening_m", "x_m", "y_m", "z_m", "yaw_rad", "grasp_on",
+    "picture",
 )  # fmt: skip
 
 
@@ -93,18 +94,32 @@ def _markdown(spec, strategies: dict, results: list[RoundResult], plots: list[st
     lines = [
         f"# Simulated pick-and-place: {spec.scenario}, objects {spec.objects}",
         "",
-        f"{spec.rounds} rounds, {spec.objects_per_round if spec.scenario == 'clutter' else 1} "
+        f"{spec.rounds} rounds, {1 if spec.scenario == 'isolated' else spec.objects_per_round} "
         f"object(s) per round, seed {spec.seed}, depth noise {'on' if spec.noise else 'off'}.",
         "",
-        "| strategy | rounds | attempts | successes | grasp success | objects | cleared | % cleared |",  # noqa: E501
-        "|---|---|---|---|---|---|---|---|",
+        "| strategy | rounds | attempts | successes | grasp success | objects | cleared "
+        "| % cleared | wall grasps |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for s, v in strategies.items():
         lines.append(
             f"| {s} | {v['rounds']} | {v['attempts']} | {v['successes']} | "
             f"{100 * v['grasp_success_rate']:.1f} % | {v['objects']} | {v['cleared']} | "
-            f"{v['percent_cleared']:.1f} % |"
+            f"{v['percent_cleared']:.1f} % | {v['wall_grasps']} "
+            f"({100 * v['wall_grasp_rate']:.1f} %) |"
         )
+    heights = sorted(r.bin_wall_height_m for r in results if r.bin_wall_height_m is not None)
+    if heights:
+        lines += ["", f"Bin walls {100 * heights[0]:.1f}-{100 * heights[-1]:.1f} cm high "
+                  "(seeded per round). A wall grasp is an attempt whose grasp centre lies on a "
+                  "bin wall or its rim, from the simulator's geometry: the first surface "
+                  "straight below the centre is a wall, or the centre is on no object and "
+                  f"within {100 * spec.sim_config.scene.wall_grasp_tolerance_m:.1f} cm of a "
+                  "wall."]  # fmt: skip
+    lines += ["", "## What the grasp centre lay on", ""]
+    for s, v in strategies.items():
+        on = ", ".join(f"{k}: {n}" for k, n in v["grasp_on"].items()) or "no attempts"
+        lines.append(f"- **{s}**: {on}")
     lines += ["", "## Failures and round ends", ""]
     for s, v in strategies.items():
         reasons = ", ".join(f"{k}: {n}" for k, n in v["failure_reasons"].items()) or "none"

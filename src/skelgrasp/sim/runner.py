@@ -257,6 +257,10 @@ def aggregate(results: Iterable[RoundResult], strategies: Iterable[str]) -> dict
         for a in atts:
             if not a.success:
                 reasons[a.reason] = reasons.get(a.reason, 0) + 1
+        grasp_on: dict[str, int] = {}
+        for a in atts:
+            grasp_on[a.grasp_on or "-"] = grasp_on.get(a.grasp_on or "-", 0) + 1
+        walls = grasp_on.get("wall", 0)
         ends: dict[str, int] = {}
         for r in mine:
             key = "no grasp" if r.end.startswith("no grasp") else r.end
@@ -269,6 +273,9 @@ def aggregate(results: Iterable[RoundResult], strategies: Iterable[str]) -> dict
             "cleared": cleared,
             "percent_cleared": round(100 * cleared / spawned, 2) if spawned else 0.0,
             "rounds": len(mine),
+            "wall_grasps": walls,
+            "wall_grasp_rate": round(walls / len(atts), 4) if atts else 0.0,
+            "grasp_on": dict(sorted(grasp_on.items(), key=lambda kv: (-kv[1], kv[0]))),
             "failure_reasons": dict(sorted(reasons.items(), key=lambda kv: -kv[1])),
             "round_ends": dict(sorted(ends.items(), key=lambda kv: -kv[1])),
             "per_object": dict(sorted(per_object.items())),

@@ -1,4 +1,5 @@
-"""The MuJoCo scene: table, tote, top-down camera, floating WSG-50-like hand, objects.
+"""The MuJoCo scene: table, tote, top-down camera, floating WSG-50-like hand, objects,
+and in the ``bin`` scenario a bin under the camera that holds the pile.
 
 :func:`scene_xml` writes the MJCF; :class:`SimScene` compiles it and offers the few
 operations the motion cycle needs (render, move the hand, step, remove objects).
@@ -20,12 +21,67 @@ from ._mujoco import import_mujoco
 from .config import SimConfig
 from .objects import ObjectModel, part_volume_m3
 
-__all__ = ["Placement", "SimScene", "scene_xml"]
+__all__ = ["SURFACES", "Bin", "Placement", "SimScene", "scene_xml"]
 
 _STORAGE_XYZ = (5.0, 5.0, 1.0)
 # Objects get rolling friction (condim 6), as real objects on a real table have: without it
 # balls, dumbbells and fallen cylinders roll out of the workspace after the pile drop.
 _OBJECT_CONTACT = 'condim="6" friction="0.8 0.005 0.005"'
+
+
+# What the first surface straight below a point can be (see SimScene.surface_below).
+SURFACES = ("object", "wall", "floor", "table", "tote", "nothing")
+
+
+@dataclass(frozen=True)
+class Bin:
+    """A bin standing on the table: floor box on the table top, four wall boxes around it.
+
+    All lengths in metres, world frame. ``inner_half_m`` is half the inner size (x, y);
+    ``wall_height_m`` is the rim's height above the table top.
+    """
+
+    center_m: tuple[float, float]
+    inner_half_m: tuple[float, float]
+    wall_height_m: float
+    wall_thickness_m: float
+    floor_thickness_m: float
+
+    @property
+    def floor_z_m(self) -> float:
+        """Height of the bin's floor (its inner bottom) above the table top."""
+        return self.floor_thickness_m
+
+    @property
+    def outer_half_m(self) -> tuple[float, float]:
+        return (
+            self.inner_half_m[0] + self.wall_thickness_m,
+            self.inner_half_m[1] + self.wall_thickness_m,
+        )
+
+    def wall_boxes(self) -> list[tuple[tuple[float, float, float], tuple[float, float, float]]]:
+        """The four walls as (centre xyz, half sizes xyz) boxes: +x, -x, +y, -y."""
+        (cx, cy), (ix, iy), oy = self.center_m, self.inner_half_m, self.outer_half_m[1]
+        t, hz = self.wall_thickness_m / 2, self.wall_height_m / 2
+        return [
+            ((cx + ix + t, cy, hz), (t, oy, hz)),
+            ((cx - ix - t, cy, hz), (t, oy, hz)),
+            ((cx, cy + iy + t, hz), (ix, t, hz)),
+            ((cx, cy - iy - t, hz), (ix, t, hz)),
+        ]
+
+    def wall_distance_m(self, xyz) -> float:
+        """Euclidean distance from world point ``xyz`` to the nearest wall (0 inside one)."""
+        p = np.asarray(xyz, dtype=np.float64)
+        return min(
+            float(np.linalg.norm(np.maximum(np.abs(p - centre) - half, 0.0)))
+            for centre, half in self.wall_boxes()
+        )
+
+    def holds_xy(self, xy) -> bool:
+        """Whether world ``(x, y)`` lies within the bin's outer footprint."""
+        (cx, cy), (ox, oy) = self.center_m, self.outer_half_m
+        return bool(abs(xy[0] - cx) <= ox and abs(xy[1] - cy) <= oy)
 
 
 @dataclass(frozen=True)
@@ -143,14 +199,30 @@ def _hand_xml(cfg: SimConfig) -> tuple[str, str]:
     return body, actuators
 
 
+def _bin_xml(b: Bin) -> list[str]:
+    grey = 'rgba="0.45 0.5 0.45 1"'
+    (cx, cy), (ox, oy) = b.center_m, b.outer_half_m
+    fz = b.floor_thickness_m / 2
+    out = [
+        f'<geom name="bin_floor" type="box" size="{ox:.6g} {oy:.6g} {fz:.6g}" '
+        f'pos="{cx:.6g} {cy:.6g} {fz:.6g}" {grey}/>'
+    ]
+    for k, (pos, half) in enumerate(b.wall_boxes()):
+        out.append(
+            f'<geom name="bin_wall{k}" type="box" size="{_f(half)}" pos="{_f(pos)}" {grey}/>'
+        )
+    return out
+
+
 def scene_xml(
     cfg: SimConfig,
     objects: list[ObjectModel],
     placements: list[Placement],
     *,
     cone: str = "elliptic",
+    bin: Bin | None = None,
 ) -> str:
-    """The MJCF of the scene with ``objects`` at ``placements``."""
+    """The MJCF of the scene with ``objects`` at ``placements`` (and ``bin``, if given)."""
     s, cam = cfg.scene, cfg.camera
     tx, ty = s.tote_center_m
     half, wall_h, wall_t = s.tote_inner_half_m, s.tote_wall_height_m, 0.01
@@ -194,7 +266,7 @@ def scene_xml(
 <geom name="floor" type="plane" size="3 3 0.1" pos="0 0 -0.75" rgba="0.3 0.3 0.3 1"/>
 <geom name="table" type="box" size="{tx_half:.6g} {ty_half:.6g} 0.02" pos="0 0 -0.02"
       rgba="0.85 0.8 0.7 1"/>
-{chr(10).join(tote)}
+{chr(10).join(tote + (_bin_xml(bin) if bin is not None else []))}
 <camera name="view" pos="0 0 {cam.height_m:.6g}" fovy="{cam.fovy_deg:.6g}" xyaxes="1 0 0 0 1 0"/>
 {hand_body}
 {chr(10).join(bodies)}
@@ -213,6 +285,8 @@ class SimScene:
     objects, placements : lists of the same length
     cone : "elliptic" or "pyramidal"
         Friction cone; pyramidal only for the measurement that justifies elliptic.
+    bin : Bin or None
+        The bin that holds the pile (``bin`` scenario), static like the table.
     """
 
     def __init__(
@@ -222,12 +296,15 @@ class SimScene:
         placements: list[Placement],
         *,
         cone: str = "elliptic",
+        bin: Bin | None = None,
     ) -> None:
         mj = import_mujoco()
         self.mj = mj
         self.cfg = cfg
+        self.bin = bin
         self.objects = list(objects)
-        self.model = mj.MjModel.from_xml_string(scene_xml(cfg, objects, placements, cone=cone))
+        xml = scene_xml(cfg, objects, placements, cone=cone, bin=bin)
+        self.model = mj.MjModel.from_xml_string(xml)
         self.data = mj.MjData(self.model)
         m = self.model
         name = lambda kind, n: mj.mj_name2id(m, kind, n)  # noqa: E731
@@ -405,13 +482,61 @@ class SimScene:
         except ValueError:
             return None
 
+    @property
+    def floor_z_m(self) -> float:
+        """Height of what the objects lie on: the bin's floor, else the table top (0)."""
+        return self.bin.floor_z_m if self.bin is not None else 0.0
+
     def geom_label(self, g: int) -> str:
-        """What a geom belongs to: ``object i``, ``table``, ``tote`` or its name."""
+        """What a geom belongs to: ``object i``, ``table``, ``tote``, ``bin`` or its name."""
         obj = self.object_of_body(self.body_of_geom(g))
         if obj is not None:
             return f"object {obj}"
         name = self.mj.mj_id2name(self.model, self.mj.mjtObj.mjOBJ_GEOM, g) or f"geom {g}"
-        return "tote" if name.startswith("tote") else name
+        for prefix in ("tote", "bin"):
+            if name.startswith(prefix):
+                return prefix
+        return name
+
+    def grasp_on(self, xyz) -> str:
+        """Ground truth for a grasp centre at world ``xyz`` (a point the detector put on
+        the top surface): ``"wall"`` when it lies on a bin wall or its rim, that is, the
+        first surface below it is a wall, or it is not an object and lies within
+        ``SceneConfig.wall_grasp_tolerance_m`` of a wall (a centre on the rim's edge,
+        a few millimetres off it through depth noise); else :meth:`surface_below`."""
+        on = self.surface_below(xyz[:2])
+        if (
+            on != "object"
+            and self.bin is not None
+            and self.bin.wall_distance_m(xyz) <= self.cfg.scene.wall_grasp_tolerance_m
+        ):
+            return "wall"
+        return on
+
+    def surface_below(self, xy) -> str:
+        """Ground truth: the first surface straight below world ``(x, y)``, seen from
+        above the whole scene (the hand is ignored), one of :data:`SURFACES`. A grasp
+        whose centre gives ``"wall"`` is a grasp on the bin's walls or rim."""
+        mj, m, d = self.mj, self.model, self.data
+        start = np.array([float(xy[0]), float(xy[1]), 2.0])
+        down = np.array([0.0, 0.0, -1.0])
+        geomid = np.zeros(1, dtype=np.int32)
+        while True:
+            dist = mj.mj_ray(m, d, start, down, None, 1, -1, geomid)
+            if dist < 0:
+                return "nothing"
+            g = int(geomid[0])
+            if g not in self.hand_geoms:
+                break
+            start = start + down * (dist + 1e-6)  # look past the hand
+        if self.object_of_body(self.body_of_geom(g)) is not None:
+            return "object"
+        name = mj.mj_id2name(m, mj.mjtObj.mjOBJ_GEOM, g) or ""
+        if name.startswith("bin_wall"):
+            return "wall"
+        if name == "bin_floor":
+            return "floor"
+        return "tote" if name.startswith("tote") else "table" if name == "table" else "nothing"
 
     def hand_contacts(self, *, fingers_only: bool = False) -> list[tuple[int, int]]:
         """(hand geom, other geom) for every active contact of the hand."""
