@@ -47,7 +47,7 @@ def test_find_frames_searches_subfolders_and_parent_intr(dataset):
 
 
 def test_find_frames_errors(tmp_path):
-    with pytest.raises(InputError, match="'synthetic' or a folder"):
+    with pytest.raises(InputError, match="'synthetic' or 'synthetic-720p' or a folder"):
         speed.find_frames([str(tmp_path / "missing")])
     with pytest.raises(InputError, match="no depth"):
         speed.find_frames([str(tmp_path)])
@@ -58,7 +58,8 @@ def test_find_frames_errors(tmp_path):
 
 def test_time_frame_and_table(dataset):
     frame = speed.find_frames([str(dataset / "clutter")])[0]
-    row = speed.time_frame(frame, repeat=2, warmup=0, reference_repeat=1)
+    [row] = speed.time_frame(frame, repeat=2, warmup=0, reference_repeat=1)
+    assert row.path == "camera" and not row.extra.get("reference_sampled")
     assert row.width == 120 and row.height == 90
     assert row.p90_ms >= row.median_ms > 0
     assert {"boundary", "total"} <= set(row.stages_ms)
@@ -80,9 +81,10 @@ def test_run_writes_json(dataset, tmp_path, capsys):
     )  # fmt: skip
     assert speed.run(args) == 0
     data = json.loads(out.read_text())
-    keys = {"name", "width", "height", "median_ms", "p90_ms", "stages_ms", "reference_ms",
-            "speedup", "boundary_iou", "same_grasp"}  # fmt: skip
+    keys = {"name", "path", "width", "height", "median_ms", "p90_ms", "stages_ms",
+            "reference_ms", "speedup", "boundary_iou", "same_grasp"}  # fmt: skip
     assert len(data["frames"]) == 2 and keys <= set(data["frames"][0])
+    assert data["paths"] == ["camera"] and data["frames"][0]["path"] == "camera"
     assert data["frames"][0]["reference_ms"] is None
     assert "single/depth_0" in capsys.readouterr().out
 
@@ -106,3 +108,103 @@ def test_time_cloud_on_a_coarse_voxel_grid():
     np.testing.assert_allclose(fast, slow, atol=1e-4)
     result = speed.time_cloud(0.02, repeat=1, warmup=0)
     assert result["points"] == len(pts) and result["boundary_median_ms"] > 0
+
+
+def test_synthetic_frames():
+    from skelgrasp.synthetic import demo_scene
+
+    demo = speed.synthetic_frame("synthetic")
+    np.testing.assert_array_equal(demo.depth, demo_scene().depth)
+    big = speed.find_frames(["synthetic-720p"])[0]
+    assert big.name == "synthetic-720p" and big.depth.shape == (720, 1280)
+    assert (big.intrinsics.fx, big.intrinsics.cx, big.intrinsics.cy) == (910.0, 639.5, 359.5)
+    table = np.median(big.depth[big.depth > 0])
+    assert table == pytest.approx(0.7, abs=0.01)  # the table, 0.7 m below the camera
+
+
+def _cloud():
+    from skelgrasp.camera import Intrinsics, points_from_depth
+
+    depth = small_depth()[:, :, 0]
+    pts = points_from_depth(depth, Intrinsics(120.0, 120.0, 59.5, 44.5, 120, 90))
+    return pts.reshape(-1, 3)[depth.reshape(-1) > 0].astype(np.float64)
+
+
+def test_reference_score_is_the_literal_score_in_any_chunks():
+    from skelgrasp.boundary import boundary_score_kdtree
+
+    pts = _cloud()
+    full, full_count = boundary_score_kdtree(pts, radius_m=0.02)
+    everyone = np.arange(len(pts))
+    score, count = speed.reference_score(pts, everyone, radius_m=0.02)
+    np.testing.assert_array_equal(count, full_count)
+    np.testing.assert_allclose(score, full, atol=2e-6)
+    # Tiny chunks (down to one centre at a time) give the same numbers.
+    some = np.random.default_rng(1).choice(len(pts), 300, replace=False)
+    for chunk in (1, 50, 10**9):
+        s, c = speed.reference_score(pts, some, radius_m=0.02, chunk_pairs=chunk)
+        np.testing.assert_array_equal(c, full_count[some])
+        np.testing.assert_allclose(s, full[some], atol=2e-6)
+
+
+def test_reference_score_by_hand():
+    # A point with one neighbour scores 1; the centre of a symmetric pair scores 0.
+    pts = np.array([[0.0, 0.0, 1.0], [0.01, 0.0, 1.0], [-0.01, 0.0, 1.0]])
+    score, count = speed.reference_score(pts, np.array([0, 1]), radius_m=0.015)
+    np.testing.assert_array_equal(count, [2, 1])
+    np.testing.assert_allclose(score, [0.0, 1.0], atol=1e-7)
+
+
+def test_large_frame_reference_is_sampled_and_says_so(dataset, capsys):
+    frame = speed.find_frames([str(dataset / "clutter")])[0]
+    [row] = speed.time_frame(frame, repeat=1, warmup=0, reference_repeat=1,
+                             reference_max_pairs=1000, reference_pixels=400)  # fmt: skip
+    e = row.extra
+    assert e["reference_sampled"] and e["reference_pixels"] == 400
+    assert e["reference_pairs_estimate"] > 1000
+    # With ~26 neighbours a point, one neighbour counted differently at distance r in
+    # float32 moves a score by a few hundredths; labels still agree.
+    assert e["exact_vs_reference_agreement"] >= 0.99 and e["exact_vs_reference_max_abs"] < 0.1
+    assert e["reference_whole_frame_est_ms"] > row.reference_ms > 0
+    assert "exact_vs_reference_iou" not in e  # a sample has no cleaned boundary to compare
+    out = capsys.readouterr().out
+    assert "seeded sample of 400 of" in out and "--reference-max-pairs" in out
+    table = speed.format_table([row])
+    assert "~" in table and "on 400 sampled pixels" in table
+
+
+def _row(path: str, stages: dict) -> speed.FrameTiming:
+    return speed.FrameTiming("f", path, 4, 3, 1.0, 1.0, stages, 0.0, 0.0, None, None,
+                             1.0, True, 0.0)  # fmt: skip
+
+
+def test_stage_table_shows_the_stages_each_path_reports():
+    rows = [_row("camera", {"boundary": 1.0, "loops": 2.0, "total": 3.0}),
+            _row("support", {"boundary": 1.5, "height_map": 0.5, "total": 2.0})]  # fmt: skip
+    lines = speed.format_stages(rows).splitlines()
+    assert lines[0].split() == ["frame", "path", "boundary", "loops", "height_map", "total"]
+    assert lines[2].split() == ["f", "camera", "1.0", "2.0", "-", "3.0"]
+    assert lines[3].split() == ["f", "support", "1.5", "-", "0.5", "2.0"]
+
+
+def test_paths_option_times_each_path(dataset, tmp_path, monkeypatch):
+    from skelgrasp.config import DetectorConfig
+
+    monkeypatch.setitem(speed.PATHS, "paper", lambda base: DetectorConfig.paper("skeleton"))
+    parser = argparse.ArgumentParser()
+    speed.add_arguments(parser)
+    out = tmp_path / "speed.json"
+    argv = ["--frames", str(dataset / "single"), "--repeat", "1", "--warmup", "0",
+            "--no-reference", "--cloud-voxel-m", "0", "--json", str(out)]  # fmt: skip
+    assert speed.run(parser.parse_args([*argv, "--paths", "paper,camera"])) == 0
+    data = json.loads(out.read_text())
+    assert data["paths"] == ["paper", "camera"]
+    assert [(f["name"], f["path"]) for f in data["frames"]] == [
+        ("single/depth_0", "paper"), ("single/depth_0", "camera"),
+        ("single/depth_1", "paper"), ("single/depth_1", "camera"),
+    ]  # fmt: skip
+    assert speed.run(parser.parse_args(argv)) == 0  # default: every path
+    assert json.loads(out.read_text())["paths"] == ["camera", "paper"]
+    for bad in ("magic", "camera,magic", ","):
+        with pytest.raises(InputError, match="--paths takes names from camera, paper"):
+            speed.run(parser.parse_args([*argv, "--paths", bad]))

@@ -1,16 +1,27 @@
 """``skelgrasp bench speed``: time every stage of the detector and compare with the paper.
 
-For each frame (the demo's synthetic clutter frame and every ``depth*.npy`` of the given
-folders) it measures, after warm-up runs:
+For each frame (the synthetic clutter frames ``synthetic`` (640x480) and
+``synthetic-720p`` (1280x720), and every ``depth*.npy`` of the given folders) and each
+detector path of :data:`PATHS` it measures, after warm-up runs:
 
 * the whole detection with the fast (pruned) boundary path: median and p90 wall time over
-  ``--repeat`` runs, and the median of every stage the detector reports;
+  ``--repeat`` runs, and the median of every stage the path reports;
+* ``same_grasp``: whether that path chooses the same grasp with the exact score;
+
+and once per frame, whatever the path:
+
 * the boundary stage alone, exact and pruned;
 * the paper-literal boundary step (k-d tree radius search and eq. (4) as written,
   :func:`skelgrasp.boundary.boundary_score_kdtree`), ``--reference-repeat`` times;
 * ``boundary_iou``: IoU of the cleaned boundary (``score > threshold``, then
-  :func:`skelgrasp.cleanup.clean_boundary`) of the fast path against the exact score;
-* ``same_grasp``: whether the detector chooses the same grasp with either score.
+  :func:`skelgrasp.cleanup.clean_boundary`) of the fast path against the exact score.
+
+The literal step holds every neighbour list at once, which does not fit in memory on a
+large frame (1280x720 at 0.4 m: ~6 k neighbours per point, billions of pairs). When the
+whole frame would need more than ``--reference-max-pairs`` neighbour pairs, the literal
+score is computed instead for a seeded sample of ``--reference-pixels`` pixels by
+:func:`reference_score`, in chunks of at most :data:`REFERENCE_CHUNK_PAIRS` pairs, and
+compared with the exact kernel on those pixels; the command says so.
 
 ``speedup`` is the literal boundary step's time over the fast boundary stage's.
 Timings are wall-clock and honest about a shared machine: compare ratios within a run.
@@ -38,14 +49,36 @@ if TYPE_CHECKING:
     from ..result import Detection
 
 __all__ = [
+    "PATHS",
+    "REFERENCE_CHUNK_PAIRS",
+    "SYNTHETIC_FRAMES",
     "Frame",
     "FrameTiming",
     "add_arguments",
     "find_frames",
+    "format_stages",
     "format_table",
+    "reference_score",
     "run",
+    "synthetic_frame",
     "time_frame",
 ]
+
+# The detector paths `bench speed` times: name -> the path's config from the base config.
+PATHS: dict[str, Callable[[DetectorConfig], DetectorConfig]] = {
+    "camera": lambda base: base,  # every stage on the camera's pixel grid
+}
+
+# Synthetic frames: name -> (intrinsics (fx, fy, cx, cy, width, height), camera height m).
+# ``synthetic`` is the demo's Kinect-like frame; ``synthetic-720p`` the same kind of
+# clutter seen by a RealSense-D435-like 1280x720 depth camera (fx = fy = 910) at 0.7 m.
+SYNTHETIC_FRAMES: dict[str, tuple[tuple[float, float, float, float, int, int], float]] = {
+    "synthetic": ((525.0, 525.0, 319.5, 239.5, 640, 480), 0.8),
+    "synthetic-720p": ((910.0, 910.0, 639.5, 359.5, 1280, 720), 0.7),
+}
+
+# At most this many neighbour indices are held at once by the sampled reference.
+REFERENCE_CHUNK_PAIRS = 2_000_000
 
 
 class Frame(NamedTuple):
@@ -61,6 +94,7 @@ class FrameTiming:
     """Timings of one frame; all times in milliseconds (see the module docstring)."""
 
     name: str
+    path: str
     width: int
     height: int
     median_ms: float
@@ -82,8 +116,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--frames",
         nargs="+",
         default=["synthetic"],
-        metavar="synthetic|DIR",
-        help="'synthetic' (the demo frame) and/or folders of depth*.npy files",
+        metavar="synthetic|synthetic-720p|DIR",
+        help="'synthetic' (the 640x480 demo frame), 'synthetic-720p' (1280x720) and/or "
+        "folders of depth*.npy files",
+    )
+    parser.add_argument(
+        "--paths",
+        default=",".join(PATHS),
+        metavar="NAME,...",
+        help=f"detector paths to time, from {', '.join(PATHS)} (default all)",
     )
     parser.add_argument("--repeat", type=int, default=20, help="timed runs per frame (20)")
     parser.add_argument("--warmup", type=int, default=2, help="untimed runs first (2)")
@@ -94,6 +135,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="runs of the paper-literal k-d tree step per frame (1; it takes 10-30 s)",
     )
     parser.add_argument("--no-reference", action="store_true", help="skip the paper-literal step")
+    parser.add_argument(
+        "--reference-max-pairs",
+        type=float,
+        default=2e8,
+        metavar="P",
+        help="score the whole frame literally only up to P neighbour pairs (2e8, ~8 GB); "
+        "larger frames are sampled",
+    )
+    parser.add_argument(
+        "--reference-pixels",
+        type=int,
+        default=20000,
+        metavar="N",
+        help="pixels of the seeded sample scored literally on a larger frame (20000)",
+    )
     parser.add_argument(
         "--cloud-voxel-m",
         type=float,
@@ -143,15 +199,13 @@ def find_frames(specs: list[str]) -> list[Frame]:
 
     frames: list[Frame] = []
     for spec in specs:
-        if spec == "synthetic":
-            from ..synthetic import demo_scene
-
-            scene = demo_scene()
-            frames.append(Frame("synthetic", scene.depth, scene.intrinsics))
+        if spec in SYNTHETIC_FRAMES:
+            frames.append(synthetic_frame(spec))
             continue
         folder = Path(spec)
         if not folder.is_dir():
-            raise InputError(f"--frames expects 'synthetic' or a folder, got {spec!r}")
+            names = "' or '".join(SYNTHETIC_FRAMES)
+            raise InputError(f"--frames expects '{names}' or a folder, got {spec!r}")
         groups = (
             [folder] if _depth_files(folder) else sorted(p for p in folder.iterdir() if p.is_dir())
         )
@@ -172,6 +226,23 @@ def find_frames(specs: list[str]) -> list[Frame]:
         if not found:
             raise InputError(f"no depth*.npy frames in {spec!r} or its subfolders")
     return frames
+
+
+def synthetic_frame(name: str, seed: int = 0) -> Frame:
+    """The synthetic frame ``name`` of :data:`SYNTHETIC_FRAMES`: the demo's six seeded
+    objects on a table, rendered with depth noise by :mod:`skelgrasp.synthetic`."""
+    from ..camera import Intrinsics
+    from ..synthetic import NoiseModel, random_objects, render_scene
+
+    (fx, fy, cx, cy, width, height), camera_height_m = SYNTHETIC_FRAMES[name]
+    scene = render_scene(
+        random_objects(6, seed=seed),
+        intrinsics=Intrinsics(fx, fy, cx, cy, width, height),
+        camera_height_m=camera_height_m,
+        noise=NoiseModel(enabled=True),
+        seed=seed,
+    )
+    return Frame(name, scene.depth, scene.intrinsics)
 
 
 def _detect(frame: Frame, config: DetectorConfig, method: str) -> Detection:
@@ -204,42 +275,162 @@ def _time_ms(fn: Callable[[], object], n: int) -> list[float]:
     return out
 
 
+def reference_score(
+    points: np.ndarray,
+    centres: np.ndarray,
+    *,
+    radius_m: float = 0.02,
+    chunk_pairs: int = REFERENCE_CHUNK_PAIRS,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The paper's literal score (k-d tree radius search, eq. (2)-(4)) of some points only.
+
+    Parameters
+    ----------
+    points : (N, 3) float
+        The whole cloud: every point is a possible neighbour.
+    centres : (M,) int
+        Indices of the points to score.
+    radius_m : float
+        Neighbourhood radius.
+    chunk_pairs : int
+        At most this many neighbour indices (a chunk of centres) are held at once; one
+        centre with more neighbours is scored alone.
+
+    Returns
+    -------
+    score : (M,) float32
+        ``|sum_j unit(p_j - p)| / k`` over the ``k`` neighbours other than ``p`` itself,
+        what :func:`skelgrasp.boundary.boundary_score_kdtree` gives for these points.
+    count : (M,) int32
+        ``k``.
+    """
+    import numpy as np
+    from scipy.spatial import cKDTree
+
+    pts = np.asarray(points, dtype=np.float64)
+    centres = np.asarray(centres, dtype=np.int64)
+    tree = cKDTree(pts)
+    lengths = np.asarray(tree.query_ball_point(pts[centres], r=radius_m, return_length=True))
+    score = np.zeros(len(centres), dtype=np.float32)
+    count = np.zeros(len(centres), dtype=np.int32)
+    begin = 0
+    while begin < len(centres):
+        # The longest run of centres from ``begin`` whose lists fit in chunk_pairs (>= 1).
+        fits = np.searchsorted(np.cumsum(lengths[begin:]), chunk_pairs, side="right")
+        stop = begin + max(1, int(fits))
+        lists = tree.query_ball_point(pts[centres[begin:stop]], r=radius_m)
+        owner = np.repeat(np.arange(stop - begin), [len(idx) for idx in lists])
+        flat = np.concatenate([np.asarray(idx, dtype=np.int64) for idx in lists])
+        d = pts[flat] - pts[centres[begin + owner]]
+        norms = np.linalg.norm(d, axis=1)
+        keep = norms > 0  # eq. (1)-(2), the point itself left out
+        unit, own = d[keep] / norms[keep, None], owner[keep]
+        k = np.bincount(own, minlength=stop - begin)
+        resultant = np.stack(
+            [np.bincount(own, weights=unit[:, j], minlength=stop - begin) for j in range(3)], 1
+        )  # eq. (3)
+        length = np.linalg.norm(resultant, axis=1)
+        r_hat = np.divide(resultant, length[:, None], out=np.zeros_like(resultant),
+                          where=length[:, None] > 0)  # fmt: skip
+        along = np.bincount(own, weights=(unit * r_hat[own]).sum(1), minlength=stop - begin)
+        score[begin:stop] = np.divide(along, k, out=np.zeros_like(along), where=k > 0)  # eq. (4)
+        count[begin:stop] = k
+        begin = stop
+    return score, count
+
+
+def _reference(
+    depth: np.ndarray,
+    intr: Intrinsics,
+    exact: np.ndarray,
+    ref_mask: np.ndarray,
+    config: DetectorConfig,
+    *,
+    repeat: int,
+    max_pairs: float,
+    sample_pixels: int,
+    name: str,
+) -> tuple[float, float, dict[str, Any]]:
+    """The literal step on the whole frame, or on a seeded sample of its pixels when the
+    whole frame needs more than ``max_pairs`` neighbour pairs; returns its median time
+    (ms), the time the whole frame would take (ms; measured, or scaled from the sample)
+    and the agreement with the exact kernel."""
+    import numpy as np
+    from scipy.spatial import cKDTree
+
+    from ..boundary import boundary_score_kdtree
+    from ..camera import points_from_depth
+    from ..cleanup import clean_boundary
+
+    radius, thr = config.boundary.radius_m, config.boundary.threshold
+    valid = np.flatnonzero(depth.reshape(-1) > 0)
+    pts = points_from_depth(depth, intr).reshape(-1, 3)[valid].astype(np.float64)
+    rng = np.random.default_rng(0)
+    probe = np.sort(rng.choice(len(pts), size=min(len(pts), 500), replace=False))
+    probe_len = cKDTree(pts).query_ball_point(pts[probe], r=radius, return_length=True)
+    pairs = float(np.mean(probe_len)) * len(pts) if len(pts) else 0.0
+    extra: dict[str, Any] = {"reference_pairs_estimate": round(pairs)}
+    runs = []
+    if pairs <= max_pairs:
+        for _ in range(repeat):
+            start = time.perf_counter()
+            ref_score, _ = boundary_score_kdtree(pts, radius_m=radius)
+            runs.append((time.perf_counter() - start) * 1e3)
+        ref_flat = np.zeros(depth.size, dtype=np.float32)
+        ref_flat[valid] = ref_score
+        ref_clean = clean_boundary(ref_flat.reshape(depth.shape) > thr, config.cleanup)
+        u = int((ref_clean | ref_mask).sum())
+        extra["exact_vs_reference_iou"] = 1.0 if u == 0 else float((ref_clean & ref_mask).sum()) / u
+        ms = float(np.median(runs))
+        return ms, ms, extra
+    n = min(sample_pixels, len(pts))
+    sample = np.sort(rng.choice(len(pts), size=n, replace=False))
+    print(
+        f"{name}: the whole frame needs ~{pairs:.2g} neighbour pairs (> --reference-max-pairs "
+        f"{max_pairs:.2g}); literal reference on a seeded sample of {n} of {len(pts)} pixels, "
+        f"at most {REFERENCE_CHUNK_PAIRS} pairs at once, compared on those pixels",
+        flush=True,
+    )
+    for _ in range(repeat):
+        start = time.perf_counter()
+        ref_score, _ = reference_score(pts, sample, radius_m=radius)
+        runs.append((time.perf_counter() - start) * 1e3)
+    mine = exact.reshape(-1)[valid[sample]]
+    a, b = ref_score > thr, mine > thr
+    union = int((a | b).sum())
+    extra.update(
+        reference_pixels=n,
+        reference_sampled=True,
+        exact_vs_reference_agreement=float((a == b).mean()),
+        exact_vs_reference_iou_sampled=1.0 if union == 0 else float((a & b).sum()) / union,
+        exact_vs_reference_max_abs=float(np.abs(ref_score - mine).max()) if n else 0.0,
+    )
+    ms = float(np.median(runs))
+    return ms, ms * len(pts) / max(n, 1), extra
+
+
 def time_frame(
     frame: Frame,
     *,
+    paths: list[str] | tuple[str, ...] | None = None,
     config: DetectorConfig | None = None,
     repeat: int = 20,
     warmup: int = 2,
     reference_repeat: int = 1,
-) -> FrameTiming:
-    """Time one frame (see the module docstring); ``reference_repeat=0`` skips the k-d tree."""
+    reference_max_pairs: float = 2e8,
+    reference_pixels: int = 20000,
+) -> list[FrameTiming]:
+    """Time one frame (see the module docstring): one row per path of ``paths`` (default
+    every path of :data:`PATHS`); ``reference_repeat=0`` skips the k-d tree."""
     import numpy as np
 
-    from ..boundary import (
-        boundary_score,
-        boundary_score_kdtree,
-        boundary_score_pruned,
-    )
-    from ..camera import points_from_depth
+    from ..boundary import boundary_score, boundary_score_pruned
     from ..cleanup import clean_boundary
     from ..config import DetectorConfig
 
-    config = config or DetectorConfig()
-    radius, thr = config.boundary.radius_m, config.boundary.threshold
+    base = config or DetectorConfig()
+    radius, thr = base.boundary.radius_m, base.boundary.threshold
     depth, intr = frame.depth, frame.intrinsics
-
-    for _ in range(warmup):
-        _detect(frame, config, "pruned")
-    totals: list[float] = []
-    stages: dict[str, list[float]] = {}
-    det_fast = None
-    for _ in range(repeat):
-        start = time.perf_counter()
-        det_fast = _detect(frame, config, "pruned")
-        totals.append((time.perf_counter() - start) * 1e3)
-        for name, ms in det_fast.timings_ms.items():
-            stages.setdefault(name, []).append(ms)
-    assert det_fast is not None
 
     n_stage = max(3, repeat // 4)
     exact_ms = _time_ms(lambda: boundary_score(depth, intr, radius_m=radius), n_stage)
@@ -248,83 +439,118 @@ def time_frame(
     )
     exact, _ = boundary_score(depth, intr, radius_m=radius)
     fast, fast_count = boundary_score_pruned(depth, intr, radius_m=radius, threshold=thr)
-    ref_mask = clean_boundary(exact > thr, config.cleanup)
-    fast_mask = clean_boundary(fast > thr, config.cleanup)
+    ref_mask = clean_boundary(exact > thr, base.cleanup)
+    fast_mask = clean_boundary(fast > thr, base.cleanup)
     union = int((ref_mask | fast_mask).sum())
     iou = 1.0 if union == 0 else float((ref_mask & fast_mask).sum()) / union
-    det_exact = _detect(frame, config, "exact")
 
     extra: dict[str, Any] = {}
     reference_ms = speedup = None
     if reference_repeat > 0:
-        valid = depth.reshape(-1) > 0
-        pts = points_from_depth(depth, intr).reshape(-1, 3)[valid]
-        ref_runs = []
-        for _ in range(reference_repeat):
-            start = time.perf_counter()
-            ref_score, _ = boundary_score_kdtree(pts, radius_m=radius)
-            ref_runs.append((time.perf_counter() - start) * 1e3)
-        reference_ms = float(np.median(ref_runs))
-        ref_flat = np.zeros(depth.size, dtype=np.float32)
-        ref_flat[valid] = ref_score
-        ref_clean = clean_boundary(ref_flat.reshape(depth.shape) > thr, config.cleanup)
-        u = int((ref_clean | ref_mask).sum())
-        extra["exact_vs_reference_iou"] = 1.0 if u == 0 else float((ref_clean & ref_mask).sum()) / u
-        speedup = reference_ms / float(np.median(fast_ms))
+        reference_ms, whole_ms, extra = _reference(
+            depth, intr, exact, ref_mask, base, repeat=reference_repeat,
+            max_pairs=reference_max_pairs, sample_pixels=reference_pixels, name=frame.name,
+        )  # fmt: skip
+        if extra.get("reference_sampled"):
+            extra["reference_whole_frame_est_ms"] = whole_ms
+        speedup = whole_ms / float(np.median(fast_ms))
 
-    return FrameTiming(
-        name=frame.name,
-        width=int(depth.shape[1]),
-        height=int(depth.shape[0]),
-        median_ms=float(np.median(totals)),
-        p90_ms=_quantile(totals, 0.9),
-        stages_ms={k: float(np.median(v)) for k, v in stages.items()},
-        boundary_exact_ms=float(np.median(exact_ms)),
-        boundary_fast_ms=float(np.median(fast_ms)),
-        reference_ms=reference_ms,
-        speedup=speedup,
-        boundary_iou=iou,
-        same_grasp=_best_key(det_fast) == _best_key(det_exact),
-        candidate_fraction=float((fast_count >= 0).mean()),
-        extra=extra,
-    )
+    rows = []
+    for path in paths or list(PATHS):
+        config = PATHS[path](base)
+        for _ in range(warmup):
+            _detect(frame, config, "pruned")
+        totals: list[float] = []
+        stages: dict[str, list[float]] = {}
+        det_fast = None
+        for _ in range(repeat):
+            start = time.perf_counter()
+            det_fast = _detect(frame, config, "pruned")
+            totals.append((time.perf_counter() - start) * 1e3)
+            for name, ms in det_fast.timings_ms.items():
+                stages.setdefault(name, []).append(ms)
+        assert det_fast is not None
+        det_exact = _detect(frame, config, "exact")
+        rows.append(
+            FrameTiming(
+                name=frame.name,
+                path=path,
+                width=int(depth.shape[1]),
+                height=int(depth.shape[0]),
+                median_ms=float(np.median(totals)),
+                p90_ms=_quantile(totals, 0.9),
+                stages_ms={k: float(np.median(v)) for k, v in stages.items()},
+                boundary_exact_ms=float(np.median(exact_ms)),
+                boundary_fast_ms=float(np.median(fast_ms)),
+                reference_ms=reference_ms,
+                speedup=speedup,
+                boundary_iou=iou,
+                same_grasp=_best_key(det_fast) == _best_key(det_exact),
+                candidate_fraction=float((fast_count >= 0).mean()),
+                extra=dict(extra),
+            )
+        )
+    return rows
 
 
 def format_table(rows: list[FrameTiming]) -> str:
-    """The results as a fixed-width text table, one line per frame."""
+    """The results as a fixed-width text table, one line per frame and path."""
     head = (
-        f"{'frame':<24}{'size':>9}{'median':>9}{'p90':>8}{'bound.':>8}{'exact':>8}"
-        f"{'other':>8}{'ref s':>8}{'speedup':>9}{'IoU':>8}{'cand':>6}  same"
+        f"{'frame':<24}{'path':<9}{'size':>9}{'median':>9}{'p90':>8}{'bound.':>8}{'exact':>8}"
+        f"{'other':>8}{'ref s':>9}{'speedup':>9}{'IoU':>8}{'cand':>6}  same"
     )
     lines = [head, "-" * len(head)]
     for r in rows:
         other = r.stages_ms.get("total", r.median_ms) - r.stages_ms.get("boundary", 0.0)
-        ref = "-" if r.reference_ms is None else f"{r.reference_ms / 1e3:.1f}"
-        speed = "-" if r.speedup is None else f"{r.speedup:.0f}x"
+        est = "~" if r.extra.get("reference_sampled") else ""
+        whole = r.extra.get("reference_whole_frame_est_ms", r.reference_ms)
+        ref = "-" if whole is None else f"{est}{whole / 1e3:.1f}"
+        speed = "-" if r.speedup is None else f"{est}{r.speedup:.0f}x"
         lines.append(
-            f"{r.name:<24}{f'{r.width}x{r.height}':>9}{r.median_ms:>9.1f}{r.p90_ms:>8.1f}"
-            f"{r.boundary_fast_ms:>8.1f}{r.boundary_exact_ms:>8.1f}{other:>8.1f}{ref:>8}"
-            f"{speed:>9}{r.boundary_iou:>8.4f}{r.candidate_fraction:>6.2f}  "
+            f"{r.name:<24}{r.path:<9}{f'{r.width}x{r.height}':>9}{r.median_ms:>9.1f}"
+            f"{r.p90_ms:>8.1f}{r.boundary_fast_ms:>8.1f}{r.boundary_exact_ms:>8.1f}{other:>8.1f}"
+            f"{ref:>9}{speed:>9}{r.boundary_iou:>8.4f}{r.candidate_fraction:>6.2f}  "
             f"{'yes' if r.same_grasp else 'NO'}"
         )
     lines.append(
         "times in ms (ref in s); bound. = pruned boundary stage alone, exact = exact "
-        "organized score, other = all other stages; cand = fraction of pixels scored exactly"
+        "organized score, other = all other stages; cand = fraction of pixels scored "
+        "exactly; ~ = the literal step scaled from its seeded pixel sample"
     )
+    sampled = [r for r in rows if r.extra.get("reference_sampled")]
+    for r in {r.name: r for r in sampled}.values():
+        e = r.extra
+        lines.append(
+            f"{r.name}: literal vs exact kernel on {e['reference_pixels']} sampled pixels: "
+            f"labels agree {100 * e['exact_vs_reference_agreement']:.2f} %, IoU "
+            f"{e['exact_vs_reference_iou_sampled']:.4f}, max |score difference| "
+            f"{e['exact_vs_reference_max_abs']:.1e}"
+        )
     return "\n".join(lines)
 
 
-_STAGES = ("boundary", "cleanup", "support", "loops", "regions", "skeleton", "candidates",
-           "selection", "total")  # fmt: skip
+def _stage_names(rows: list[FrameTiming]) -> list[str]:
+    """Every stage any row reports, in the order first seen, ``total`` last."""
+    names: dict[str, None] = {}
+    for r in rows:
+        names.update(dict.fromkeys(r.stages_ms))
+    ordered = [n for n in names if n != "total"]
+    return ordered + ["total"] if "total" in names else ordered
 
 
 def format_stages(rows: list[FrameTiming]) -> str:
-    """Median milliseconds of every detector stage, one line per frame."""
-    head = f"{'frame':<24}" + "".join(f"{name[:9]:>10}" for name in _STAGES)
+    """Median milliseconds of every stage the paths report, one line per frame and path;
+    ``-`` where a path does not have the stage."""
+    names = _stage_names(rows)
+    width = max([10] + [len(n) + 1 for n in names])
+    head = f"{'frame':<24}{'path':<9}" + "".join(f"{n:>{width}}" for n in names)
     lines = [head, "-" * len(head)]
     for r in rows:
-        cells = "".join(f"{r.stages_ms.get(name, 0.0):>10.1f}" for name in _STAGES)
-        lines.append(f"{r.name:<24}{cells}")
+        cells = "".join(
+            f"{r.stages_ms[n]:>{width}.1f}" if n in r.stages_ms else f"{'-':>{width}}"
+            for n in names
+        )
+        lines.append(f"{r.name:<24}{r.path:<9}{cells}")
     lines.append("median ms per stage over the timed runs (pruned boundary path)")
     return "\n".join(lines)
 
@@ -377,6 +603,16 @@ def _environment() -> dict[str, Any]:
     return env
 
 
+def _paths(text: str) -> list[str]:
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    unknown = [n for n in names if n not in PATHS]
+    if not names or unknown:
+        raise InputError(
+            f"--paths takes names from {', '.join(PATHS)} separated by commas; got {text!r}"
+        )
+    return list(dict.fromkeys(names))
+
+
 def run(args: argparse.Namespace) -> int:
     """Entry point of ``skelgrasp bench speed``; returns the exit code."""
     if args.repeat < 1 or args.warmup < 0 or args.reference_repeat < 0:
@@ -384,13 +620,21 @@ def run(args: argparse.Namespace) -> int:
             f"--repeat must be >= 1 and --warmup, --reference-repeat >= 0; got "
             f"{args.repeat}, {args.warmup}, {args.reference_repeat}"
         )
+    if not args.reference_max_pairs >= 0 or args.reference_pixels < 1:
+        raise InputError(
+            f"--reference-max-pairs must be >= 0 and --reference-pixels >= 1; got "
+            f"{args.reference_max_pairs}, {args.reference_pixels}"
+        )
+    paths = _paths(args.paths)
     frames = find_frames(list(args.frames))
     ref_repeat = 0 if args.no_reference else args.reference_repeat
     rows = []
     for frame in frames:
-        rows.append(
-            time_frame(frame, repeat=args.repeat, warmup=args.warmup, reference_repeat=ref_repeat)
-        )
+        rows += time_frame(
+            frame, paths=paths, repeat=args.repeat, warmup=args.warmup,
+            reference_repeat=ref_repeat, reference_max_pairs=args.reference_max_pairs,
+            reference_pixels=args.reference_pixels,
+        )  # fmt: skip
         print(f"timed {frame.name}", flush=True)
     cloud = None
     if args.cloud_voxel_m < 0:
@@ -410,7 +654,12 @@ def run(args: argparse.Namespace) -> int:
         )
     print(f"environment: {env}")
     if args.json is not None:
-        out = {"frames": [asdict(r) for r in rows], "cloud": cloud, "environment": env}
+        out = {
+            "paths": paths,
+            "frames": [asdict(r) for r in rows],
+            "cloud": cloud,
+            "environment": env,
+        }
         tmp = args.json.with_name(args.json.name + ".tmp")
         try:
             tmp.write_text(json.dumps(out, indent=2))
