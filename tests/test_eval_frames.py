@@ -122,3 +122,17 @@ def test_real_primesense_frames_run(tmp_path):
     doc = json.loads(js.read_text())
     assert doc["n"] == 1 and doc["per_frame"][0]["frame"] == "depth_0.npy"
     assert len(find_frames(root)) == 15
+
+
+@pytest.mark.skipif(not (DATA / "gqcnn_phoxi").is_dir(), reason="needs ../shared/data/gqcnn_phoxi")
+def test_phoxi_colour_at_twice_the_depth_size_is_resized(capsys):
+    from skelgrasp.camera import load_intrinsics
+    from skelgrasp.io import load_color
+
+    root = DATA / "gqcnn_phoxi"
+    intr = load_intrinsics(root / "phoxi.intr")
+    frame = find_frames(root)[0]
+    assert frame.color_path is not None
+    color = load_color(frame.color_path, intr.shape)
+    assert color.shape == (386, 516, 3)
+    assert "is 1032x772, resized to the depth's 516x386" in capsys.readouterr().err
