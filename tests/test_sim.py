@@ -329,14 +329,23 @@ def test_ray_gives_the_same_results(isolated_run, tmp_path):
         ray.shutdown()
 
 
-def test_smoke_clutter(tmp_path):
-    out = tmp_path / "clutter"
-    args = _args(out, scenario="clutter", rounds=2, objects_per_round=3, strategy="pca", seed=1)
+def _smoke(out: Path, scenario: str, strategy: str, seed: int) -> tuple[dict, list]:
+    """Two rounds of three objects; the summary of ``strategy`` and the CSV rows."""
+    args = _args(out, scenario=scenario, rounds=2, objects_per_round=3, strategy=strategy,
+                 seed=seed)  # fmt: skip
     assert cli.run(args) == 0
     strategies, rows = _stable(out)
-    s = strategies["pca"]
+    s = strategies[strategy]
     assert s["rounds"] == 2 and 1 <= s["objects"] <= 6 and s["attempts"] == len(rows)
     assert 0 <= s["percent_cleared"] <= 100
+    assert sum(s["grasp_on"].values()) == s["attempts"]
+    assert all(r["grasp_on"] in SURFACES for r in rows)
+    return s, rows
+
+
+def test_smoke_clutter(tmp_path):
+    s, rows = _smoke(tmp_path / "clutter", "clutter", "pca", 1)
+    assert s["wall_grasps"] == 0 and s["wall_grasp_rate"] == 0.0  # no bin, no wall
 
 
 @pytest.mark.parametrize(
@@ -481,15 +490,9 @@ def test_grasp_depth_counts_from_the_bin_floor():
 
 def test_smoke_bin(tmp_path):
     out = tmp_path / "bin"
-    args = _args(out, scenario="bin", rounds=2, objects_per_round=3, strategy="skeleton", seed=0)
-    assert cli.run(args) == 0
-    strategies, rows = _stable(out)
-    s = strategies["skeleton"]
-    assert s["rounds"] == 2 and 1 <= s["objects"] <= 6 and s["attempts"] == len(rows)
+    s, rows = _smoke(out, "bin", "skeleton", 0)
     assert s["wall_grasps"] == sum(r["grasp_on"] == "wall" for r in rows)
     assert s["wall_grasp_rate"] == pytest.approx(s["wall_grasps"] / s["attempts"], abs=1e-4)
-    assert sum(s["grasp_on"].values()) == s["attempts"]
-    assert all(r["grasp_on"] in SURFACES for r in rows)
     report = (out / "report.md").read_text()
     assert "wall grasps" in report and "Bin walls" in report
     rounds = [json.loads(p.read_text()) for p in sorted((out / "rounds").glob("*.json"))]
