@@ -234,6 +234,8 @@ def test_scenes_are_seeded():
     b = build_round_scene("clutter", src, 3, 1, 4, CFG)
     c = build_round_scene("clutter", src, 4, 1, 4, CFG)
     np.testing.assert_array_equal(a.data.qpos, b.data.qpos)
+    in_bin = [build_round_scene("bin", src, 3, 1, 4, CFG) for _ in range(2)]
+    np.testing.assert_array_equal(in_bin[0].data.qpos, in_bin[1].data.qpos)
     assert a.data.qpos.shape != c.data.qpos.shape or not np.array_equal(a.data.qpos, c.data.qpos)
 
 

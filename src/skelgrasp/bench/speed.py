@@ -432,6 +432,9 @@ def time_frame(
     radius, thr = base.boundary.radius_m, base.boundary.threshold
     depth, intr = frame.depth, frame.intrinsics
 
+    for _ in range(min(warmup, 1)):  # load (or compile) the kernels before timing them
+        boundary_score(depth, intr, radius_m=radius)
+        boundary_score_pruned(depth, intr, radius_m=radius, threshold=thr)
     n_stage = max(3, repeat // 4)
     exact_ms = _time_ms(lambda: boundary_score(depth, intr, radius_m=radius), n_stage)
     fast_ms = _time_ms(
