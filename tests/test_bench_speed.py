@@ -58,7 +58,7 @@ def test_find_frames_errors(tmp_path):
 
 def test_time_frame_and_table(dataset):
     frame = speed.find_frames([str(dataset / "clutter")])[0]
-    [row] = speed.time_frame(frame, repeat=2, warmup=0, reference_repeat=1)
+    [row] = speed.time_frame(frame, paths=["camera"], repeat=2, warmup=0, reference_repeat=1)
     assert row.path == "camera" and not row.extra.get("reference_sampled")
     assert row.width == 120 and row.height == 90
     assert row.p90_ms >= row.median_ms > 0
@@ -83,8 +83,9 @@ def test_run_writes_json(dataset, tmp_path, capsys):
     data = json.loads(out.read_text())
     keys = {"name", "path", "width", "height", "median_ms", "p90_ms", "stages_ms",
             "reference_ms", "speedup", "boundary_iou", "same_grasp"}  # fmt: skip
-    assert len(data["frames"]) == 2 and keys <= set(data["frames"][0])
-    assert data["paths"] == ["camera"] and data["frames"][0]["path"] == "camera"
+    assert len(data["frames"]) == 4 and keys <= set(data["frames"][0])
+    assert data["paths"] == ["support", "camera"]
+    assert [f["path"] for f in data["frames"][:2]] == ["support", "camera"]
     assert data["frames"][0]["reference_ms"] is None
     assert "single/depth_0" in capsys.readouterr().out
 
@@ -157,7 +158,7 @@ def test_reference_score_by_hand():
 
 def test_large_frame_reference_is_sampled_and_says_so(dataset, capsys):
     frame = speed.find_frames([str(dataset / "clutter")])[0]
-    [row] = speed.time_frame(frame, repeat=1, warmup=0, reference_repeat=1,
+    [row] = speed.time_frame(frame, paths=["camera"], repeat=1, warmup=0, reference_repeat=1,
                              reference_max_pairs=1000, reference_pixels=400)  # fmt: skip
     e = row.extra
     assert e["reference_sampled"] and e["reference_pixels"] == 400
@@ -204,7 +205,7 @@ def test_paths_option_times_each_path(dataset, tmp_path, monkeypatch):
         ("single/depth_1", "paper"), ("single/depth_1", "camera"),
     ]  # fmt: skip
     assert speed.run(parser.parse_args(argv)) == 0  # default: every path
-    assert json.loads(out.read_text())["paths"] == ["camera", "paper"]
+    assert json.loads(out.read_text())["paths"] == ["support", "camera", "paper"]
     for bad in ("magic", "camera,magic", ","):
-        with pytest.raises(InputError, match="--paths takes names from camera, paper"):
+        with pytest.raises(InputError, match="--paths takes names from support, camera, paper"):
             speed.run(parser.parse_args([*argv, "--paths", bad]))

@@ -66,7 +66,9 @@ __all__ = [
 
 # The detector paths `bench speed` times: name -> the path's config from the base config.
 PATHS: dict[str, Callable[[DetectorConfig], DetectorConfig]] = {
-    "camera": lambda base: base,  # every stage on the camera's pixel grid
+    # the default: support fit, height map over the workspace, stages on its cells
+    "support": lambda base: base.with_options(plan_in="support"),
+    "camera": lambda base: base.with_options(plan_in="camera"),  # the camera's pixel grid
 }
 
 # Synthetic frames: name -> (intrinsics (fx, fy, cx, cy, width, height), camera height m).
