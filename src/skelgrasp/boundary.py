@@ -551,46 +551,62 @@ _UNKNOWN_HEIGHT = np.float32(-1e4)  # farther than any radius from every known h
 
 @nb.njit(cache=True, parallel=True, fastmath=_FASTMATH, error_model="numpy")
 def _score_heightmap(
-    height: np.ndarray, off_r: np.ndarray, off_c: np.ndarray, cell: float, radius: float
+    padded: np.ndarray,
+    wanted: np.ndarray,
+    off_r: np.ndarray,
+    off_c: np.ndarray,
+    pad: int,
+    cell: float,
+    radius: float,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Score of every cell of ``height`` (float32, unknown = ``_UNKNOWN_HEIGHT``).
+    """Score of the wanted cells of a height map padded by ``pad`` unknown cells
+    (float32, unknown = ``_UNKNOWN_HEIGHT``; ``_LANES`` extra columns on the right).
 
-    Rows are independent (one thread each); within a row the offsets are summed in a
-    fixed order, so the result does not depend on the thread count.
+    ``_LANES`` neighbouring cells of a row are scored together, one per SIMD lane:
+    for each offset their neighbours are contiguous. Blocks are independent (one
+    thread each), and within a block the offsets are summed in a fixed order, so the
+    result does not depend on the thread count.
     """
-    rows, cols = height.shape
+    lanes = _LANES
+    rows, cols = wanted.shape
     score = np.zeros((rows, cols), dtype=np.float32)
     count = np.zeros((rows, cols), dtype=np.int32)
     r2 = np.float32(radius * radius)
     cell32 = np.float32(cell)
-    for i in nb.prange(rows):
-        sx = np.zeros(cols, dtype=np.float32)
-        sy = np.zeros(cols, dtype=np.float32)
-        sz = np.zeros(cols, dtype=np.float32)
-        k = np.zeros(cols, dtype=np.float32)
-        centre = height[i]
+    n_blocks = (cols + lanes - 1) // lanes
+    for t in nb.prange(rows * n_blocks):
+        i = t // n_blocks
+        j0 = (t % n_blocks) * lanes
+        m = min(lanes, cols - j0)
+        any_wanted = False
+        for lane in range(m):
+            any_wanted |= wanted[i, j0 + lane]
+        if not any_wanted:
+            continue
+        acc = np.zeros((4, lanes), dtype=np.float32)
+        centre = padded[i + pad, j0 + pad : j0 + pad + lanes]
         for o in range(off_r.shape[0]):
-            ii = i + off_r[o]
-            if ii < 0 or ii >= rows:
-                continue
-            oc = off_c[o]
-            dx = np.float32(oc) * cell32
+            dx = np.float32(off_c[o]) * cell32
             dy = np.float32(off_r[o]) * cell32
             flat2 = dx * dx + dy * dy
-            other = height[ii]
-            for j in range(max(0, -oc), min(cols, cols - oc)):
-                dz = other[j + oc] - centre[j]
+            ii = i + pad + off_r[o]
+            jj = j0 + pad + off_c[o]
+            for lane in range(lanes):
+                dz = padded[ii, jj + lane] - centre[lane]
                 d2 = flat2 + dz * dz
                 inside = np.float32(d2 <= r2)
                 w = inside / np.sqrt(d2)
-                sx[j] += dx * w
-                sy[j] += dy * w
-                sz[j] += dz * w
-                k[j] += inside
-        for j in range(cols):
-            if centre[j] > _UNKNOWN_HEIGHT and k[j] > 0:
-                score[i, j] = math.sqrt(sx[j] ** 2 + sy[j] ** 2 + sz[j] ** 2) / k[j]
-                count[i, j] = np.int32(k[j])
+                acc[0, lane] += dx * w
+                acc[1, lane] += dy * w
+                acc[2, lane] += dz * w
+                acc[3, lane] += inside
+        for lane in range(m):
+            k = acc[3, lane]
+            if wanted[i, j0 + lane] and k > 0:
+                score[i, j0 + lane] = (
+                    math.sqrt(acc[0, lane] ** 2 + acc[1, lane] ** 2 + acc[2, lane] ** 2) / k
+                )
+                count[i, j0 + lane] = np.int32(k)
     return score, count
 
 
@@ -606,15 +622,27 @@ def heightmap_offsets(cell_m: float, radius_m: float) -> tuple[np.ndarray, np.nd
 
 
 def boundary_score_heightmap(
-    height_m: np.ndarray, known: np.ndarray, *, cell_m: float, radius_m: float = 0.02
+    height_m: np.ndarray,
+    known: np.ndarray,
+    *,
+    cell_m: float,
+    radius_m: float = 0.02,
+    wanted: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Exact boundary score of the points of an orthographic height map.
 
     Cell ``(row, col)`` holds the point ``(col * cell_m, row * cell_m, height_m)``; cells
-    that are not ``known`` hold no point. Returns ``(score, count)``, both ``(R, C)``,
+    that are not ``known`` hold no point. Only ``wanted`` cells (default: the known
+    ones) are scored; the others score 0. Returns ``(score, count)``, both ``(R, C)``,
     like :func:`boundary_score`.
     """
     radius_m = _check_radius(radius_m)
-    h = np.where(known, height_m, _UNKNOWN_HEIGHT).astype(np.float32)
     off_r, off_c = heightmap_offsets(cell_m, radius_m)
-    return _score_heightmap(np.ascontiguousarray(h), off_r, off_c, float(cell_m), radius_m)
+    pad = int(max(np.abs(off_r).max(initial=0), np.abs(off_c).max(initial=0)))
+    rows, cols = height_m.shape
+    padded = np.full((rows + 2 * pad, cols + 2 * pad + _LANES), _UNKNOWN_HEIGHT, np.float32)
+    padded[pad : pad + rows, pad : pad + cols] = np.where(known, height_m, _UNKNOWN_HEIGHT)
+    want = known if wanted is None else known & wanted
+    return _score_heightmap(
+        padded, np.ascontiguousarray(want), off_r, off_c, pad, float(cell_m), radius_m
+    )

@@ -270,8 +270,7 @@ def _detect_on_support(
     """The stages on a height map over the support (see the module docstring)."""
     plan = config.plan
     with timer.stage("support"):
-        points_cam = points_from_depth(depth, intrinsics)
-        support = find_support(points_cam, config.support, plan, cam_to_base, workspace_mask)
+        support = find_support(depth, intrinsics, config.support, plan, cam_to_base, workspace_mask)
     with timer.stage("heightmap"):
         hm, support = build_heightmap(
             depth, intrinsics, support, plan, config.support,
@@ -279,9 +278,13 @@ def _detect_on_support(
             workspace_mask_px=workspace_mask,
         )  # fmt: skip
     cell = hm.cell_m
+    reach = int(np.ceil(config.boundary.radius_m / cell))
     with timer.stage("boundary"):
+        # Only the workspace and a disc around it can hold an object's boundary.
+        kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (2 * reach + 1, 2 * reach + 1))
+        near = cv2.dilate(hm.workspace.astype(np.uint8), kernel).astype(bool)
         score, _ = boundary_score_heightmap(
-            hm.height_m, hm.known, cell_m=cell, radius_m=config.boundary.radius_m
+            hm.height_m, hm.known, cell_m=cell, radius_m=config.boundary.radius_m, wanted=near
         )
     depth_g = np.where(hm.known, _TOP_M - hm.height_m, 0).astype(np.float32)
     with timer.stage("cleanup"):
@@ -306,7 +309,6 @@ def _detect_on_support(
             walked, curves = find_loops(
                 boundary, points_g, config.loops, focal_px=1.0 / cell, median_depth_m=1.0
             )
-            reach = int(np.ceil(config.boundary.radius_m / cell))
             cores = core_loops(footprint, boundary, depth_g, reach_px=reach,
                                min_core_px=config.cleanup.min_component_px)  # fmt: skip
             outlines = footprint_loops(footprint, depth_g, config.loops)

@@ -121,13 +121,18 @@ def _invert(pose: np.ndarray) -> np.ndarray:
     return out
 
 
-def _valid_sample(points_cam: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
-    """An evenly spaced sample of about ``n`` valid points (deterministic), float64, and
-    their flat pixel indices."""
-    flat = points_cam.reshape(-1, 3)
-    idx = np.flatnonzero(flat[:, 2] > 0)
+def _valid_sample(
+    depth: np.ndarray, intrinsics: Intrinsics, n: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """An evenly spaced sample of about ``n`` valid points ``(N, 3)`` of a depth image
+    (camera frame, float64; deterministic) and their flat pixel indices."""
+    idx = np.flatnonzero(depth.reshape(-1) > 0)
     idx = idx[:: max(1, len(idx) // n)]
-    return flat[idx].astype(np.float64), idx
+    z = depth.reshape(-1)[idx].astype(np.float64)
+    rows, cols = np.divmod(idx, depth.shape[1])
+    x = (cols - intrinsics.cx) / intrinsics.fx * z
+    y = (rows - intrinsics.cy) / intrinsics.fy * z
+    return np.stack([x, y, z], axis=1), idx
 
 
 def ransac_plane(
@@ -179,13 +184,14 @@ def _frame_from_plane(normal: np.ndarray, offset: float) -> np.ndarray:
 
 
 def find_support(
-    points_cam: np.ndarray,
+    depth: np.ndarray,
+    intrinsics: Intrinsics,
     support: SupportConfig,
     plan: PlanConfig,
     cam_to_base: np.ndarray | None = None,
     workspace_mask_px: np.ndarray | None = None,
 ) -> Support:
-    """The support plane and frame of an organized cloud ``points_cam (H, W, 3)``.
+    """The support plane and frame seen in a z-depth image (metres, 0 = invalid).
 
     The smooth model is decided later, on the height map (:func:`build_heightmap`);
     this returns ``model="plane"`` or ``"given"``.
@@ -196,7 +202,7 @@ def find_support(
         When no plane holds ``plan.min_plane_fraction`` of the sampled points, or the
         workspace mask holds no valid point.
     """
-    sample, sample_px = _valid_sample(points_cam, support.sample_points)
+    sample, sample_px = _valid_sample(depth, intrinsics, support.sample_points)
     if cam_to_base is not None and plan.table_z_m is not None:
         base_to_support = np.eye(4)
         base_to_support[2, 3] = -plan.table_z_m
@@ -549,13 +555,20 @@ def _view_edge(
     cols = (hits[:, 0] - x0) / cell - 0.5
     rows = (y1 - hits[:, 1]) / cell - 0.5
     pts = np.stack([cols, rows], 1)
-    # Consecutive hits in front of the camera form the edge; stay within int32.
-    lim = 4 * max(shape)
-    for a, b in zip(range(len(pts)), list(range(1, len(pts))) + [0]):
-        if ok[a] and ok[b] and np.all(np.abs(pts[[a, b]]) < lim):
-            pa = tuple(int(round(v)) for v in pts[a])
-            pb = tuple(int(round(v)) for v in pts[b])
-            cv2.line(edge, pa, pb, 1, 2 * width_cells + 1)
+    # Runs of consecutive hits in front of the camera form the edge (within int32).
+    ok &= np.all(np.abs(pts) < 4 * max(shape), axis=1)
+    runs, run = [], []
+    for k in range(len(pts) + 1):
+        if k < len(pts) and ok[k]:
+            run.append(pts[k])
+        elif len(run) >= 2:
+            runs.append(np.round(np.array(run)).astype(np.int32))
+            run = []
+        else:
+            run = []
+    if ok.all():  # the whole ring: close it
+        runs = [np.round(pts).astype(np.int32)]
+    cv2.polylines(edge, runs, bool(ok.all()), 1, 2 * width_cells + 1)
     return edge.astype(bool)
 
 

@@ -200,7 +200,10 @@ def evaluate_candidates(
         centroid_z = zc if zc > 0 else float(np.median(level_region)) if len(level_region) else 0.0
     else:
         centroid_z = np.nan  # measure from each candidate's own surface
-    test = _test_rectangles_reference if reference else _test_rectangles
+    if reference:
+        test = _test_rectangles_reference
+    else:  # a few candidates cost less than starting the threads
+        test = _test_rectangles if n >= _PARALLEL_MIN else _test_rectangles_serial
     clearance = np.array(
         [config.min_finger_clearance_m, config.finger_clearance_m, config.floor_margin_m]
     )
@@ -344,6 +347,9 @@ def _occupied(region, cu, cv, ca, sa, t, half_s, half_b):
     return False
 
 
+_PARALLEL_MIN = 256  # candidates from which the rectangle test runs on every thread
+
+
 @nb.njit(cache=True, parallel=True)
 def _test_rectangles(
     centres, angles, reason_in, z0, length_px, breadth_px, thick_px, margin_px,
@@ -474,3 +480,7 @@ def _test_rectangles(
         if hit:
             reason[i] = collision
     return reason, run_lo, run_hi, surface_z, used
+
+
+# The same kernel on one thread (``prange`` runs as ``range``).
+_test_rectangles_serial = nb.njit(cache=True)(_test_rectangles.py_func)
