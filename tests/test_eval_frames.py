@@ -57,24 +57,22 @@ def _empty(tmp_path: Path) -> Path:
 
 def test_finger_regions_sit_outside_the_opening():
     """A top-down grasp at 0.75 m closing along +u: each finger's footprint spans the
-    finger's thickness just outside the opening, as its box projects at the surface
-    (nearest) and at the fingertips (2 cm lower, smaller in the image)."""
+    finger's thickness just outside the opening, at the fingertips 2 cm lower."""
     pose = np.eye(4)
     pose[:3, 3] = [0.0, 0.0, 0.75]  # x = closing = +u, z = approach = +z (down)
     g = SimpleNamespace(opening_m=0.03, grasp_depth_m=0.02, pose_cam=pose)
     left, right = finger_regions(g, (120, 160), INTR)
     f = INTR.fx
-    inner_near, outer_near = 0.015 * f / 0.75, 0.027 * f / 0.75  # 6.0 and 10.8 px
-    inner_far = 0.015 * f / 0.77  # 5.8 px
+    inner, outer = 0.015 * f / 0.77, 0.027 * f / 0.77  # 5.8 and 10.5 px at the tips
     cols_l = np.flatnonzero(left.any(axis=0))
     cols_r = np.flatnonzero(right.any(axis=0))
-    assert cols_r.min() >= math.floor(INTR.cx + inner_far)
-    assert cols_r.max() <= math.ceil(INTR.cx + outer_near)
-    assert cols_l.max() <= math.ceil(INTR.cx - inner_far)
-    assert cols_l.min() >= math.floor(INTR.cx - outer_near)
-    assert cols_r.max() - cols_r.min() >= math.floor(outer_near - inner_near) - 1
-    rows = np.flatnonzero(left.any(axis=1))  # finger width 2.5 cm = 10 px at 0.75 m
-    assert 9 <= len(rows) <= 11 and rows.mean() == pytest.approx(INTR.cy, abs=0.6)
+    assert cols_r.min() >= math.floor(INTR.cx + inner)
+    assert cols_r.max() <= math.ceil(INTR.cx + outer)
+    assert cols_l.max() <= math.ceil(INTR.cx - inner)
+    assert cols_l.min() >= math.floor(INTR.cx - outer)
+    assert cols_r.max() - cols_r.min() >= math.floor(outer - inner) - 1
+    rows = np.flatnonzero(left.any(axis=1))  # finger width 2.5 cm = 9.7 px at 0.77 m
+    assert 8 <= len(rows) <= 11 and rows.mean() == pytest.approx(INTR.cy, abs=0.6)
 
 
 def test_box_frame_meets_every_proxy_metric(tmp_path):

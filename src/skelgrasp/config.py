@@ -411,9 +411,13 @@ class PlanConfig:
     margin_m : float
         The grid reaches this far beyond the workspace, so fingers beside an object at
         the workspace's edge are still tested against what is there (a bin wall).
+    fit_region : float
+        The support plane is fitted on the points seen in the middle of the image, this
+        fraction of its width and height: the view pose looks at the workspace, so a
+        bin's floor wins over the table around the bin.
     min_plane_fraction : float
-        Least share of the valid points on the RANSAC support plane; below it no
-        support is found (an error that suggests ``--cam-to-base``).
+        Least share of those points on the RANSAC support plane; below it no support is
+        found (an error that suggests ``--cam-to-base``).
     extent_band_m : float
         The grid covers the points within this height of the plane (and the margin):
         the support, also where it curves away from the plane, but not the floor beyond
@@ -440,6 +444,7 @@ class PlanConfig:
 
     cell_m: float = 0.0025
     margin_m: float = 0.05
+    fit_region: float = 0.6
     min_plane_fraction: float = 0.08
     extent_band_m: float = 0.05
     max_deviation_m: float = 0.005
@@ -453,7 +458,7 @@ class PlanConfig:
         _check_positive(
             self, "margin_m", "smooth_window_m", "extent_band_m", "max_deviation_m", most=10.0
         )
-        _check_positive(self, "min_plane_fraction", most=1.0)
+        _check_positive(self, "min_plane_fraction", "fit_region", most=1.0)
         if not (math.isfinite(self.wall_margin_m) and 0 <= self.wall_margin_m <= 1.0):
             raise InputError(f"wall_margin_m must lie in [0, 1], got {self.wall_margin_m!r}")
         if self.table_z_m is not None and not (

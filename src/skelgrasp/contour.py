@@ -313,38 +313,34 @@ def find_loops(
 
 def core_loops(
     footprint: np.ndarray,
-    boundary: np.ndarray,
+    height: np.ndarray,
+    known: np.ndarray,
     depth: np.ndarray,
     *,
-    reach_px: int,
+    jump_m: float,
     min_core_px: int,
 ) -> list[tuple[Loop, np.ndarray]]:
-    """Objects of a footprint split by its boundary band (ours, support planning).
+    """Objects of a footprint split where one meets a higher one (ours, support planning).
 
     In a pile the footprint is one component, and the walk closes few loops through the
-    network of boundary curves. The score's band runs along every depth edge, so the
-    footprint without it falls apart into cores, one per object top (objects that touch
-    at the same height stay one). Each core takes back the footprint cells within
-    ``reach_px`` that lie nearer to it than to any other core. Returns ``(loop,
-    region)`` pairs: the outer contour of each grown core, and the core's cells.
+    network of boundary curves. Where an object lies against a higher one, its cells
+    next to the step have a neighbour (within two cells) higher by more than ``jump_m``;
+    without them the footprint falls apart into one core per object. An object on its
+    own keeps its whole top; objects that touch at the same height stay one. Returns
+    ``(loop, region)`` pairs: the outer contour of each core, and the core.
     """
-    cores = footprint & ~boundary
-    cores = cv2.morphologyEx(cores.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+    top = np.where(known, height, np.float32(-1e3)).astype(np.float32)
+    higher = cv2.dilate(top, np.ones((5, 5), np.uint8)) > top + jump_m
+    cores = (footprint & ~higher).astype(np.uint8)
     n, labels, stats, _ = cv2.connectedComponentsWithStats(cores, connectivity=4)
-    keep = stats[:, cv2.CC_STAT_AREA] >= min_core_px
-    keep[0] = False
-    if not keep.any():
-        return []
-    labels = np.where(keep[labels], labels, 0)
-    dist, (ir, ic) = ndimage.distance_transform_edt(labels == 0, return_indices=True)
-    grown = np.where(footprint & (dist <= reach_px), labels[ir, ic], 0)
     out = []
-    for label, window in enumerate(ndimage.find_objects(grown), start=1):
-        if window is None or not keep[label]:
+    for label in range(1, n):
+        if stats[label, cv2.CC_STAT_AREA] < min_core_px:
             continue
+        x, y, w, h = stats[label, :4]
         region = np.zeros(footprint.shape, dtype=bool)
-        region[window] = grown[window] == label
-        for loop in footprint_loops(region, depth, LoopConfig(min_loop_points=1)):
-            out.append((loop, region))
-            break  # the first outer contour: the core's own (regions are connected)
+        region[y : y + h, x : x + w] = labels[y : y + h, x : x + w] == label
+        loops = footprint_loops(region, depth, LoopConfig(min_loop_points=1))
+        if loops:
+            out.append((loops[0], region))
     return out

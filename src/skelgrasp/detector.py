@@ -298,7 +298,10 @@ def _detect_on_support(
         above = hm.known & (hm.height_m - hm.background_m > config.support.min_height_m)
         above &= (hm.height_m > z_lo) & (hm.height_m <= z_hi)
         footprint = above & hm.workspace
-        cut = _components_touching(footprint, hm.border)
+        # Cut by the image border, or by the grid's edge (the points beyond it were far
+        # from the support): the workspace stops short of both by its wall margin.
+        edge = ~_inside_grid(hm.shape, int(np.ceil(plan.wall_margin_m / cell)) + 3)
+        cut = _components_touching(footprint, hm.border | edge)
     rows, cols = hm.shape
     points_g = np.empty((rows, cols, 3), dtype=np.float32)
     points_g[:, :, 0] = np.arange(cols, dtype=np.float32)[None, :] * np.float32(cell)
@@ -309,8 +312,10 @@ def _detect_on_support(
             walked, curves = find_loops(
                 boundary, points_g, config.loops, focal_px=1.0 / cell, median_depth_m=1.0
             )
-            cores = core_loops(footprint, boundary, depth_g, reach_px=reach,
-                               min_core_px=config.cleanup.min_component_px)  # fmt: skip
+            cores = core_loops(
+                footprint, hm.height_m, hm.known, depth_g, jump_m=config.loops.layer_jump_m,
+                min_core_px=config.region.min_region_px,
+            )  # fmt: skip
             outlines = footprint_loops(footprint, depth_g, config.loops)
         with timer.stage("regions"):
             # Walked loops and cores by height, highest first; a whole footprint only

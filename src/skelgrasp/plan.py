@@ -122,11 +122,16 @@ def _invert(pose: np.ndarray) -> np.ndarray:
 
 
 def _valid_sample(
-    depth: np.ndarray, intrinsics: Intrinsics, n: int
+    depth: np.ndarray, intrinsics: Intrinsics, n: int, region: float = 1.0
 ) -> tuple[np.ndarray, np.ndarray]:
     """An evenly spaced sample of about ``n`` valid points ``(N, 3)`` of a depth image
-    (camera frame, float64; deterministic) and their flat pixel indices."""
-    idx = np.flatnonzero(depth.reshape(-1) > 0)
+    (camera frame, float64; deterministic) and their flat pixel indices, from the
+    centred ``region`` fraction of the image's width and height."""
+    h, w = depth.shape
+    r0, c0 = int(h * (1 - region) / 2), int(w * (1 - region) / 2)
+    inside = np.zeros(depth.shape, dtype=bool)
+    inside[r0 : h - r0, c0 : w - c0] = True
+    idx = np.flatnonzero(((depth > 0) & inside).reshape(-1))
     idx = idx[:: max(1, len(idx) // n)]
     z = depth.reshape(-1)[idx].astype(np.float64)
     rows, cols = np.divmod(idx, depth.shape[1])
@@ -202,7 +207,7 @@ def find_support(
         When no plane holds ``plan.min_plane_fraction`` of the sampled points, or the
         workspace mask holds no valid point.
     """
-    sample, sample_px = _valid_sample(depth, intrinsics, support.sample_points)
+    sample, sample_px = _valid_sample(depth, intrinsics, support.sample_points, plan.fit_region)
     if cam_to_base is not None and plan.table_z_m is not None:
         base_to_support = np.eye(4)
         base_to_support[2, 3] = -plan.table_z_m
@@ -352,23 +357,32 @@ def _grid_points(
 
 @nb.njit(cache=True)
 def _fill_pinholes(height, known):  # pragma: no cover
-    """Unknown cells with at least 6 of their 8 neighbours known take the highest of
-    them: the gaps a sparse camera leaves between its pixels, not shadows."""
+    """Unknown cells between two seen cells (left and right, above and below, or across
+    a diagonal) take the highest of their seen neighbours: the gaps a camera coarser
+    than the grid leaves between its pixels, not shadows. Two passes close the
+    crossings of such gaps."""
     rows, cols = height.shape
     out_h = height.copy()
     out_k = known.copy()
-    for i in range(1, rows - 1):
-        for j in range(1, cols - 1):
-            if known[i, j]:
-                continue
-            n = 0
-            top = -np.inf
-            for a in range(i - 1, i + 2):
-                for b in range(j - 1, j + 2):
-                    if known[a, b]:
-                        n += 1
-                        top = max(top, height[a, b])
-            if n >= 6:
+    for _ in range(2):
+        src_h = out_h.copy()
+        src_k = out_k.copy()
+        for i in range(1, rows - 1):
+            for j in range(1, cols - 1):
+                if src_k[i, j]:
+                    continue
+                if not (
+                    (src_k[i - 1, j] and src_k[i + 1, j])
+                    or (src_k[i, j - 1] and src_k[i, j + 1])
+                    or (src_k[i - 1, j - 1] and src_k[i + 1, j + 1])
+                    or (src_k[i - 1, j + 1] and src_k[i + 1, j - 1])
+                ):
+                    continue
+                top = -np.inf
+                for a in range(i - 1, i + 2):
+                    for b in range(j - 1, j + 2):
+                        if src_k[a, b]:
+                            top = max(top, src_h[a, b])
                 out_h[i, j] = top
                 out_k[i, j] = True
     return out_h, out_k

@@ -9,8 +9,8 @@ Proxy metrics of the top-ranked grasp:
 
 * ``found``: the detector returned a grasp;
 * ``centre_in_mask``: its centre pixel lies on the segmentation mask;
-* ``fingers_outside_mask``: neither finger's footprint (its box from the grasp surface
-  down to ``grasp_depth_m``, projected into the image) touches the mask;
+* ``fingers_outside_mask``: neither finger's footprint (its fingertip face at
+  ``grasp_depth_m`` below the grasp surface, projected into the image) touches the mask;
 * ``fingers_free``: no point of the raw depth lies in either finger's column above the
   fingertips at the grasp's own descent (:func:`fingers_free`; in 3-D, in the grasp's
   frame, independently of the detector's regions and of its planning grid);
@@ -118,9 +118,10 @@ def finger_regions(
     """Masks ``(H, W)`` bool of the two finger footprints of a grasp in the image.
 
     Each finger is a box ``finger_thickness_m`` deep along the closing direction and
-    ``finger_width_m`` wide, from the grasp surface down to ``grasp_depth_m`` along the
-    approach, in the grasp's own frame (``pose_cam``); the mask is the convex hull of
-    its eight corners projected into the image.
+    ``finger_width_m`` wide in the grasp's own frame (``pose_cam``); its footprint is
+    the face at the fingertips, ``grasp_depth_m`` below the grasp surface along the
+    approach, projected into the image (where the finger lands, as a mask pixel sees
+    it).
     """
     from ..camera import project_points
 
@@ -129,9 +130,8 @@ def finger_regions(
     masks = []
     for side in (-1.0, 1.0):
         corners = np.array(
-            [[side * x, y, z] for x in (inner, outer) for y in (-half_w, half_w)
-             for z in (0.0, grasp.grasp_depth_m)]
-        )  # fmt: skip
+            [[side * x, y, grasp.grasp_depth_m] for x in (inner, outer) for y in (-half_w, half_w)]
+        )
         cam = corners @ pose[:3, :3].T + pose[:3, 3]
         uv = project_points(cam[cam[:, 2] > 0], intrinsics)
         m = np.zeros(shape, dtype=np.uint8)

@@ -1,0 +1,331 @@
+"""Planning on the support: plane and frame, workspace, height map, poses, invariance.
+
+The scenes are boxes ray-cast exactly from a camera at any pose (no noise), so the
+support, the walls and the objects are known.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from skelgrasp import DetectorConfig, Intrinsics, detect
+from skelgrasp.boundary import boundary_score_heightmap, boundary_score_kdtree
+from skelgrasp.camera import project_points
+from skelgrasp.cli import main
+from skelgrasp.config import PlanConfig, SupportConfig, parse_workspace
+from skelgrasp.errors import InputError
+from skelgrasp.plan import build_heightmap, find_support, hidden_heights
+
+INTR = Intrinsics(220.0, 220.0, 99.5, 74.5, 200, 150)
+TABLE = (-0.6, 0.6, -0.6, 0.6, -0.05, 0.0)  # a box: xmin, xmax, ymin, ymax, zmin, zmax
+
+
+def look_down(tilt_rad: float = 0.0, distance_m: float = 0.7, target=(0.0, 0.0, 0.0)):
+    """cam_to_world of a camera ``distance_m`` from ``target``, looking at it, tilted
+    about the world x axis by ``tilt_rad`` from straight down."""
+    down = np.array([[1.0, 0, 0], [0, -1.0, 0], [0, 0, -1.0]])  # columns: cam x, y, z
+    c, s = math.cos(tilt_rad), math.sin(tilt_rad)
+    rot = np.array([[1.0, 0, 0], [0, c, -s], [0, s, c]]) @ down
+    pose = np.eye(4)
+    pose[:3, :3] = rot
+    pose[:3, 3] = np.asarray(target) - rot[:, 2] * distance_m
+    return pose
+
+
+def render(boxes, cam_to_world, intr: Intrinsics = INTR) -> np.ndarray:
+    """Exact z-depth of axis-aligned boxes ``(xmin, xmax, ymin, ymax, zmin, zmax)``."""
+    v, u = np.mgrid[0 : intr.height, 0 : intr.width]
+    rays_cam = np.stack(
+        [(u - intr.cx) / intr.fx, (v - intr.cy) / intr.fy, np.ones(u.shape)], axis=-1
+    ).reshape(-1, 3)
+    rot, eye = cam_to_world[:3, :3], cam_to_world[:3, 3]
+    dirs = rays_cam @ rot.T  # t along these is the z-depth
+    best = np.full(len(dirs), np.inf)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for box in boxes:
+            lo = np.array(box[0::2]) - eye
+            hi = np.array(box[1::2]) - eye
+            t1, t2 = lo / dirs, hi / dirs
+            near = np.nanmax(np.minimum(t1, t2), axis=1)
+            far = np.nanmin(np.maximum(t1, t2), axis=1)
+            hit = (near <= far) & (near > 0)
+            best = np.where(hit & (near < best), near, best)
+    depth = np.where(np.isfinite(best), best, 0.0)
+    return depth.reshape(intr.height, intr.width).astype(np.float32)
+
+
+def base_config(**plan) -> DetectorConfig:
+    return DetectorConfig().with_options(**{f"plan__{k}": v for k, v in plan.items()})
+
+
+BOX = (-0.05, 0.05, -0.015, 0.015, 0.0, 0.05)  # 10 x 3 x 5 cm at the centre
+LOW = (-0.05, 0.05, -0.015, 0.015, 0.0, 0.02)  # 2 cm high: its shadows stay narrow
+
+
+# --- support plane and frame ----------------------------------------------------------
+
+
+@pytest.mark.parametrize("tilt_deg", [0.0, 15.0, 30.0])
+def test_plane_and_frame_of_a_tilted_camera(tilt_deg):
+    pose = look_down(math.radians(tilt_deg))
+    depth = render([TABLE, BOX], pose)
+    sup = find_support(depth, INTR, SupportConfig(), PlanConfig())
+    assert sup.model == "plane"
+    up_cam = pose[:3, :3].T @ np.array([0.0, 0.0, 1.0])  # the table's normal, camera frame
+    assert np.degrees(np.arccos(np.clip(sup.normal_cam @ up_cam, -1, 1))) < 0.1
+    # The camera stands at its height above the table, over the frame's origin.
+    cam = sup.camera_support_m
+    np.testing.assert_allclose(cam, [0.0, 0.0, pose[2, 3]], atol=1e-4)
+    rot = sup.cam_to_support[:3, :3]
+    np.testing.assert_allclose(rot @ rot.T, np.eye(3), atol=1e-9)
+    assert np.linalg.det(rot) == pytest.approx(1.0)
+    np.testing.assert_allclose(sup.cam_to_support @ sup.support_to_cam, np.eye(4), atol=1e-9)
+    assert sup.inlier_fraction > 0.8
+
+
+def test_given_support_from_cam_to_base_and_table_height():
+    pose = look_down(math.radians(10))
+    raised = np.array(TABLE) + [0, 0, 0, 0, 0.1, 0.1]  # the table top at z = 0.1
+    depth = render([tuple(raised)], pose)
+    sup = find_support(depth, INTR, SupportConfig(), PlanConfig(table_z_m=0.1), pose)
+    assert sup.model == "given" and sup.inlier_fraction == pytest.approx(1.0)
+    expected = np.eye(4)
+    expected[2, 3] = -0.1
+    np.testing.assert_allclose(sup.cam_to_support, expected @ pose)
+
+
+def test_no_support_plane_is_an_error_that_suggests_cam_to_base():
+    rng = np.random.default_rng(0)
+    depth = rng.uniform(0.3, 1.5, (INTR.height, INTR.width)).astype(np.float32)
+    with pytest.raises(InputError, match=r"of \d+ fitted points.*--cam-to-base"):
+        detect(depth, INTR)
+
+
+# --- height map -------------------------------------------------------------------------
+
+
+def test_heightmap_matches_a_brute_force_reprojection():
+    pose = look_down(math.radians(20))
+    depth = render([TABLE, BOX, (0.05, 0.09, 0.0, 0.05, 0.0, 0.08)], pose)
+    cfg = DetectorConfig()
+    sup = find_support(depth, INTR, cfg.support, cfg.plan)
+    hm, sup = build_heightmap(depth, INTR, sup, cfg.plan, cfg.support, border_px=2)
+    assert sup.model == "plane"
+    top = {}
+    rot, t = sup.cam_to_support[:3, :3], sup.cam_to_support[:3, 3]
+    for r in range(INTR.height):
+        for c in range(INTR.width):
+            z = float(depth[r, c])
+            p = rot @ [(c - INTR.cx) / INTR.fx * z, (r - INTR.cy) / INTR.fy * z, z] + t
+            i = math.floor((hm.y1_m - p[1]) / hm.cell_m)
+            j = math.floor((p[0] - hm.x0_m) / hm.cell_m)
+            if 0 <= i < hm.shape[0] and 0 <= j < hm.shape[1]:
+                top[i, j] = max(top.get((i, j), -np.inf), p[2])
+    cells = np.array(list(top))
+    direct = np.zeros(hm.shape, dtype=bool)
+    direct[cells[:, 0], cells[:, 1]] = True
+    # Every cell with a point is known with the highest of them; the other known cells
+    # are pinholes filled from their neighbours.
+    assert hm.known[direct].all()
+    got = hm.height_m[cells[:, 0], cells[:, 1]]
+    np.testing.assert_allclose(got, np.array(list(top.values())), atol=2e-6)
+    # The camera's pixels are 3 mm apart here, the cells 2.5 mm: the gaps between them
+    # are filled from the seen cells around, and hold no more than the highest of them.
+    filled = hm.known & ~direct
+    assert filled.any()
+    for i, j in zip(*np.nonzero(filled)):
+        ring = [top[c] for c in [(a, b) for a in range(i - 2, i + 3) for b in range(j - 2, j + 3)]
+                if c in top]  # fmt: skip
+        assert len(ring) >= 2 and hm.height_m[i, j] <= max(ring) + 2e-6
+
+
+def test_hidden_height_of_a_shadow_follows_the_line_of_sight():
+    """A 10 cm block beside an unknown strip, the camera 1 m up over cell (0, 0): a
+    strip cell at horizontal fraction t towards the camera from the block hides up to
+    (h - t H) / (1 - t)."""
+    height = np.zeros((1, 40), dtype=np.float32)
+    known = np.ones((1, 40), dtype=bool)
+    height[0, 10:20] = 0.1
+    known[0, 20:25] = False  # the shadow beyond the block, away from the camera
+    hidden = hidden_heights(height, known, (0.0, 0.0, 1.0))
+    for j in range(20, 25):
+        t = (j - 19) / j  # the block's last cell (19) seen from cell j
+        assert hidden[0, j] == pytest.approx((0.1 - t * 1.0) / (1 - t), abs=1e-6)
+    np.testing.assert_array_equal(hidden[known], height[known])
+
+
+@given(st.integers(0, 10_000))
+def test_heightmap_score_matches_the_kdtree_reference(seed):
+    rng = np.random.default_rng(seed)
+    cell = 0.0023  # not commensurate with the radius: no neighbour exactly at r
+    h = rng.normal(0, 0.002, (40, 50)).astype(np.float32)
+    h[10:25, 12:30] += 0.04
+    known = rng.random(h.shape) > 0.15
+    score, count = boundary_score_heightmap(h, known, cell_m=cell)
+    r, c = np.nonzero(known)
+    pts = np.stack([c * cell, r * cell, h[r, c]], axis=1).astype(np.float64)
+    # float32 arithmetic: a neighbour within 1e-6 relative of r may go either way.
+    ref_score, low = boundary_score_kdtree(pts, radius_m=0.02 * (1 - 1e-6))
+    _, high = boundary_score_kdtree(pts, radius_m=0.02 * (1 + 1e-6))
+    got = count[r, c]
+    assert ((got >= low) & (got <= high)).all()
+    clear = low == high
+    np.testing.assert_array_equal(got[clear], low[clear])
+    np.testing.assert_allclose(score[r, c][clear], ref_score[clear], atol=2e-5)
+    assert (score[~known] == 0).all()
+
+
+# --- workspace ----------------------------------------------------------------------------
+
+
+def _objects_on(det):
+    """Support-frame centroids (x, y) of the detected objects."""
+    hm = det.heightmap
+    return np.array([hm.cell_to_support(*obj.centroid_uv) for obj in det.objects])
+
+
+def test_bin_walls_are_outside_the_workspace_and_grasps_are_inside():
+    """A bin with a 2 cm thick floor and 12 cm walls on a table that shows around it:
+    the support is the bin's floor, the walls and the table are not in the workspace."""
+    top, wall_h = 0.02, 0.14
+    walls = [(-0.17, -0.155, -0.13, 0.13, 0.0, wall_h), (0.155, 0.17, -0.13, 0.13, 0.0, wall_h),
+             (-0.17, 0.17, -0.13, -0.115, 0.0, wall_h), (-0.17, 0.17, 0.115, 0.13, 0.0, wall_h)]  # fmt: skip
+    floor = (-0.17, 0.17, -0.13, 0.13, 0.0, top)
+    lift = np.array([0, 0, 0, 0, top, top])
+    boxes = [TABLE, floor, *walls, tuple(np.array(LOW) + lift),
+             tuple(np.array((0.06, 0.12, 0.03, 0.07, 0.0, 0.04)) + lift)]  # fmt: skip
+    pose = look_down(math.radians(8))
+    det = detect(render(boxes, pose), INTR, cam_to_base=pose)
+    assert det.support.model == "plane"
+    assert abs(det.support.offset_m) == pytest.approx(pose[2, 3] - top, abs=1e-3)
+    hm = det.heightmap
+    world_to_support = det.support.cam_to_support @ np.linalg.inv(pose)
+    for wall in walls:  # wall centres: not in the workspace
+        centre = np.array([(wall[0] + wall[1]) / 2, (wall[2] + wall[3]) / 2, top, 1.0])
+        u, v = hm.support_to_cell((world_to_support @ centre)[:2])
+        assert not hm.workspace[int(round(v)), int(round(u))]
+    u, v = hm.support_to_cell((world_to_support @ [0.0, -0.07, top, 1.0])[:2])
+    assert hm.workspace[int(round(v)), int(round(u))]
+    assert len(det.grasps) == 2  # the two boxes, and nothing on the walls
+    for g in det.grasps:
+        x, y = g.position_base_m[:2]
+        assert abs(x) < 0.15 and abs(y) < 0.11
+
+
+def test_table_edge_with_the_floor_beyond_gives_objects_on_the_table_only():
+    table = (-0.6, 0.12, -0.6, 0.6, -0.05, 0.0)  # the edge at x = 0.12
+    floor = (-2.0, 2.0, -2.0, 2.0, -0.75, -0.7)
+    on_floor = (0.2, 0.26, -0.03, 0.03, -0.7, -0.64)  # a box on the floor, beyond the edge
+    pose = look_down(math.radians(20))
+    det = detect(render([table, floor, LOW, on_floor], pose), INTR, cam_to_base=pose)
+    assert det.support.model == "plane" and len(det.grasps) == 1
+    np.testing.assert_allclose(det.grasps[0].position_base_m[:2], [0, 0], atol=0.01)
+    hm = det.heightmap
+    world_to_support = det.support.cam_to_support @ np.linalg.inv(pose)
+    beyond = world_to_support @ [0.2, 0.0, -0.7, 1.0]
+    u, v = hm.support_to_cell(beyond[:2])
+    inside = 0 <= int(round(v)) < hm.shape[0] and 0 <= int(round(u)) < hm.shape[1]
+    assert not inside or not hm.workspace[int(round(v)), int(round(u))]
+
+
+def test_a_block_cut_by_the_image_border_is_not_an_object():
+    pose = look_down()
+    # The view reaches about +-0.32 m in x at 0.7 m: the "robot" stands across that edge.
+    robot = (0.27, 0.5, -0.05, 0.05, 0.0, 0.3)
+    det = detect(render([TABLE, LOW, robot], pose), INTR, cam_to_base=pose)
+    assert len(det.grasps) == 1
+    np.testing.assert_allclose(det.grasps[0].position_base_m[:2], [0, 0], atol=0.01)
+    assert all(np.abs(_objects_on(det)[:, 0]) < 0.1)
+
+
+def test_workspace_box_mask_and_their_errors(tmp_path, capsys):
+    import cv2
+
+    pose = look_down()
+    other = (0.12, 0.17, -0.02, 0.03, 0.0, 0.04)
+    depth = render([TABLE, BOX, other], pose)
+    assert len(detect(depth, INTR, cam_to_base=pose).grasps) == 2
+    box_cfg = base_config(workspace_box=parse_workspace("0.08,0.25,-0.1,0.1,-0.05,0.2"))
+    det = detect(depth, INTR, config=box_cfg, cam_to_base=pose)
+    assert len(det.grasps) == 1 and det.grasps[0].position_base_m[0] > 0.1
+    # A mask over the right half of the image (base +x = image +u here).
+    mask = np.zeros(depth.shape, dtype=np.uint8)
+    mask[:, 130:] = 255
+    det = detect(depth, INTR, cam_to_base=pose, workspace_mask=mask)
+    assert len(det.grasps) == 1 and det.grasps[0].position_base_m[0] > 0.1
+    # Bad boxes and masks are one-line errors through the CLI.
+    np.save(tmp_path / "d.npy", depth)
+    (tmp_path / "cam.json").write_text(json.dumps(INTR.to_dict()))
+    args = [
+        "detect",
+        "--depth",
+        str(tmp_path / "d.npy"),
+        "--intrinsics",
+        str(tmp_path / "cam.json"),
+    ]
+    for bad in ("1,2,3", "0,1,0,1,0,x", "0.2,0.1,0,1,0,1"):
+        assert main([*args, "--workspace", bad]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith("error: workspace"), err
+    cv2.imwrite(str(tmp_path / "m.png"), np.zeros((10, 10), np.uint8))
+    assert main([*args, "--workspace-mask", str(tmp_path / "m.png")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "mask" in err[0] and "10x10" in err[0]
+
+
+def test_a_workspace_with_no_point_gives_no_grasp_with_a_reason():
+    pose = look_down()
+    depth = render([TABLE, BOX], pose)
+    far = base_config(workspace_box=(5.0, 6.0, 5.0, 6.0, -1.0, 1.0))
+    det = detect(depth, INTR, config=far, cam_to_base=pose)
+    assert det.grasps == () and det.reason == "the workspace holds no valid point"
+
+
+# --- grasp poses --------------------------------------------------------------------------
+
+
+def test_grasp_pose_round_trip_cell_camera_base():
+    pose = look_down(math.radians(15))
+    det = detect(render([TABLE, BOX], pose), INTR, cam_to_base=pose)
+    g = det.best
+    sup, hm = det.support, det.heightmap
+    obj = det.objects[g.object_id]
+    k = int(obj.candidates.ranking()[0])
+    cell = obj.candidates.centres_uv[k]
+    # cell -> support -> camera -> base ...
+    xy = hm.cell_to_support(*cell)
+    np.testing.assert_allclose(g.position_support_m[:2], xy, atol=1e-9)
+    pose_support = sup.cam_to_support @ g.pose_cam
+    np.testing.assert_allclose(pose_support[:3, 3], g.position_support_m, atol=1e-9)
+    np.testing.assert_allclose(pose_support[:3, 2], [0, 0, -1], atol=1e-9)  # down the normal
+    np.testing.assert_allclose(g.pose_base, pose @ g.pose_cam, atol=1e-12)
+    # ... and back: base -> camera -> support -> cell.
+    back = sup.cam_to_support @ np.linalg.inv(pose) @ g.pose_base
+    np.testing.assert_allclose(hm.support_to_cell(back[:2, 3]), cell, atol=1e-9)
+    # The image pixel is the camera position's projection.
+    uv = project_points(g.position_cam_m[None], INTR)[0]
+    np.testing.assert_allclose(uv, [g.u_px, g.v_px], atol=1e-9)
+    # The 10 x 3 cm box is grasped at its centre, across its 3 cm side, at its top.
+    np.testing.assert_allclose(g.position_base_m, [0, 0, 0.05], atol=0.005)
+    assert abs(math.sin(g.yaw_base_rad)) > 0.99
+    assert g.opening_m == pytest.approx(0.03 + 2 * 0.01, abs=0.006)
+
+
+@pytest.mark.parametrize("tilt_deg", [10.0, 25.0])
+def test_tilting_the_camera_leaves_the_base_frame_grasp_in_place(tilt_deg):
+    """A 2 cm high box: its occlusion shadow (unknown, so occupied up to the line of
+    sight) stays narrower than the finger margin at these tilts."""
+    level = detect(render([TABLE, LOW], look_down()), INTR, cam_to_base=look_down()).best
+    pose = look_down(math.radians(tilt_deg))
+    tilted = detect(render([TABLE, LOW], pose), INTR, cam_to_base=pose).best
+    cell = DetectorConfig().plan.cell_m
+    assert np.linalg.norm(tilted.position_base_m - level.position_base_m) <= 1.5 * cell
+    dyaw = (tilted.yaw_base_rad - level.yaw_base_rad + math.pi / 2) % math.pi - math.pi / 2
+    assert abs(dyaw) < math.radians(3)
+    np.testing.assert_allclose(tilted.approach_base, [0, 0, -1], atol=1e-3)
