@@ -194,8 +194,12 @@ def test_bin_walls_are_outside_the_workspace_and_grasps_are_inside():
     """A bin with a 2 cm thick floor and 12 cm walls on a table that shows around it:
     the support is the bin's floor, the walls and the table are not in the workspace."""
     top, wall_h = 0.02, 0.14
-    walls = [(-0.17, -0.155, -0.13, 0.13, 0.0, wall_h), (0.155, 0.17, -0.13, 0.13, 0.0, wall_h),
-             (-0.17, 0.17, -0.13, -0.115, 0.0, wall_h), (-0.17, 0.17, 0.115, 0.13, 0.0, wall_h)]  # fmt: skip
+    walls = [
+        (-0.17, -0.155, -0.13, 0.13, 0.0, wall_h),
+        (0.155, 0.17, -0.13, 0.13, 0.0, wall_h),
+        (-0.17, 0.17, -0.13, -0.115, 0.0, wall_h),
+        (-0.17, 0.17, 0.115, 0.13, 0.0, wall_h),
+    ]
     floor = (-0.17, 0.17, -0.13, 0.13, 0.0, top)
     lift = np.array([0, 0, 0, 0, top, top])
     boxes = [TABLE, floor, *walls, tuple(np.array(LOW) + lift),

@@ -54,8 +54,11 @@ def _add_detector_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--finger-clearance-m", type=positive_float, help="clearance (0.03)")
     g.add_argument("--radius-m", type=positive_float, help="boundary radius (0.02)")
     g.add_argument("--threshold", type=float, help="boundary threshold (0.35)")
-    g.add_argument("--plan-in", choices=("support", "camera"),
-                   help="plan on a height map over the support (default) or in the image")  # fmt: skip
+    g.add_argument(
+        "--plan-in",
+        choices=("support", "camera"),
+        help="plan on a height map of the support (default), or in the image",
+    )
     g.add_argument("--cell-m", type=positive_float, help="height-map cell size (0.0025)")
     g.add_argument("--workspace", metavar="XMIN,XMAX,YMIN,YMAX,ZMIN,ZMAX",
                    help="workspace box in metres: base frame with --cam-to-base, else the "

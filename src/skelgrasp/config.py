@@ -469,10 +469,10 @@ class PlanConfig:
             object.__setattr__(self, "workspace_box", check_workspace_box(self.workspace_box))
 
 
-def check_workspace_box(box: object) -> tuple[float, float, float, float, float, float]:
+def check_workspace_box(box: Any) -> tuple[float, float, float, float, float, float]:
     """Validate ``(xmin, xmax, ymin, ymax, zmin, zmax)``: six finite numbers, min < max."""
     try:
-        values = tuple(float(v) for v in box)  # type: ignore[union-attr]
+        values = tuple(float(v) for v in box)
     except (TypeError, ValueError):
         raise InputError(f"workspace must be 6 numbers, got {box!r}") from None
     if len(values) != 6 or not all(math.isfinite(v) for v in values):
@@ -480,7 +480,7 @@ def check_workspace_box(box: object) -> tuple[float, float, float, float, float,
     for axis, lo, hi in zip("xyz", values[0::2], values[1::2]):
         if not lo < hi:
             raise InputError(f"workspace {axis}min={lo} is not below {axis}max={hi}")
-    return values  # type: ignore[return-value]
+    return values[0], values[1], values[2], values[3], values[4], values[5]
 
 
 def parse_workspace(text: str) -> tuple[float, float, float, float, float, float]:

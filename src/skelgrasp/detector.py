@@ -249,10 +249,7 @@ def _check_workspace_mask(mask: object, shape: tuple[int, ...]) -> np.ndarray | 
     if arr.ndim == 3 and arr.shape[2] == 1:
         arr = arr[:, :, 0]
     if arr.shape != shape:
-        raise InputError(
-            f"workspace mask is {arr.shape[1] if arr.ndim > 1 else '?'}x{arr.shape[0] if arr.ndim else '?'} "
-            f"(WxH) but depth is {shape[1]}x{shape[0]}"
-        )
+        raise InputError(f"workspace mask has shape {arr.shape}, but depth has {shape}")
     if not (np.issubdtype(arr.dtype, np.number) or arr.dtype == bool):
         raise InputError(f"workspace mask must be numeric, got dtype {arr.dtype}")
     return np.ascontiguousarray(arr != 0)
@@ -321,7 +318,7 @@ def _detect_on_support(
             # Walked loops and cores by height, highest first; a whole footprint only
             # fills in what they left.
             given: list[tuple[Loop, np.ndarray | None]] = [(lp, None) for lp in walked]
-            given = sorted(given + cores, key=lambda pair: pair[0].start_depth_m)
+            given = sorted([*given, *cores], key=lambda pair: pair[0].start_depth_m)
             given += sorted(((lp, None) for lp in outlines), key=lambda p: p[0].start_depth_m)
             loops = [lp for lp, _ in given]
             accepted = _accept_regions(

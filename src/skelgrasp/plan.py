@@ -286,7 +286,8 @@ class HeightMap:
 
     @property
     def shape(self) -> tuple[int, int]:
-        return self.height_m.shape  # type: ignore[return-value]
+        rows, cols = self.height_m.shape
+        return rows, cols
 
     def cell_to_support(self, u_px: np.ndarray, v_px: np.ndarray) -> np.ndarray:
         """Support-frame ``(x, y)`` of grid coordinates ``(u, v)`` (``(..., 2)``)."""

@@ -46,8 +46,11 @@ def _detector_options(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("detector")
     g.add_argument("--strategy", choices=_STRATEGIES, default="skeleton")
     g.add_argument("--paper", action="store_true", help="the paper's literal method")
-    g.add_argument("--plan-in", choices=("support", "camera"),
-                   help="plan on a height map over the support (default) or in the image")  # fmt: skip
+    g.add_argument(
+        "--plan-in",
+        choices=("support", "camera"),
+        help="plan on a height map of the support (default), or in the image",
+    )
     g.add_argument(
         "--set",
         dest="settings",
