@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
@@ -63,19 +64,25 @@ def _single_box_scene(yaw: float, rotation: float):
     return render_scene([box.rotated_about_origin(rotation)], noise=CLEAN)
 
 
-@given(st.sampled_from([0.35, 0.8, 1.3, 2.2, -0.6, -1.9]))
-def test_rotating_the_scene_rotates_the_grasp(theta):
+@pytest.mark.parametrize(
+    ("plan_in", "tol_px", "tol_deg"), [("camera", 1.5, 1.0), ("support", 2.5, 2.0)]
+)
+@given(theta=st.sampled_from([0.35, 0.8, 1.3, 2.2, -0.6, -1.9]))
+def test_rotating_the_scene_rotates_the_grasp(plan_in, tol_px, tol_deg, theta):
+    """The rotated grasp stays within a pixel or two (camera image) or a 2.5 mm cell
+    (2 px here, the height map); the angle within the fit's resolution on each grid."""
+    config = DetectorConfig(plan_in=plan_in)
     base = _single_box_scene(0.2, 0.0)
     turned = _single_box_scene(0.2, theta)
-    g0 = detect(base.depth, base.intrinsics).best
-    g1 = detect(turned.depth, turned.intrinsics).best
+    g0 = detect(base.depth, base.intrinsics, config=config).best
+    g1 = detect(turned.depth, turned.intrinsics, config=config).best
     assert g0 is not None and g1 is not None
     cx, cy = base.intrinsics.cx, base.intrinsics.cy
     c, s = math.cos(theta), math.sin(theta)
     du, dv = g0.u_px - cx, g0.v_px - cy
     expected = (cx + c * du - s * dv, cy + s * du + c * dv)
-    assert math.hypot(g1.u_px - expected[0], g1.v_px - expected[1]) <= 1.5
-    assert abs(float(wrap_angle(g1.angle_rad - g0.angle_rad - theta))) <= math.radians(1.0)
+    assert math.hypot(g1.u_px - expected[0], g1.v_px - expected[1]) <= tol_px
+    assert abs(float(wrap_angle(g1.angle_rad - g0.angle_rad - theta))) <= math.radians(tol_deg)
 
 
 def test_box_is_grasped_across_its_short_side():
