@@ -17,13 +17,23 @@ from typing import NoReturn
 from ._version import __version__
 from .errors import InputError
 
-__all__ = ["main", "positive_float"]
+__all__ = [
+    "add_detector_options",
+    "config_from_args",
+    "detection_json",
+    "grasp_line",
+    "main",
+    "positive_float",
+    "write_outputs",
+]
 
 # Subcommands implemented in optional subpackages: (group, name) -> module.
 _PLUGINS = {
     ("bench", "speed"): "skelgrasp.bench.speed",
     ("bench", "sim"): "skelgrasp.sim.cli",
+    ("bench", "serve"): "skelgrasp.service.bench",
     ("eval", None): "skelgrasp.eval.cli",
+    ("serve", None): "skelgrasp.service.http",
 }
 
 
@@ -45,7 +55,7 @@ def positive_float(text: str) -> float:
     return value
 
 
-def _add_detector_options(p: argparse.ArgumentParser) -> None:
+def add_detector_options(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("detector")
     g.add_argument("--strategy", choices=("skeleton", "centroid", "pca"), default="skeleton")
     g.add_argument("--paper", action="store_true", help="the paper's literal method")
@@ -64,7 +74,7 @@ def _add_detector_options(p: argparse.ArgumentParser) -> None:
                    help="with --cam-to-base: the support's height in the base frame")  # fmt: skip
 
 
-def _config_from_args(args: argparse.Namespace):
+def config_from_args(args: argparse.Namespace):
     from .config import DetectorConfig, parse_workspace
 
     config = DetectorConfig.paper(args.strategy) if args.paper else DetectorConfig(args.strategy)
@@ -90,12 +100,14 @@ def _build_parser() -> _Parser:
     demo = sub.add_parser("demo", help="detect grasps in a synthetic cluttered scene")
     demo.add_argument("--out", type=Path, default=Path("demo_out"), help="output folder")
     demo.add_argument("--seed", type=int, default=0)
-    _add_detector_options(demo)
+    add_detector_options(demo)
 
     det = sub.add_parser("detect", help="detect grasps in a depth image or a point cloud")
     src = det.add_mutually_exclusive_group(required=True)
     src.add_argument("--depth", type=Path, help="depth image: .png (16-bit), .npy, .tiff, .pcd")
     src.add_argument("--cloud", type=Path, help="unorganized cloud: .pcd, .ply, .npy (N x 3)")
+    src.add_argument("--bag", type=Path, help="ROS 1 .bag or ROS 2 bag folder (sqlite3, mcap)")
+    src.add_argument("--realsense", action="store_true", help="a live Intel RealSense camera")
     det.add_argument("--color", type=Path, help="colour image for the picture")
     det.add_argument("--intrinsics", type=Path, help="JSON or gqcnn .intr file")
     for name in ("fx", "fy", "cx", "cy"):
@@ -109,15 +121,28 @@ def _build_parser() -> _Parser:
                      help="PNG of the depth's size, non-zero = workspace")  # fmt: skip
     det.add_argument("--json", type=Path, help="write the result JSON here")
     det.add_argument("--viz", type=Path, help="write the stages picture (PNG) here")
-    _add_detector_options(det)
+    stream = det.add_argument_group("bag and camera")
+    stream.add_argument("--depth-topic", help="bag: depth image topic (the first depth one)")
+    stream.add_argument("--info-topic", help="bag: CameraInfo topic (the one beside the depth)")
+    stream.add_argument("--color-topic", help="bag: colour image topic (none)")
+    which = stream.add_mutually_exclusive_group()
+    which.add_argument("--index", type=int, default=0, help="bag: detect on frame N (0)")
+    which.add_argument("--all", action="store_true", help="every frame, as JSON Lines")
+    stream.add_argument("--serial", help="realsense: the camera's serial number")
+    add_detector_options(det)
 
-    for group, helptext in (("bench", "benchmarks"), ("eval", "evaluation on datasets")):
+    groups = (
+        ("bench", "benchmarks"),
+        ("eval", "evaluation on datasets"),
+        ("serve", "the HTTP vision service"),
+    )
+    for group, helptext in groups:
         gp = sub.add_parser(group, help=helptext)
-        if group == "eval":
-            _plugin_arguments(gp, "eval", None)
+        if group in ("eval", "serve"):
+            _plugin_arguments(gp, group, None)
             continue
         gsub = gp.add_subparsers(dest="bench_command", required=True, parser_class=_Parser)
-        for name in ("speed", "sim"):
+        for name in ("speed", "sim", "serve"):
             _plugin_arguments(gsub.add_parser(name, help=f"{name} benchmark"), group, name)
     return parser
 
@@ -158,23 +183,32 @@ def _check_out(path: Path | None) -> None:
         raise InputError(f"output folder {str(path.parent)!r} does not exist")
 
 
-def _print_grasp(det) -> None:
+def grasp_line(det) -> str:
+    """The one-line summary of a detection that ``skelgrasp detect`` prints."""
     g = det.best
     if g is None:
-        print(f"no grasp: {det.reason}")
-        return
+        return f"no grasp: {det.reason}"
     x, y, z = g.position_cam_m
-    print(
+    return (
         f"grasp on object {g.object_id} of {len(det.objects)}: (u, v) = ({g.u_px:.1f}, "
         f"{g.v_px:.1f}) px, angle {g.angle_rad:+.3f} rad, opening {g.opening_m * 100:.1f} cm, "
         f"camera xyz = ({x:+.3f}, {y:+.3f}, {z:.3f}) m, {det.timings_ms['total']:.0f} ms"
     )
 
 
-def _write_outputs(det, json_path: Path | None, viz_path: Path | None, color) -> None:
-    """Write the JSON and the picture together: both appear, or neither does."""
+def _print_grasp(det) -> None:
+    print(grasp_line(det))
+
+
+def detection_json(det) -> str:
+    """The document ``skelgrasp detect --json`` writes (the HTTP service returns it too)."""
     import json
 
+    return json.dumps(det.to_dict(version=__version__), indent=2) + "\n"
+
+
+def write_outputs(det, json_path: Path | None, viz_path: Path | None, color) -> None:
+    """Write the JSON and the picture together: both appear, or neither does."""
     import cv2
 
     from .io import write_files
@@ -182,7 +216,7 @@ def _write_outputs(det, json_path: Path | None, viz_path: Path | None, color) ->
 
     files: dict[Path, bytes] = {}
     if json_path is not None:
-        files[json_path] = (json.dumps(det.to_dict(version=__version__), indent=2) + "\n").encode()
+        files[json_path] = detection_json(det).encode()
     if viz_path is not None:
         ok, png = cv2.imencode(".png", stages_image(det, color))
         if not ok:
@@ -201,10 +235,10 @@ def _run_demo(args: argparse.Namespace) -> int:
         raise InputError(f"cannot create output folder {str(args.out)!r}: {exc.strerror}") from None
     scene = demo_scene(args.seed)
     det = detect(
-        scene.depth, scene.intrinsics, config=_config_from_args(args),
+        scene.depth, scene.intrinsics, config=config_from_args(args),
         cam_to_base=scene.cam_to_world,
     )  # fmt: skip
-    _write_outputs(det, args.out / "grasp.json", args.out / "stages.png", scene.color)
+    write_outputs(det, args.out / "grasp.json", args.out / "stages.png", scene.color)
     _print_grasp(det)
     print(f"wrote {args.out / 'grasp.json'} and {args.out / 'stages.png'}")
     return 0
@@ -216,8 +250,10 @@ def _run_detect(args: argparse.Namespace) -> int:
 
     _check_out(args.json)
     _check_out(args.viz)
-    config = _config_from_args(args)
+    config = config_from_args(args)
     cam_to_base = load_transform(args.cam_to_base) if args.cam_to_base else None
+    if args.bag is not None or args.realsense:
+        return _run_stream(args, config, cam_to_base)
     if args.depth is not None:
         needs_shape = args.intrinsics is None
         intr = _intrinsics_from_args(args, _shape_of(args.depth) if needs_shape else None)
@@ -232,9 +268,35 @@ def _run_detect(args: argparse.Namespace) -> int:
         intr = _intrinsics_from_args(args, None)
         det = detect_cloud(load_cloud(args.cloud), intr, config=config, cam_to_base=cam_to_base)
     color = load_color(args.color, det.depth.shape) if args.color else None
-    _write_outputs(det, args.json, args.viz, color)
+    write_outputs(det, args.json, args.viz, color)
     _print_grasp(det)
     return 0
+
+
+def _run_stream(args: argparse.Namespace, config, cam_to_base) -> int:
+    """``detect --bag`` / ``--realsense``: intrinsics come with the frames."""
+    from .frames import run_frames
+
+    if args.intrinsics is not None or args.fx is not None or args.color is not None:
+        raise InputError("--bag and --realsense bring their own intrinsics and colour")
+    if args.index < 0:
+        raise InputError(f"--index must be >= 0, got {args.index}")
+    if args.bag is not None:
+        from .bag import read_bag
+
+        frames = read_bag(
+            args.bag, depth_topic=args.depth_topic, info_topic=args.info_topic,
+            color_topic=args.color_topic, index=None if args.all else args.index,
+            depth_scale=args.depth_scale,
+        )  # fmt: skip
+    else:
+        from .realsense import RealSenseCamera
+
+        frames = RealSenseCamera.open(serial=args.serial).frames()
+    return run_frames(
+        frames, config=config, cam_to_base=cam_to_base, every_frame=args.all,
+        json_path=args.json, viz_path=args.viz,
+    )  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,0 +1,183 @@
+"""Streams of camera frames (a bag, a live camera) and the detect loop that runs over them.
+
+A frame source is any iterable of :class:`Frame`; :mod:`skelgrasp.bag` and
+:mod:`skelgrasp.realsense` provide two. :func:`run_frames` detects on one frame or on
+every frame, writes the results and prints a line per frame, so the loop is the same
+(and testable with a hand-made list of frames) whatever the source.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from collections.abc import Callable, Iterable, Iterator
+from contextlib import nullcontext
+from dataclasses import dataclass
+from pathlib import Path
+from types import TracebackType
+from typing import IO, TYPE_CHECKING, Any
+
+import numpy as np
+
+from .camera import Intrinsics
+from .errors import InputError
+
+if TYPE_CHECKING:
+    from .config import DetectorConfig
+    from .result import Detection
+
+__all__ = ["Frame", "JsonLinesWriter", "detect_frames", "run_frames"]
+
+
+@dataclass(frozen=True, eq=False)
+class Frame:
+    """One frame from a source.
+
+    Attributes
+    ----------
+    depth_m : (H, W) float32
+        z-depth in metres, 0 = invalid.
+    intrinsics : Intrinsics
+        The camera of ``depth_m``.
+    color : (H, W, 3) uint8 BGR, optional
+        Colour registered to ``depth_m`` (for the picture only).
+    index : int
+        Position of the frame in its source, from 0.
+    stamp_ns : int, optional
+        Capture time in nanoseconds (a ROS header stamp, the camera's clock).
+    """
+
+    depth_m: np.ndarray
+    intrinsics: Intrinsics
+    color: np.ndarray | None = None
+    index: int = 0
+    stamp_ns: int | None = None
+
+
+def detect_frames(
+    frames: Iterable[Frame],
+    *,
+    config: DetectorConfig | None = None,
+    cam_to_base: np.ndarray | None = None,
+) -> Iterator[tuple[Frame, Detection]]:
+    """Detect grasps in every frame, in order; yields ``(frame, detection)``."""
+    from .detector import detect
+
+    for frame in frames:
+        det = detect(frame.depth_m, frame.intrinsics, config=config, cam_to_base=cam_to_base)
+        yield frame, det
+
+
+class JsonLinesWriter:
+    """A JSON Lines file written as it goes and published only when complete.
+
+    Lines go to a temporary file beside ``path`` (flushed after each line); closing
+    without an error renames it to ``path``; an error removes it, so a failed run leaves
+    neither a partial ``path`` nor the temporary file.
+    """
+
+    def __init__(self, path: Path) -> None:
+        self.path = Path(path)
+        if not self.path.parent.is_dir():
+            raise InputError(f"output folder {str(self.path.parent)!r} does not exist")
+        if self.path.is_dir():
+            raise InputError(f"output {str(self.path)!r} is a folder")
+        self._tmp = self.path.with_name(f".{self.path.name}.tmp")
+        self._file: IO[str] | None = None
+        self.lines = 0
+
+    def __enter__(self) -> JsonLinesWriter:
+        try:
+            self._file = self._tmp.open("w", encoding="utf-8")
+        except OSError as exc:
+            raise InputError(f"cannot write {str(self._tmp)!r}: {exc.strerror}") from None
+        return self
+
+    def write(self, record: dict[str, Any]) -> None:
+        assert self._file is not None, "use JsonLinesWriter as a context manager"
+        try:
+            self._file.write(json.dumps(record, separators=(",", ":")) + "\n")
+            self._file.flush()
+        except OSError as exc:
+            raise InputError(f"cannot write {str(self._tmp)!r}: {exc.strerror}") from None
+        self.lines += 1
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        assert self._file is not None
+        self._file.close()
+        if exc_type is None:
+            try:
+                os.replace(self._tmp, self.path)
+                return
+            except OSError as err:
+                self._tmp.unlink(missing_ok=True)
+                raise InputError(f"cannot write {str(self.path)!r}: {err.strerror}") from None
+        self._tmp.unlink(missing_ok=True)
+
+
+def _frame_record(frame: Frame, det: Detection) -> dict[str, Any]:
+    from ._version import __version__
+
+    return {"index": frame.index, "stamp_ns": frame.stamp_ns, **det.to_dict(version=__version__)}
+
+
+def run_frames(
+    frames: Iterable[Frame],
+    *,
+    config: DetectorConfig,
+    cam_to_base: np.ndarray | None = None,
+    every_frame: bool = False,
+    json_path: Path | None = None,
+    viz_path: Path | None = None,
+    echo: Callable[[str], None] = print,
+) -> int:
+    """The loop of ``skelgrasp detect --bag/--realsense``; returns the exit code.
+
+    Without ``every_frame`` it detects on the first frame and writes the JSON of
+    ``skelgrasp detect --json`` and the picture. With it, it writes one JSON line per
+    frame (``index``, ``stamp_ns`` and the detection) until the source ends or Ctrl-C,
+    and prints the rate.
+    """
+    from .cli import grasp_line, write_outputs
+
+    if every_frame and viz_path is not None:
+        raise InputError("--viz draws one frame; use --index N instead of --all")
+    if not every_frame:
+        for frame, det in detect_frames(frames, config=config, cam_to_base=cam_to_base):
+            write_outputs(det, json_path, viz_path, frame.color)
+            echo(f"frame {frame.index}{_stamp_text(frame)}: {grasp_line(det)}")
+            return 0
+        raise InputError("the source gave no frame")
+
+    start = time.perf_counter()
+    count = 0
+    writer = JsonLinesWriter(json_path) if json_path is not None else None
+    with writer if writer is not None else nullcontext():
+        try:
+            for frame, det in detect_frames(frames, config=config, cam_to_base=cam_to_base):
+                if writer is not None:
+                    writer.write(_frame_record(frame, det))
+                count += 1
+                rate = count / max(time.perf_counter() - start, 1e-9)
+                echo(f"frame {frame.index}{_stamp_text(frame)}: {grasp_line(det)} [{rate:.1f} Hz]")
+        except KeyboardInterrupt:  # the normal end of a live stream
+            echo("stopped (Ctrl-C)")
+        if count == 0:
+            raise InputError("the source gave no frame")
+    elapsed = time.perf_counter() - start
+    echo(f"{count} frames in {elapsed:.2f} s: {count / elapsed:.2f} Hz")
+    if writer is not None:
+        echo(f"wrote {writer.path}")
+    return 0
+
+
+def _stamp_text(frame: Frame) -> str:
+    if frame.stamp_ns is None:
+        return ""
+    return f" @ {frame.stamp_ns / 1e9:.3f} s"
