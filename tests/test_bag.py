@@ -316,7 +316,7 @@ REAL = [
 
 
 @pytest.mark.data
-@pytest.mark.parametrize(("kind", "frame"), [(k, f) for k in ("ros1", "mcap") for f in REAL])
+@pytest.mark.parametrize(("kind", "frame"), [(k, f) for k in KINDS for f in REAL])
 def test_real_frames_bag_equals_npy(tmp_path, shared_data, kind, frame, capsys):
     depth_path, intr_path = shared_data / frame[0], shared_data / frame[1]
     intr = load_intrinsics(intr_path)

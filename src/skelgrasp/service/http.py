@@ -1,0 +1,314 @@
+"""``skelgrasp serve --http HOST:PORT``: grasp detection over HTTP, for cells without ROS.
+
+Endpoints
+---------
+``POST /detect`` (``multipart/form-data``)
+    Fields ``depth`` (a file ``skelgrasp detect --depth`` reads: ``.npy``, 16-bit
+    ``.png``, ...), ``intrinsics`` (JSON or a gqcnn ``.intr`` file), optionally ``color``
+    and ``cam_to_base`` (as ``--color`` and ``--cam-to-base``). Query parameters are the
+    detector options of ``skelgrasp detect`` with ``_`` for ``-`` (``strategy=pca``,
+    ``paper=true``, ``gripper_opening_m=0.08``, ...), ``depth_scale``, ``depth_kind`` and
+    any number of ``set=GROUP.FIELD=VALUE``. The answer is the JSON document that
+    ``skelgrasp detect --json`` writes.
+``POST /detect/picture``
+    The same, answering with the stages picture (PNG) of ``--viz``.
+``GET /health``
+    ``{"status": "ok", ...}``.
+
+A bad request gets a 400 (413 when too large) with ``{"error": "<one line>"}``; the
+server keeps serving. Detection runs in a pool of worker threads, so requests overlap:
+numpy, OpenCV and numba's parallel kernels do their work outside the GIL.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import os
+import socket
+import tempfile
+import threading
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from .._version import __version__
+from ..errors import InputError
+
+__all__ = ["RunningServer", "add_arguments", "detect_request", "make_app", "run", "start_server"]
+
+#: multipart fields of ``POST /detect``: name -> required
+FIELDS = {
+    "depth": True,
+    "intrinsics": True,
+    "color": False,
+    "cam_to_base": False,
+}
+_DEPTH_SUFFIXES = (".npy", ".png", ".tif", ".tiff", ".pcd")
+_MAGIC = {b"\x93NUMPY": ".npy", b"\x89PNG": ".png", b"II*\x00": ".tiff", b"MM\x00*": ".tiff"}
+
+
+class _TooLarge(InputError):
+    """A request body over the server's limit (HTTP 413)."""
+
+
+def _import_aiohttp() -> Any:
+    try:
+        from aiohttp import web
+    except ImportError:
+        raise InputError("the HTTP service needs aiohttp: pip install 'skelgrasp[serve]'") from None
+    return web
+
+
+def parse_address(text: str) -> tuple[str, int]:
+    """``HOST:PORT`` (``[::1]:8080`` for IPv6) -> ``(host, port)``; port 0 = any free port."""
+    host, sep, port_text = text.rpartition(":")
+    host = host.strip("[]")
+    if not sep or not host or not port_text.isdigit() or not 0 <= int(port_text) <= 65535:
+        raise InputError(f"--http expects HOST:PORT (e.g. 127.0.0.1:8080), got {text!r}")
+    return host, int(port_text)
+
+
+# -- the detection of one request ------------------------------------------------------
+
+
+def _options_parser() -> argparse.ArgumentParser:
+    from ..cli import _Parser, add_detector_options, positive_float
+
+    p = _Parser(prog="POST /detect", add_help=False)
+    add_detector_options(p)
+    p.add_argument("--depth-scale", type=positive_float, default=0.001)
+    p.add_argument("--depth-kind", choices=("z", "range"), default="z")
+    p.add_argument("--set", action="append", default=[], dest="settings")
+    return p
+
+
+def _config(query: list[tuple[str, str]]):
+    """Detector config and loader options from query parameters, checked as the CLI does."""
+    from ..cli import config_from_args
+    from ..config import parse_setting
+
+    parser = _options_parser()
+    flags = {a.dest for a in parser._actions if a.nargs == 0}
+    known = {a.dest for a in parser._actions} | {"set"}
+    argv: list[str] = []
+    for key, value in query:
+        if key not in known or key == "settings":
+            raise InputError(f"unknown query parameter {key!r}")
+        if key in flags:
+            if value.lower() not in ("", "1", "true", "yes", "0", "false", "no"):
+                raise InputError(f"query parameter {key!r} is true or false, got {value!r}")
+            if value.lower() in ("", "1", "true", "yes"):
+                argv.append(f"--{key}")
+        else:
+            argv += [f"--{key.replace('_', '-')}", value]
+    args = parser.parse_args(argv)
+    config = config_from_args(args)
+    settings = dict(parse_setting(text) for text in args.settings)
+    if settings:
+        config = config.with_options(**settings)
+    return config, args.depth_scale, args.depth_kind
+
+
+def _suffix(name: str, data: bytes, field: str) -> str:
+    suffix = Path(name).suffix.lower()
+    if field == "depth" and suffix not in _DEPTH_SUFFIXES:
+        suffix = next((s for magic, s in _MAGIC.items() if data.startswith(magic)), "")
+        if not suffix:
+            raise InputError(
+                f"cannot tell the depth file's format from {name!r}; send a file named "
+                f"*.npy or *.png (16-bit)"
+            )
+    if field == "color" and suffix not in (".png", ".jpg", ".jpeg", ".bmp"):
+        suffix = ".png"
+    if field == "intrinsics":
+        suffix = ".json"  # JSON or gqcnn .intr: both are JSON
+    if field == "cam_to_base" and suffix not in (".json", ".npy", ".txt", ".tf"):
+        suffix = ".txt"
+    return suffix
+
+
+def detect_request(
+    uploads: dict[str, tuple[str, bytes]], query: list[tuple[str, str]], *, picture: bool = False
+) -> bytes:
+    """Run one request: ``uploads`` maps field -> (file name, bytes). Returns the JSON of
+    ``skelgrasp detect --json`` (or the PNG of ``--viz``). Raises :class:`InputError`."""
+    from ..camera import load_intrinsics
+    from ..cli import write_outputs
+    from ..detector import detect
+    from ..io import load_color, load_depth, load_transform
+
+    for name, required in FIELDS.items():
+        if required and name not in uploads:
+            raise InputError(f"the form lacks the field {name!r} (a file)")
+    config, depth_scale, depth_kind = _config(query)
+    with tempfile.TemporaryDirectory(prefix="skelgrasp-") as tmp:
+        paths = {}
+        for field, (name, data) in uploads.items():
+            paths[field] = Path(tmp) / f"{field}{_suffix(name, data, field)}"
+            paths[field].write_bytes(data)
+        intr = load_intrinsics(paths["intrinsics"])
+        depth = load_depth(
+            paths["depth"], intrinsics=intr, depth_scale=depth_scale, depth_kind=depth_kind
+        )
+        cam_to_base = load_transform(paths["cam_to_base"]) if "cam_to_base" in paths else None
+        det = detect(depth, intr, config=config, cam_to_base=cam_to_base)
+        color = load_color(paths["color"], det.depth.shape) if "color" in paths else None
+        out = Path(tmp) / ("stages.png" if picture else "grasp.json")
+        write_outputs(det, None if picture else out, out if picture else None, color)
+        return out.read_bytes()
+
+
+# -- the server --------------------------------------------------------------------------
+
+
+def make_app(*, workers: int | None = None, max_upload_mb: float = 64.0) -> Any:
+    """The aiohttp application; detection runs in a pool of ``workers`` threads."""
+    web = _import_aiohttp()
+    from aiohttp import BodyPartReader
+
+    workers = workers or os.cpu_count() or 1
+    max_bytes = int(max_upload_mb * 2**20)
+    executor = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="detect")
+    stats = {"served": 0, "failed": 0}
+
+    def error(status: int, message: str) -> Any:
+        line = " ".join(str(message).split())  # one line, whatever the message held
+        return web.json_response({"error": line}, status=status)
+
+    async def read_form(request: Any) -> dict[str, tuple[str, bytes]]:
+        if not request.content_type.startswith("multipart/"):
+            raise InputError(
+                f"POST /detect takes multipart/form-data, got {request.content_type!r}"
+            )
+        uploads: dict[str, tuple[str, bytes]] = {}
+        total = 0
+        reader = await request.multipart()
+        while (part := await reader.next()) is not None:
+            if not isinstance(part, BodyPartReader) or part.name not in FIELDS:
+                name = getattr(part, "name", None)
+                raise InputError(f"unknown form field {name!r}; expected {list(FIELDS)}")
+            if part.name in uploads:
+                raise InputError(f"form field {part.name!r} is given twice")
+            data = bytearray()
+            while chunk := await part.read_chunk(1 << 16):
+                data += chunk
+                total += len(chunk)
+                if total > max_bytes:
+                    raise _TooLarge(f"the request is larger than {max_upload_mb:g} MB")
+            uploads[part.name] = (part.filename or part.name, bytes(data))
+        return uploads
+
+    def detect_handler(picture: bool):
+        async def handler(request: Any) -> Any:
+            try:
+                uploads = await read_form(request)
+                body = await asyncio.get_running_loop().run_in_executor(
+                    executor, lambda: detect_request(uploads, list(request.query.items()),
+                                                     picture=picture)
+                )  # fmt: skip
+            except InputError as exc:
+                stats["failed"] += 1
+                return error(413 if isinstance(exc, _TooLarge) else 400, str(exc))
+            except ValueError as exc:  # a malformed multipart body
+                stats["failed"] += 1
+                return error(400, f"malformed request: {exc}")
+            stats["served"] += 1
+            kind = "image/png" if picture else "application/json"
+            return web.Response(body=body, content_type=kind)
+
+        return handler
+
+    async def health(request: Any) -> Any:
+        return web.json_response(
+            {"status": "ok", "skelgrasp_version": __version__, "workers": workers, **stats}
+        )
+
+    @web.middleware
+    async def one_line_errors(request: Any, handler: Any) -> Any:
+        try:
+            return await handler(request)
+        except web.HTTPException as exc:
+            if exc.status < 400:
+                raise
+            return error(exc.status, exc.reason if exc.text is None else exc.text)
+
+    async def shutdown(app: Any) -> None:
+        executor.shutdown(wait=False, cancel_futures=True)
+
+    app = web.Application(client_max_size=max_bytes, middlewares=[one_line_errors])
+    app.add_routes(
+        [
+            web.post("/detect", detect_handler(False)),
+            web.post("/detect/picture", detect_handler(True)),
+            web.get("/health", health),
+        ]
+    )
+    app.on_cleanup.append(shutdown)
+    return app
+
+
+def _listen(host: str, port: int) -> socket.socket:
+    try:
+        family = socket.AF_INET6 if ":" in host else socket.AF_INET
+        return socket.create_server((host, port), family=family, reuse_port=False)
+    except OSError as exc:
+        raise InputError(f"cannot listen on {host}:{port}: {exc.strerror or exc}") from None
+
+
+def _url(sock: socket.socket) -> str:
+    host, port = sock.getsockname()[:2]
+    return f"http://[{host}]:{port}" if ":" in host else f"http://{host}:{port}"
+
+
+@dataclass
+class RunningServer:
+    """A server started by :func:`start_server` in a background thread."""
+
+    url: str
+    _loop: asyncio.AbstractEventLoop
+    _runner: Any
+    _thread: threading.Thread
+
+    def stop(self) -> None:
+        asyncio.run_coroutine_threadsafe(self._runner.cleanup(), self._loop).result(30)
+        self._loop.call_soon_threadsafe(self._loop.stop)
+        self._thread.join(30)
+
+
+def start_server(host: str = "127.0.0.1", port: int = 0, **app_options: Any) -> RunningServer:
+    """Serve in a background thread of this process (for tests and embedding)."""
+    web = _import_aiohttp()
+    sock = _listen(host, port)
+    loop = asyncio.new_event_loop()
+    runner = web.AppRunner(make_app(**app_options), access_log=None)
+    loop.run_until_complete(runner.setup())
+    loop.run_until_complete(web.SockSite(runner, sock).start())
+    thread = threading.Thread(target=loop.run_forever, name="skelgrasp-http", daemon=True)
+    thread.start()
+    return RunningServer(_url(sock), loop, runner, thread)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of ``skelgrasp serve``."""
+    from ..cli import positive_float
+
+    parser.add_argument("--http", required=True, metavar="HOST:PORT",
+                        help="listen here (port 0: any free port, printed)")  # fmt: skip
+    parser.add_argument("--workers", type=int, help="detection threads (the number of cores)")
+    parser.add_argument("--max-upload-mb", type=positive_float, default=64.0,
+                        help="largest request body (64)")  # fmt: skip
+
+
+def run(args: argparse.Namespace) -> int:
+    """Entry point of ``skelgrasp serve``; serves until Ctrl-C or SIGTERM."""
+    web = _import_aiohttp()
+    if args.workers is not None and args.workers < 1:
+        raise InputError(f"--workers must be >= 1, got {args.workers}")
+    host, port = parse_address(args.http)
+    sock = _listen(host, port)
+    app = make_app(workers=args.workers, max_upload_mb=args.max_upload_mb)
+    print(f"serving on {_url(sock)} (POST /detect, GET /health); Ctrl-C stops", flush=True)
+    web.run_app(app, sock=sock, print=None, access_log=None)
+    return 0

@@ -1,0 +1,240 @@
+"""``skelgrasp serve --http``: a server on 127.0.0.1 (a free port) answers as
+``skelgrasp detect --json`` does, rejects bad requests with one line, and keeps serving."""
+
+from __future__ import annotations
+
+import io
+import json
+import shutil
+import uuid
+from concurrent.futures import ThreadPoolExecutor
+from urllib import error, request
+
+import cv2
+import numpy as np
+import pytest
+
+pytest.importorskip("aiohttp")
+
+from skelgrasp import DetectorConfig, Intrinsics, detect  # noqa: E402
+from skelgrasp.cli import main  # noqa: E402
+from skelgrasp.io import load_depth  # noqa: E402
+from skelgrasp.service.http import parse_address, start_server  # noqa: E402
+
+INTR = {"fx": 525.0, "fy": 525.0, "cx": 319.5, "cy": 239.5, "width": 640, "height": 480}
+
+
+@pytest.fixture(scope="module")
+def server():
+    running = start_server("127.0.0.1", 0, workers=2, max_upload_mb=4)
+    yield running
+    running.stop()
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory, demo):
+    d = tmp_path_factory.mktemp("inputs")
+    np.save(d / "depth.npy", demo.depth)
+    cv2.imwrite(str(d / "depth.png"), np.round(demo.depth * 1000).astype(np.uint16))
+    cv2.imwrite(str(d / "color.png"), demo.color)
+    (d / "cam.json").write_text(json.dumps(INTR))
+    (d / "tf.json").write_text(json.dumps(demo.cam_to_world.tolist()))
+    return d
+
+
+def _form(fields: dict[str, tuple[str, bytes]]) -> tuple[bytes, str]:
+    boundary = uuid.uuid4().hex
+    body = io.BytesIO()
+    for name, (filename, data) in fields.items():
+        body.write(f"--{boundary}\r\nContent-Disposition: form-data; name=\"{name}\"; "
+                   f"filename=\"{filename}\"\r\n"
+                   "Content-Type: application/octet-stream\r\n\r\n".encode())  # fmt: skip
+        body.write(data + b"\r\n")
+    body.write(f"--{boundary}--\r\n".encode())
+    return body.getvalue(), f"multipart/form-data; boundary={boundary}"
+
+
+def post(url: str, fields, query: str = "", content_type: str | None = None):
+    """POST a form; returns (status, body bytes, content type)."""
+    if isinstance(fields, bytes):
+        data, ctype = fields, content_type or "application/octet-stream"
+    else:
+        data, ctype = _form(fields)
+    req = request.Request(f"{url}/detect{query}", data=data, headers={"Content-Type": ctype})
+    try:
+        with request.urlopen(req, timeout=120) as resp:
+            return resp.status, resp.read(), resp.headers.get_content_type()
+    except error.HTTPError as exc:
+        return exc.code, exc.read(), exc.headers.get_content_type()
+
+
+def _fields(files, depth="depth.npy", intr="cam.json", **extra):
+    out = {
+        "depth": (depth, (files / depth).read_bytes()),
+        "intrinsics": (intr, (files / intr).read_bytes()),
+    }
+    for name, path in extra.items():
+        out[name] = (path.name, path.read_bytes())
+    return out
+
+
+def _cli_json(tmp_path, *argv) -> dict:
+    out = tmp_path / f"cli{uuid.uuid4().hex}.json"
+    assert main(["detect", *argv, "--json", str(out)]) == 0
+    return json.loads(out.read_text())
+
+
+def _same(a: dict, b: dict) -> None:
+    assert set(a) == set(b)
+    assert {k: v for k, v in a.items() if k != "timing_ms"} == {
+        k: v for k, v in b.items() if k != "timing_ms"
+    }
+    assert set(a["timing_ms"]) == set(b["timing_ms"])
+
+
+def test_health(server):
+    with request.urlopen(f"{server.url}/health", timeout=10) as resp:
+        doc = json.loads(resp.read())
+    assert doc["status"] == "ok" and doc["workers"] == 2
+
+
+def test_detect_equals_the_cli(server, files, tmp_path):
+    status, body, ctype = post(server.url, _fields(files))
+    assert status == 200 and ctype == "application/json"
+    want = _cli_json(tmp_path, "--depth", str(files / "depth.npy"), "--intrinsics",
+                     str(files / "cam.json"))  # fmt: skip
+    got = json.loads(body)
+    assert got["grasps"]
+    _same(got, want)
+
+
+def test_png_options_and_transform_equal_the_cli(server, files, tmp_path, demo):
+    query = ("?strategy=pca&gripper_opening_m=0.08&depth_scale=0.001"
+             "&set=selection.finger_margin_m=0.012")  # fmt: skip
+    status, body, _ = post(server.url, _fields(files, "depth.png", cam_to_base=files / "tf.json"),
+                           query)  # fmt: skip
+    assert status == 200, body
+    want = _cli_json(tmp_path, "--depth", str(files / "depth.png"), "--intrinsics",
+                     str(files / "cam.json"), "--strategy", "pca", "--gripper-opening-m",
+                     "0.08", "--cam-to-base", str(files / "tf.json"))  # fmt: skip
+    got = json.loads(body)
+    assert got["strategy"] == "pca" and "position_base_m" in got["grasps"][0]
+    config = DetectorConfig("pca").with_options(
+        gripper__max_opening_m=0.08, selection__finger_margin_m=0.012
+    )
+    depth = load_depth(files / "depth.png")
+    lib = detect(depth, Intrinsics(**INTR), config=config, cam_to_base=demo.cam_to_world)
+    assert got["grasps"] == lib.to_dict(version="x")["grasps"]
+    assert got["grasps"] != want["grasps"]  # the setting took effect
+    status, body, _ = post(server.url, _fields(files, "depth.png", cam_to_base=files / "tf.json"),
+                           "?strategy=pca&gripper_opening_m=0.08")  # fmt: skip
+    _same(json.loads(body), want)
+
+
+def test_paper_flag_and_gqcnn_intrinsics(server, files, tmp_path, shared_data):
+    intr = shared_data / "gqcnn_primesense" / "primesense.intr"
+    depth = shared_data / "gqcnn_primesense" / "single_object" / "depth_0.npy"
+    fields = {"depth": ("d.npy", depth.read_bytes()), "intrinsics": ("p.intr", intr.read_bytes())}
+    status, body, _ = post(server.url, fields, "?paper=true")
+    assert status == 200, body
+    want = _cli_json(tmp_path, "--depth", str(depth), "--intrinsics", str(intr), "--paper")
+    _same(json.loads(body), want)
+
+
+def test_picture_with_colour(server, files):
+    fields = _fields(files, color=files / "color.png")
+    req_body, ctype = _form(fields)
+    req = request.Request(f"{server.url}/detect/picture", data=req_body,
+                          headers={"Content-Type": ctype})  # fmt: skip
+    with request.urlopen(req, timeout=120) as resp:
+        assert resp.headers.get_content_type() == "image/png"
+        img = cv2.imdecode(np.frombuffer(resp.read(), np.uint8), cv2.IMREAD_COLOR)
+    assert img.shape == (480, 4 * 640, 3)
+
+
+def test_concurrent_requests_all_answer_the_same(server, files):
+    fields = _fields(files)
+    with ThreadPoolExecutor(4) as pool:
+        answers = list(pool.map(lambda _: post(server.url, fields), range(8)))
+    assert {a[0] for a in answers} == {200}
+    grasps = {json.dumps(json.loads(a[1])["grasps"]) for a in answers}
+    assert len(grasps) == 1
+
+
+def test_bad_requests_get_one_line_and_the_server_keeps_serving(server, files, tmp_path):
+    bad_npy = tmp_path / "bad.npy"
+    bad_npy.write_bytes(b"\x93NUMPY garbage")
+    wrong_size = tmp_path / "small.npy"
+    np.save(wrong_size, np.ones((10, 10), np.float32))
+    shutil.copy(files / "cam.json", tmp_path / "cam.json")
+    good = _fields(files)
+    cases = [
+        ({"intrinsics": good["intrinsics"]}, "", 400, "lacks the field 'depth'"),
+        ({"depth": good["depth"]}, "", 400, "lacks the field 'intrinsics'"),
+        ({**good, "extra": ("x", b"1")}, "", 400, "unknown form field 'extra'"),
+        ({**good, "depth": ("bad.npy", bad_npy.read_bytes())}, "", 400, "cannot read"),
+        ({**good, "depth": ("s.npy", wrong_size.read_bytes())}, "", 400, "but the intrinsics"),
+        ({**good, "depth": ("blob", b"0123456789")}, "", 400, "cannot tell the depth file"),
+        ({**good, "intrinsics": ("c.json", b"{")}, "", 400, "is not valid JSON"),
+        (good, "?strategy=nope", 400, "invalid choice: 'nope'"),
+        (good, "?gripper_opening_m=-1", 400, "positive"),
+        (good, "?colour=1", 400, "unknown query parameter 'colour'"),
+        (good, "?paper=maybe", 400, "true or false"),
+        (good, "?set=selection.nope=1", 400, "unknown detector setting"),
+        (good, "?set=novalue", 400, "expected GROUP.FIELD=VALUE"),
+        (b"not a form", "", 400, "takes multipart/form-data"),
+        ({"depth": ("big.npy", b"\0" * (5 << 20)), **{"intrinsics": good["intrinsics"]}},
+         "", 413, "larger than 4 MB"),
+    ]  # fmt: skip
+    for fields, query, status, message in cases:
+        code, body, ctype = post(server.url, fields, query)
+        assert code == status, (message, body)
+        assert ctype == "application/json"
+        line = json.loads(body)["error"]
+        assert message in line and "\n" not in line, (message, line)
+    code, body, _ = post(server.url, good)
+    assert code == 200 and json.loads(body)["grasps"]
+
+
+def test_unknown_route_and_method(server):
+    for url, method, status in ((f"{server.url}/nowhere", "GET", 404),
+                                (f"{server.url}/detect", "GET", 405)):  # fmt: skip
+        with pytest.raises(error.HTTPError) as info:
+            request.urlopen(request.Request(url, method=method), timeout=10)
+        assert info.value.code == status
+        assert "error" in json.loads(info.value.read())
+
+
+def test_address_parsing():
+    assert parse_address("127.0.0.1:8080") == ("127.0.0.1", 8080)
+    assert parse_address("[::1]:0") == ("::1", 0)
+    from skelgrasp.errors import InputError
+
+    for text in ("8080", "host:", "host:70000", ":80", "host:x"):
+        with pytest.raises(InputError, match="HOST:PORT"):
+            parse_address(text)
+
+
+def test_serve_cli_errors(capsys):
+    assert main(["serve", "--http", "nonsense"]) == 2
+    assert capsys.readouterr().err.startswith("error: --http expects HOST:PORT")
+    assert main(["serve", "--http", "127.0.0.1:0", "--workers", "0"]) == 2
+    assert "--workers must be >= 1" in capsys.readouterr().err
+
+
+def test_bench_serve_prints_its_numbers(tmp_path, capsys):
+    out = tmp_path / "bench.json"
+    assert main(["bench", "serve", "--requests", "6", "--clients", "2", "--json", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "6 requests from 2 concurrent clients" in text and "errors 0" in text
+    doc = json.loads(out.read_text())
+    assert doc["errors"] == 0 and doc["same_grasps"] and doc["requests"] == 6
+    assert 0 < doc["median_ms"] <= doc["p99_ms"] <= doc["max_ms"]
+    assert doc["rss_start_mib"] > 0 and doc["rss_end_mib"] >= doc["rss_start_mib"] * 0.5
+
+
+def test_bench_serve_bad_input(tmp_path, capsys):
+    assert main(["bench", "serve", "--frame", str(tmp_path / "x.npy")]) == 2
+    assert "--frame needs --intrinsics" in capsys.readouterr().err
+    assert main(["bench", "serve", "--requests", "0"]) == 2
+    assert "must be >= 1" in capsys.readouterr().err
