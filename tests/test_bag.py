@@ -331,3 +331,35 @@ def test_real_frames_bag_equals_npy(tmp_path, shared_data, kind, frame, capsys):
     lines = capsys.readouterr().out.splitlines()
     bag_line, npy_line = lines[0].split(": ", 1)[1], lines[1]
     assert bag_line.rsplit(",", 1)[0] == npy_line.rsplit(",", 1)[0]  # all but the time
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_damaged_bags_never_raise(tmp_path, scenes, kind, capsys):
+    """Truncated or byte-flipped bags: a result, or exactly one ``error:`` line."""
+    rng = np.random.default_rng(0)
+    bag = write_bag(tmp_path / "src", kind, [s.depth for s in scenes[:2]], SMALL)
+    src = bag if kind == "ros1" else next(bag.glob("*.mcap" if kind == "mcap" else "*.db3"))
+    data = src.read_bytes()
+    for trial in range(8):
+        damaged = np.frombuffer(data, dtype=np.uint8).copy()
+        if trial % 2:
+            damaged[rng.integers(len(data), size=20)] = rng.integers(256, size=20)
+        else:
+            damaged = damaged[: rng.integers(len(data))]
+        if kind == "ros1":
+            target = arg = tmp_path / f"t{trial}.bag"
+        else:
+            arg = tmp_path / f"t{trial}"
+            shutil.copytree(bag, arg)
+            target = arg / src.name
+        target.write_bytes(damaged.tobytes())
+        rc = main(["detect", "--bag", str(arg), "--all"])
+        err = capsys.readouterr().err
+        assert rc in (0, 2) and "Traceback" not in err
+        if rc == 2:
+            _error_line_of(err)
+
+
+def _error_line_of(err: str) -> None:
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: "), err

@@ -238,3 +238,21 @@ def test_bench_serve_bad_input(tmp_path, capsys):
     assert "--frame needs --intrinsics" in capsys.readouterr().err
     assert main(["bench", "serve", "--requests", "0"]) == 2
     assert "must be >= 1" in capsys.readouterr().err
+
+
+def test_serve_process_stops_cleanly_on_ctrl_c():
+    import signal
+    import subprocess
+    import sys
+
+    code = "import sys; from skelgrasp.cli import main; sys.exit(main())"
+    proc = subprocess.Popen([sys.executable, "-c", code, "serve", "--http", "127.0.0.1:0"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    line = proc.stdout.readline()
+    assert line.startswith("serving on http://127.0.0.1:")
+    url = line.split()[2]
+    with request.urlopen(f"{url}/health", timeout=10) as resp:
+        assert json.loads(resp.read())["status"] == "ok"
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=30)
+    assert proc.returncode == 0 and err == ""

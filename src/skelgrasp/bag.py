@@ -13,6 +13,8 @@ depth images from ROS drivers are rectified.
 
 from __future__ import annotations
 
+import sqlite3
+import struct
 from bisect import bisect_right
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -131,7 +133,15 @@ def _import_rosbags() -> tuple[Any, Any, tuple[type[BaseException], ...]]:
         raise InputError(
             "reading bags needs the rosbags library: pip install 'skelgrasp[bag]'"
         ) from None
-    errors = (AnyReaderError, Reader1Error, Reader2Error, SerdeError)
+    errors: tuple[type[BaseException], ...] = (
+        AnyReaderError, Reader1Error, Reader2Error, SerdeError,
+    )  # fmt: skip
+    try:  # rosbags reads sqlite3 bags through apsw
+        import apsw
+
+        errors += (apsw.Error,)
+    except ImportError:
+        pass
     return AnyReader, get_typestore(Stores.LATEST), errors
 
 
@@ -146,17 +156,18 @@ def _bag_path(path: Path) -> Path:
 @contextmanager
 def _reading(path: Path, errors: tuple[type[BaseException], ...]) -> Iterator[None]:
     """Turn the reader's exceptions on a corrupt bag into one :class:`InputError`."""
+    caught: tuple[type[BaseException], ...] = (
+        *errors, OSError, EOFError, ValueError, KeyError, IndexError, sqlite3.Error, struct.error,
+    )  # fmt: skip
     try:
         yield
     except InputError:
         raise
-    except (*errors, OSError, EOFError, ValueError, KeyError, IndexError, AssertionError) as exc:
-        detail = str(exc) or type(exc).__name__
+    except caught as exc:
+        detail = " ".join(str(exc).split()) or type(exc).__name__
+        if len(detail) > 200:
+            detail = detail[:200] + " ..."
         raise InputError(f"cannot read bag {str(path)!r}: {detail}") from None
-    except Exception as exc:  # sqlite3, lz4, zstd, struct raise their own types
-        if type(exc).__module__.split(".")[0] in ("sqlite3", "struct", "lz4", "zstandard"):
-            raise InputError(f"cannot read bag {str(path)!r}: {exc}") from None
-        raise
 
 
 def _topics_of(topics: dict[str, Any], msgtype: str) -> list[str]:

@@ -62,8 +62,10 @@ def detect_frames(
     cam_to_base: np.ndarray | None = None,
 ) -> Iterator[tuple[Frame, Detection]]:
     """Detect grasps in every frame, in order; yields ``(frame, detection)``."""
+    from .config import DetectorConfig
     from .detector import detect
 
+    config = config if config is not None else DetectorConfig()
     for frame in frames:
         det = detect(frame.depth_m, frame.intrinsics, config=config, cam_to_base=cam_to_base)
         yield frame, det

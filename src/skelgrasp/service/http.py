@@ -309,6 +309,7 @@ def run(args: argparse.Namespace) -> int:
     host, port = parse_address(args.http)
     sock = _listen(host, port)
     app = make_app(workers=args.workers, max_upload_mb=args.max_upload_mb)
-    print(f"serving on {_url(sock)} (POST /detect, GET /health); Ctrl-C stops", flush=True)
-    web.run_app(app, sock=sock, print=None, access_log=None)
+    line = f"serving on {_url(sock)} (POST /detect, GET /health); Ctrl-C stops"
+    # run_app calls ``print`` once the socket serves and Ctrl-C is handled.
+    web.run_app(app, sock=sock, print=lambda _: print(line, flush=True), access_log=None)
     return 0
