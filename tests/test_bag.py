@@ -110,13 +110,13 @@ def write_bag(path, kind, frames, intr, *, encoding="32FC1", colors=None, extra_
 
 
 def _scene(seed: int):
-    """A tiny noiseless scene with two boxes, 160x120, different per seed."""
+    """A tiny scene with two objects and seeded depth noise, 160x120, different per seed."""
     objects = [
         SceneObject("box", -0.05 + 0.01 * seed, 0.0, 0.3 * seed, (0.08, 0.04, 0.05)),
         SceneObject("cylinder", 0.07, 0.03, 0.0, (0.05, 0.05, 0.06)),
     ]
     return render_scene(objects, intrinsics=SMALL, camera_height_m=0.6,
-                        noise=NoiseModel(enabled=False))  # fmt: skip
+                        noise=NoiseModel(), seed=seed)  # fmt: skip
 
 
 @pytest.fixture(scope="module")
@@ -234,6 +234,24 @@ def test_cli_bag_equals_npy(tmp_path, scenes, kind, capsys):
     assert bag_line.split(": ", 1)[1].rsplit(",", 1)[0] == npy_line.rsplit(",", 1)[0]
 
 
+def test_cli_bag_with_workspace_mask_equals_npy(tmp_path, scenes):
+    bag = write_bag(tmp_path / "b", "mcap", [s.depth for s in scenes], SMALL)
+    np.save(tmp_path / "d.npy", scenes[0].depth)
+    (tmp_path / "cam.json").write_text(json.dumps(SMALL.to_dict()))
+    mask = np.zeros((120, 160), np.uint8)
+    mask[:, 70:] = 255
+    cv2.imwrite(str(tmp_path / "mask.png"), mask)
+    a, b = tmp_path / "a.json", tmp_path / "b.json"
+    argv = ["--workspace-mask", str(tmp_path / "mask.png")]
+    assert main(["detect", "--bag", str(bag), "--json", str(a), *argv]) == 0
+    assert main(["detect", "--depth", str(tmp_path / "d.npy"), "--intrinsics",
+                 str(tmp_path / "cam.json"), "--json", str(b), *argv]) == 0  # fmt: skip
+    assert _without_timing(json.loads(a.read_text())) == _without_timing(json.loads(b.read_text()))
+    unmasked = tmp_path / "c.json"
+    assert main(["detect", "--bag", str(bag), "--json", str(unmasked)]) == 0
+    assert json.loads(unmasked.read_text())["grasps"] != json.loads(a.read_text())["grasps"]
+
+
 @pytest.mark.parametrize("kind", KINDS)
 def test_cli_all_writes_json_lines(tmp_path, scenes, kind, capsys):
     bag = write_bag(tmp_path / "b", kind, [s.depth for s in scenes], SMALL)
@@ -304,7 +322,14 @@ def test_cli_viz_with_colour(tmp_path, scenes):
     viz = tmp_path / "v.png"
     argv = ["detect", "--bag", str(bag), "--color-topic", COLOR, "--viz", str(viz)]
     assert main(argv) == 0
-    assert cv2.imread(str(viz)).shape == (120, 4 * 160, 3)
+    np.save(tmp_path / "d.npy", scenes[0].depth)
+    cv2.imwrite(str(tmp_path / "c.png"), colors[0])
+    (tmp_path / "cam.json").write_text(json.dumps(SMALL.to_dict()))
+    want = tmp_path / "w.png"
+    assert main(["detect", "--depth", str(tmp_path / "d.npy"), "--intrinsics",
+                 str(tmp_path / "cam.json"), "--color", str(tmp_path / "c.png"),
+                 "--viz", str(want)]) == 0  # fmt: skip
+    np.testing.assert_array_equal(cv2.imread(str(viz)), cv2.imread(str(want)))
 
 
 # -- shared real frames ----------------------------------------------------------------

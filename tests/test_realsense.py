@@ -19,18 +19,26 @@ SCALE = 0.001
 PERIOD_MS = 33.0
 
 
-def _scene(seed: int):
+def _scene(seed: int, noise: bool):
     objects = [
         SceneObject("box", -0.05 + 0.01 * seed, 0.0, 0.3 * seed, (0.08, 0.04, 0.05)),
         SceneObject("cylinder", 0.07, 0.03, 0.0, (0.05, 0.05, 0.06)),
     ]
     return render_scene(objects, intrinsics=SMALL, camera_height_m=0.6,
-                        noise=NoiseModel(enabled=False))  # fmt: skip
+                        noise=NoiseModel(enabled=noise), seed=seed)  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def clean():
+    """Noiseless frames: aligning them to an identical colour camera is the identity."""
+    return [_scene(seed, False) for seed in range(3)]
 
 
 @pytest.fixture(scope="module")
 def scenes():
-    return [_scene(seed) for seed in range(3)]
+    """Frames with depth noise and missing pixels, where librealsense's alignment (it
+    splats every pixel's footprint) moves a few depth edges."""
+    return [_scene(seed, True) for seed in range(3)]
 
 
 class SoftwareCamera:
@@ -41,6 +49,7 @@ class SoftwareCamera:
         self.rs, self.depth_units, self.colors = rs, depth_units, colors
         self.stop_after = stop_after
         self.injected = 0
+        self.aligned: dict[int, np.ndarray] = {}  # stamp_ns -> aligned z16 depth
         dev = rs.software_device()
         self.depth_sensor, self.color_sensor = dev.add_sensor("Depth"), dev.add_sensor("Color")
         self.depth_profile = self.depth_sensor.add_video_stream(
@@ -81,7 +90,7 @@ class SoftwareCamera:
         """Inject the next depth/colour pair when nothing is queued, then wait."""
         ready = self.sync.poll_for_frames()
         if ready:
-            return ready
+            return self._record(ready)
         if self.stop_after is not None and self.injected >= self.stop_after:
             raise KeyboardInterrupt  # the user's Ctrl-C
         if self.injected >= len(self.depth_units):
@@ -97,7 +106,16 @@ class SoftwareCamera:
         self._inject(self.color_sensor, self.color_profile.as_video_stream_profile(),
                      self.colors[n], 3, n)  # fmt: skip
         self.injected += 1
-        return self.sync.wait_for_frames(timeout_ms)
+        return self._record(self.sync.wait_for_frames(timeout_ms))
+
+    def _record(self, frameset):
+        """Keep librealsense's own alignment of each complete frameset, as the oracle."""
+        aligned = self.rs.align(self.rs.stream.color).process(frameset)
+        depth = aligned.get_depth_frame()
+        if depth and aligned.get_color_frame():
+            stamp = round(depth.get_timestamp() * 1e6)
+            self.aligned[stamp] = np.asanyarray(depth.get_data()).copy()
+        return frameset
 
     def depth_scale(self):
         return self.depth_sensor.as_depth_sensor().get_depth_scale()
@@ -115,11 +133,11 @@ def _units(scenes):
     return [np.round(s.depth / SCALE).astype(np.uint16) for s in scenes]
 
 
-def test_software_device_frames_are_the_injected_ones(rs, scenes):
+def test_software_device_frames_are_the_injected_ones(rs, clean):
     from skelgrasp.realsense import RealSenseCamera
 
-    units = _units(scenes)
-    colors = [s.color for s in scenes]
+    units = _units(clean)
+    colors = [s.color for s in clean]
     cam = SoftwareCamera(rs, units, colors)
     assert cam.depth_scale() == pytest.approx(SCALE)
     source = RealSenseCamera(cam.wait_for_frames, cam.depth_scale(), timeout_ms=1000)
@@ -137,8 +155,28 @@ def test_software_device_frames_are_the_injected_ones(rs, scenes):
             frame.depth_m, units[n].astype(np.float32) * np.float32(SCALE)
         )
         np.testing.assert_array_equal(frame.color, colors[n])
-        got = detect(frame.depth_m, frame.intrinsics).to_dict(version="x")["grasps"]
-        want = detect(units[n].astype(np.float32) * np.float32(SCALE), SMALL)
+
+
+def test_software_device_detection_equals_detect_on_the_aligned_depth(rs, scenes):
+    from skelgrasp.config import DetectorConfig
+    from skelgrasp.frames import detect_frames
+    from skelgrasp.realsense import RealSenseCamera
+
+    units = _units(scenes)
+    cam = SoftwareCamera(rs, units, [s.color for s in scenes], stop_after=3)
+    source = RealSenseCamera(cam.wait_for_frames, cam.depth_scale())
+    results = []
+    with pytest.raises(KeyboardInterrupt):
+        for frame, det in detect_frames(source.frames(), config=DetectorConfig()):
+            results.append((frame, det))
+    assert len(results) >= 2
+    by_stamp = {round(n * PERIOD_MS * 1e6): n for n in range(len(units))}
+    for frame, det in results:
+        aligned = cam.aligned[frame.stamp_ns]
+        # alignment to an identical camera moves at most a few edge pixels
+        assert np.mean(aligned != units[by_stamp[frame.stamp_ns]]) < 0.02
+        want = detect(aligned.astype(np.float32) * np.float32(SCALE), SMALL)
+        got = det.to_dict(version="x")["grasps"]
         assert got and got == want.to_dict(version="x")["grasps"]
 
 

@@ -131,6 +131,20 @@ def test_png_options_and_transform_equal_the_cli(server, files, tmp_path, demo):
     _same(json.loads(body), want)
 
 
+def test_workspace_mask_and_plan_option_equal_the_cli(server, files, tmp_path):
+    mask = np.zeros((480, 640), np.uint8)
+    mask[:, :320] = 255
+    cv2.imwrite(str(tmp_path / "mask.png"), mask)
+    fields = _fields(files, workspace_mask=tmp_path / "mask.png")
+    for query, options in (("", []), ("?plan_in=camera", ["--plan-in", "camera"])):
+        status, body, _ = post(server.url, fields, query)
+        assert status == 200, body
+        want = _cli_json(tmp_path, "--depth", str(files / "depth.npy"), "--intrinsics",
+                         str(files / "cam.json"), "--workspace-mask", str(tmp_path / "mask.png"),
+                         *options)  # fmt: skip
+        _same(json.loads(body), want)
+
+
 def test_paper_flag_and_gqcnn_intrinsics(server, files, tmp_path, shared_data):
     intr = shared_data / "gqcnn_primesense" / "primesense.intr"
     depth = shared_data / "gqcnn_primesense" / "single_object" / "depth_0.npy"
@@ -141,7 +155,7 @@ def test_paper_flag_and_gqcnn_intrinsics(server, files, tmp_path, shared_data):
     _same(json.loads(body), want)
 
 
-def test_picture_with_colour(server, files):
+def test_picture_with_colour_equals_the_cli(server, files, tmp_path):
     fields = _fields(files, color=files / "color.png")
     req_body, ctype = _form(fields)
     req = request.Request(f"{server.url}/detect/picture", data=req_body,
@@ -149,7 +163,11 @@ def test_picture_with_colour(server, files):
     with request.urlopen(req, timeout=120) as resp:
         assert resp.headers.get_content_type() == "image/png"
         img = cv2.imdecode(np.frombuffer(resp.read(), np.uint8), cv2.IMREAD_COLOR)
-    assert img.shape == (480, 4 * 640, 3)
+    want = tmp_path / "want.png"
+    assert main(["detect", "--depth", str(files / "depth.npy"), "--intrinsics",
+                 str(files / "cam.json"), "--color", str(files / "color.png"),
+                 "--viz", str(want)]) == 0  # fmt: skip
+    np.testing.assert_array_equal(img, cv2.imread(str(want)))
 
 
 def test_concurrent_requests_all_answer_the_same(server, files):

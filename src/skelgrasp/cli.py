@@ -295,7 +295,7 @@ def _run_stream(args: argparse.Namespace, config, cam_to_base) -> int:
         frames = RealSenseCamera.open(serial=args.serial).frames()
     return run_frames(
         frames, config=config, cam_to_base=cam_to_base, every_frame=args.all,
-        json_path=args.json, viz_path=args.viz,
+        workspace_mask=args.workspace_mask, json_path=args.json, viz_path=args.viz,
     )  # fmt: skip
 
 

@@ -60,14 +60,24 @@ def detect_frames(
     *,
     config: DetectorConfig | None = None,
     cam_to_base: np.ndarray | None = None,
+    workspace_mask: Path | None = None,
 ) -> Iterator[tuple[Frame, Detection]]:
-    """Detect grasps in every frame, in order; yields ``(frame, detection)``."""
+    """Detect grasps in every frame, in order; yields ``(frame, detection)``.
+
+    ``workspace_mask`` is a mask PNG (non-zero = workspace) of the frames' size, as
+    ``skelgrasp detect --workspace-mask`` takes it; it is read once.
+    """
     from .config import DetectorConfig
     from .detector import detect
+    from .io import load_mask
 
     config = config if config is not None else DetectorConfig()
+    mask: np.ndarray | None = None
     for frame in frames:
-        det = detect(frame.depth_m, frame.intrinsics, config=config, cam_to_base=cam_to_base)
+        if workspace_mask is not None and (mask is None or mask.shape != frame.depth_m.shape):
+            mask = load_mask(workspace_mask, frame.depth_m.shape)
+        det = detect(frame.depth_m, frame.intrinsics, config=config, cam_to_base=cam_to_base,
+                     workspace_mask=mask)  # fmt: skip
         yield frame, det
 
 
@@ -135,6 +145,7 @@ def run_frames(
     config: DetectorConfig,
     cam_to_base: np.ndarray | None = None,
     every_frame: bool = False,
+    workspace_mask: Path | None = None,
     json_path: Path | None = None,
     viz_path: Path | None = None,
     echo: Callable[[str], None] = print,
@@ -148,10 +159,11 @@ def run_frames(
     """
     from .cli import grasp_line, write_outputs
 
+    options = {"config": config, "cam_to_base": cam_to_base, "workspace_mask": workspace_mask}
     if every_frame and viz_path is not None:
         raise InputError("--viz draws one frame; use --index N instead of --all")
     if not every_frame:
-        for frame, det in detect_frames(frames, config=config, cam_to_base=cam_to_base):
+        for frame, det in detect_frames(frames, **options):
             write_outputs(det, json_path, viz_path, frame.color)
             echo(f"frame {frame.index}{_stamp_text(frame)}: {grasp_line(det)}")
             return 0
@@ -162,7 +174,7 @@ def run_frames(
     writer = JsonLinesWriter(json_path) if json_path is not None else None
     with writer if writer is not None else nullcontext():
         try:
-            for frame, det in detect_frames(frames, config=config, cam_to_base=cam_to_base):
+            for frame, det in detect_frames(frames, **options):
                 if writer is not None:
                     writer.write(_frame_record(frame, det))
                 count += 1

@@ -4,11 +4,12 @@ Endpoints
 ---------
 ``POST /detect`` (``multipart/form-data``)
     Fields ``depth`` (a file ``skelgrasp detect --depth`` reads: ``.npy``, 16-bit
-    ``.png``, ...), ``intrinsics`` (JSON or a gqcnn ``.intr`` file), optionally ``color``
-    and ``cam_to_base`` (as ``--color`` and ``--cam-to-base``). Query parameters are the
-    detector options of ``skelgrasp detect`` with ``_`` for ``-`` (``strategy=pca``,
-    ``paper=true``, ``gripper_opening_m=0.08``, ...), ``depth_scale``, ``depth_kind`` and
-    any number of ``set=GROUP.FIELD=VALUE``. The answer is the JSON document that
+    ``.png``, ...), ``intrinsics`` (JSON or a gqcnn ``.intr`` file), optionally ``color``,
+    ``cam_to_base`` and ``workspace_mask`` (as ``--color``, ``--cam-to-base`` and
+    ``--workspace-mask``). Query parameters are the detector options of ``skelgrasp
+    detect`` with ``_`` for ``-`` (``strategy=pca``, ``paper=true``,
+    ``gripper_opening_m=0.08``, ``plan_in=camera``, ...), ``depth_scale``, ``depth_kind``
+    and any number of ``set=GROUP.FIELD=VALUE``. The answer is the JSON document that
     ``skelgrasp detect --json`` writes.
 ``POST /detect/picture``
     The same, answering with the stages picture (PNG) of ``--viz``.
@@ -44,6 +45,7 @@ FIELDS = {
     "intrinsics": True,
     "color": False,
     "cam_to_base": False,
+    "workspace_mask": False,
 }
 _DEPTH_SUFFIXES = (".npy", ".png", ".tif", ".tiff", ".pcd")
 _MAGIC = {b"\x93NUMPY": ".npy", b"\x89PNG": ".png", b"II*\x00": ".tiff", b"MM\x00*": ".tiff"}
@@ -126,6 +128,8 @@ def _suffix(name: str, data: bytes, field: str) -> str:
         suffix = ".json"  # JSON or gqcnn .intr: both are JSON
     if field == "cam_to_base" and suffix not in (".json", ".npy", ".txt", ".tf"):
         suffix = ".txt"
+    if field == "workspace_mask":
+        suffix = ".png"
     return suffix
 
 
@@ -137,7 +141,7 @@ def detect_request(
     from ..camera import load_intrinsics
     from ..cli import write_outputs
     from ..detector import detect
-    from ..io import load_color, load_depth, load_transform
+    from ..io import load_color, load_depth, load_mask, load_transform
 
     for name, required in FIELDS.items():
         if required and name not in uploads:
@@ -153,7 +157,9 @@ def detect_request(
             paths["depth"], intrinsics=intr, depth_scale=depth_scale, depth_kind=depth_kind
         )
         cam_to_base = load_transform(paths["cam_to_base"]) if "cam_to_base" in paths else None
-        det = detect(depth, intr, config=config, cam_to_base=cam_to_base)
+        mask_path = paths.get("workspace_mask")
+        mask = load_mask(mask_path, depth.shape) if mask_path is not None else None
+        det = detect(depth, intr, config=config, cam_to_base=cam_to_base, workspace_mask=mask)
         color = load_color(paths["color"], det.depth.shape) if "color" in paths else None
         out = Path(tmp) / ("stages.png" if picture else "grasp.json")
         write_outputs(det, None if picture else out, out if picture else None, color)
