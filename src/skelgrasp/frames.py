@@ -159,11 +159,13 @@ def run_frames(
     """
     from .cli import grasp_line, write_outputs
 
-    options = {"config": config, "cam_to_base": cam_to_base, "workspace_mask": workspace_mask}
+    results = detect_frames(
+        frames, config=config, cam_to_base=cam_to_base, workspace_mask=workspace_mask
+    )
     if every_frame and viz_path is not None:
         raise InputError("--viz draws one frame; use --index N instead of --all")
     if not every_frame:
-        for frame, det in detect_frames(frames, **options):
+        for frame, det in results:
             write_outputs(det, json_path, viz_path, frame.color)
             echo(f"frame {frame.index}{_stamp_text(frame)}: {grasp_line(det)}")
             return 0
@@ -174,7 +176,7 @@ def run_frames(
     writer = JsonLinesWriter(json_path) if json_path is not None else None
     with writer if writer is not None else nullcontext():
         try:
-            for frame, det in detect_frames(frames, **options):
+            for frame, det in results:
                 if writer is not None:
                     writer.write(_frame_record(frame, det))
                 count += 1
