@@ -29,6 +29,23 @@ def demo():
 
 
 @pytest.fixture(scope="session")
+def demo_files(tmp_path_factory, demo) -> Path:
+    """The demo frame as files: depth.npy, depth.png (mm), color.png, cam.json, tf.json."""
+    import json
+
+    import cv2
+    import numpy as np
+
+    d = tmp_path_factory.mktemp("demo_files")
+    np.save(d / "depth.npy", demo.depth)
+    cv2.imwrite(str(d / "depth.png"), np.round(demo.depth * 1000).astype(np.uint16))
+    cv2.imwrite(str(d / "color.png"), demo.color)
+    (d / "cam.json").write_text(json.dumps(demo.intrinsics.to_dict()))
+    (d / "tf.json").write_text(json.dumps(demo.cam_to_world.tolist()))
+    return d
+
+
+@pytest.fixture(scope="session")
 def demo_detection(demo):
     from skelgrasp import detect
 

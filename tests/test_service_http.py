@@ -32,14 +32,8 @@ def server():
 
 
 @pytest.fixture(scope="module")
-def files(tmp_path_factory, demo):
-    d = tmp_path_factory.mktemp("inputs")
-    np.save(d / "depth.npy", demo.depth)
-    cv2.imwrite(str(d / "depth.png"), np.round(demo.depth * 1000).astype(np.uint16))
-    cv2.imwrite(str(d / "color.png"), demo.color)
-    (d / "cam.json").write_text(json.dumps(INTR))
-    (d / "tf.json").write_text(json.dumps(demo.cam_to_world.tolist()))
-    return d
+def files(demo_files):
+    return demo_files
 
 
 def _form(fields: dict[str, tuple[str, bytes]]) -> tuple[bytes, str]:
