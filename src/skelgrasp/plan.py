@@ -492,6 +492,11 @@ def build_heightmap(
     border |= _view_edge(intrinsics, support, x0, y1, plan.cell_m, (rows, cols), max(border_px, 1))
     height, known = _fill_pinholes(height, known)
 
+    cam = support.camera_support_m
+    camera_cell = ((cam[0] - x0) / plan.cell_m - 0.5, (y1 - cam[1]) / plan.cell_m - 0.5, cam[2])
+    # Lines of sight are straight in the support frame: hidden heights before any
+    # smooth support is taken off.
+    hidden = hidden_heights(height, known, camera_cell)
     surface = _smooth_support(height, known, plan)
     if support.model == "plane":
         # The cells that lie on the smooth surface near the plane: the seen support.
@@ -501,6 +506,7 @@ def build_heightmap(
         model = "smooth" if deviation > plan.max_deviation_m else "plane"
         if model == "smooth":
             height = np.where(known, height - surface, 0).astype(np.float32)
+            hidden = (hidden - surface).astype(np.float32)
             surface = np.zeros_like(surface)
         support = replace(support, model=model, deviation_m=deviation)
     hull = _support_hull(height, known, support_config.inlier_m)
@@ -515,9 +521,6 @@ def build_heightmap(
         )
     else:
         workspace = _shrink(hull, plan.wall_margin_m / plan.cell_m)
-    cam = support.camera_support_m
-    camera_cell = ((cam[0] - x0) / plan.cell_m - 0.5, (y1 - cam[1]) / plan.cell_m - 0.5, cam[2])
-    hidden = hidden_heights(height, known, camera_cell)
     hm = HeightMap(
         height_m=height,
         known=known,
