@@ -333,3 +333,17 @@ def test_tilting_the_camera_leaves_the_base_frame_grasp_in_place(tilt_deg):
     dyaw = (tilted.yaw_base_rad - level.yaw_base_rad + math.pi / 2) % math.pi - math.pi / 2
     assert abs(dyaw) < math.radians(3)
     np.testing.assert_allclose(tilted.approach_base, [0, 0, -1], atol=1e-3)
+
+
+def test_a_wide_box_top_is_not_taken_for_a_bin_floor():
+    """A 20 x 20 cm box, 3 cm high: a second plane parallel to the table, but with the
+    lower table around it, not walls. The support stays the table."""
+    pose = look_down()
+    det = detect(render([TABLE, (-0.1, 0.1, -0.1, 0.1, 0.0, 0.03)], pose), INTR, cam_to_base=pose)
+    assert not det.support.walled
+    assert abs(det.support.offset_m) == pytest.approx(0.7, abs=1e-3)
+    walled = detect(render([TABLE, (-0.17, 0.17, -0.13, 0.13, 0.0, 0.02),
+                            (-0.17, -0.155, -0.13, 0.13, 0.0, 0.14)] + [
+        (0.155, 0.17, -0.13, 0.13, 0.0, 0.14), (-0.17, 0.17, -0.13, -0.115, 0.0, 0.14),
+        (-0.17, 0.17, 0.115, 0.13, 0.0, 0.14)], pose), INTR, cam_to_base=pose)  # fmt: skip
+    assert walled.support.walled and walled.support.model == "plane"

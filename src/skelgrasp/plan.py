@@ -6,11 +6,13 @@ image knows nothing of the table, a bin's walls, the robot or the camera's tilt,
 3-D and then plans on an orthographic, metric height map of it:
 
 1. **Support** (:func:`find_support`): the table or the bin's floor. With no transform, a
-   RANSAC plane on an evenly spaced sample of the cloud, refined by least squares on its
-   inliers. Under everything the camera sees lies a smooth surface, the grey opening of
-   the height map over a window wider than any object. Where it strays from the plane
-   (a sagging bin, cloth, Cornell's table), the plane does not explain the support and
-   the smooth surface, under the plane's normal, is the support. With
+   RANSAC plane on an evenly spaced sample of the middle of the view, refined by least
+   squares on its inliers; where a second, parallel plane above it has walls standing all
+   around it, that is a bin's floor and the support. Under everything the camera sees
+   lies a smooth surface, the grey opening of the height map over a window wider than
+   any object. Where it strays from the plane (a sagging bin, cloth, Cornell's table),
+   the plane does not explain the support and the smooth surface, under the plane's
+   normal, is the support. With
    ``cam_to_base`` and ``PlanConfig.table_z_m`` the support is the base frame's plane at
    that height, taken as given.
 2. **Height map** (:func:`build_heightmap`): every valid pixel's point in the support frame
@@ -81,6 +83,8 @@ class Support:
     extent_m : (2, 2) float64
         Support-frame ``[[xmin, ymin], [xmax, ymax]]`` of the sampled points on the
         support (of those in the workspace mask, when one is given): where the grid goes.
+    walled : bool
+        The support is a bin's floor: walls stand around it (:func:`find_support`).
     """
 
     model: str
@@ -91,6 +95,7 @@ class Support:
     deviation_m: float
     sample_points: int
     extent_m: np.ndarray
+    walled: bool = False
 
     @property
     def support_to_cam(self) -> np.ndarray:
@@ -109,6 +114,7 @@ class Support:
             "inlier_fraction": round(float(self.inlier_fraction), 4),
             "deviation_m": round(float(self.deviation_m), 4),
             "sample_points": int(self.sample_points),
+            "walled": bool(self.walled),
             "cam_to_support": np.round(self.cam_to_support, 6).tolist(),
         }
 
@@ -216,7 +222,7 @@ def find_support(
         normal = cam_to_support[2, :3].copy()
         offset = float(cam_to_support[2, 3])
         on_plane = np.abs(sample @ normal + offset) <= support.inlier_m
-        model, fraction = "given", float(np.mean(on_plane))
+        model, fraction, walled = "given", float(np.mean(on_plane)), False
     else:
         fit = ransac_plane(sample, support)
         fraction = 0.0 if fit is None else float(np.mean(fit[2]))
@@ -228,6 +234,11 @@ def find_support(
                 "(--plan-in camera)"
             )
         normal, offset, on_plane = fit
+        floor = _bin_floor(sample, normal, offset, support, plan)
+        if floor is not None:  # a bin stands on the table: its floor is the support
+            normal, offset, on_plane = floor
+            fraction = float(np.mean(on_plane))
+        walled = floor is not None or _walls_around(sample, normal, offset, on_plane)
         model, cam_to_support = "plane", _frame_from_plane(normal, offset)
     near = np.abs(sample @ normal + offset) <= plan.extent_band_m
     chosen = near if workspace_mask_px is None else workspace_mask_px.reshape(-1)[sample_px]
@@ -237,7 +248,55 @@ def find_support(
         chosen = np.ones(len(sample), dtype=bool)  # nothing on the plane: all points
     xy = sample[chosen] @ cam_to_support[:2, :3].T + cam_to_support[:2, 3]
     extent = np.stack([xy.min(axis=0), xy.max(axis=0)])
-    return Support(model, cam_to_support, normal, offset, fraction, 0.0, len(sample), extent)
+    return Support(
+        model, cam_to_support, normal, offset, fraction, 0.0, len(sample), extent, walled
+    )
+
+
+_WALL_MIN_M = 0.03  # a bin's wall rises at least this far above its floor
+_WALL_RING_M = 0.04  # and stands within this of the floor's edge
+_BIN_CELL_M = 0.01  # grid of the wall test
+
+
+def _bin_floor(
+    sample: np.ndarray, normal: np.ndarray, offset: float, support: SupportConfig, plan: PlanConfig
+) -> tuple[np.ndarray, float, np.ndarray] | None:
+    """A bin's floor standing on the fitted table: the second plane among the sampled
+    points above the table (parallel to it, at most ``extent_band_m`` above) with walls
+    around it (:func:`_walls_around`), or None."""
+    above = sample @ normal + offset
+    cand = (above > support.inlier_m) & (above < plan.extent_band_m)
+    if cand.sum() < plan.min_plane_fraction * len(sample):
+        return None
+    fit = ransac_plane(sample[cand], support)
+    if fit is None:
+        return None
+    n2, d2, _ = fit
+    on2 = np.abs(sample @ n2 + d2) <= support.inlier_m
+    parallel = float(n2 @ normal) > np.cos(np.radians(5.0))
+    if not parallel or on2.sum() < plan.min_plane_fraction * len(sample):
+        return None
+    return (n2, d2, on2) if _walls_around(sample, n2, d2, on2) else None
+
+
+def _walls_around(sample: np.ndarray, normal: np.ndarray, offset: float, on: np.ndarray) -> bool:
+    """Whether walls surround a plane's inliers: most sampled points within
+    ``_WALL_RING_M`` outside their convex hull stand ``_WALL_MIN_M`` above the plane. A
+    large box's top has the lower table around it instead."""
+    frame = _frame_from_plane(normal, offset)
+    local = sample @ frame[:3, :3].T + frame[:3, 3]
+    lo = local[on, :2].min(axis=0) - 2 * _WALL_RING_M
+    cells = np.floor((local[:, :2] - lo) / _BIN_CELL_M).astype(np.int64)
+    pad = int(4 * _WALL_RING_M / _BIN_CELL_M)
+    cols, rows = (int(v) + 1 + pad for v in cells[on].max(axis=0))
+    hull = np.zeros((rows, cols), dtype=np.uint8)
+    cv2.fillConvexPoly(hull, cv2.convexHull(cells[on].astype(np.int32)), 1)
+    k = int(round(_WALL_RING_M / _BIN_CELL_M))
+    grown = cv2.dilate(hull, np.ones((2 * k + 1, 2 * k + 1), np.uint8))
+    inside = (cells[:, 0] >= 0) & (cells[:, 1] >= 0) & (cells[:, 0] < cols) & (cells[:, 1] < rows)
+    c = np.where(inside[:, None], cells, 0)
+    ring = inside & (grown[c[:, 1], c[:, 0]] > 0) & (hull[c[:, 1], c[:, 0]] == 0)
+    return bool(ring.sum() >= 10 and np.mean(local[ring, 2] > _WALL_MIN_M) > 0.5)
 
 
 @dataclass(frozen=True, eq=False)
@@ -502,6 +561,8 @@ def build_heightmap(
         # The cells that lie on the smooth surface near the plane: the seen support.
         on = known & (np.abs(height - surface) <= support_config.inlier_m)
         on &= np.abs(height) <= plan.extent_band_m
+        if support.walled:  # the table around a bin is not its floor
+            on &= _support_hull(height, known, support_config.inlier_m)
         deviation = float(np.median(np.abs(surface[on]))) if on.any() else 0.0
         model = "smooth" if deviation > plan.max_deviation_m else "plane"
         if model == "smooth":
