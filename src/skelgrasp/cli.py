@@ -24,7 +24,14 @@ _PLUGINS = {
     ("bench", "speed"): "skelgrasp.bench.speed",
     ("bench", "sim"): "skelgrasp.sim.cli",
     ("eval", None): "skelgrasp.eval.cli",
+    ("gripper", None): "skelgrasp.robot.cli",
+    ("arm", None): "skelgrasp.robot.cli",
+    ("run", None): "skelgrasp.robot.cli",
 }
+
+
+# Plugin modules serving several groups name their adders after the group.
+_OWN_ADDER = ("gripper", "arm", "run")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -105,6 +112,12 @@ def _build_parser() -> _Parser:
         gsub = gp.add_subparsers(dest="bench_command", required=True, parser_class=_Parser)
         for name in ("speed", "sim"):
             _plugin_arguments(gsub.add_parser(name, help=f"{name} benchmark"), group, name)
+    for group, helptext in (
+        ("gripper", "bring up a gripper: home, move, grip, release, state"),
+        ("arm", "bring up an arm: print its TCP pose"),
+        ("run", "the pick-and-place loop on a cell (docs/robot.md)"),
+    ):
+        _plugin_arguments(sub.add_parser(group, help=helptext), group, None)
     return parser
 
 
@@ -114,7 +127,7 @@ def _plugin_arguments(p: argparse.ArgumentParser, group: str, name: str | None) 
     except ImportError:
         p.set_defaults(_plugin_missing=f"{group} {name or ''}".strip())
         return
-    module.add_arguments(p)
+    getattr(module, f"add_{group}_arguments" if group in _OWN_ADDER else "add_arguments")(p)
     p.set_defaults(_plugin=module)
 
 

@@ -1,0 +1,382 @@
+"""The cell configuration of ``skelgrasp run``: one YAML file, fully validated up front.
+
+Everything is checked before the first motion: unknown or missing keys, wrong types,
+backends that do not exist, files that do not load, and poses (view, tote) outside the
+workspace box or below the z floor. A problem is one :class:`InputError` naming the key
+(``poses.view.xyz_m``) and what was expected. docs/robot.md shows a complete file.
+Relative paths are relative to the YAML file's folder.
+"""
+
+from __future__ import annotations
+
+import glob
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..camera import Intrinsics, load_intrinsics
+from ..config import DetectorConfig
+from ..errors import InputError
+from ..transforms import check_transform
+from .poses import matrix_from_ur_pose, pose_from_xyz_rpy, top_down_pose
+
+__all__ = [
+    "BACKENDS",
+    "CAMERA_SOURCES",
+    "CameraSettings",
+    "CellConfig",
+    "GripperSettings",
+    "MotionSettings",
+    "Workspace",
+    "load_cell_config",
+    "parse_cell_config",
+]
+
+BACKENDS = ("sim", "ur")
+GRIPPERS = {"sim": ("sim",), "ur": ("wsg50",)}
+CAMERA_SOURCES = ("files", "realsense", "ros", "sim")
+
+
+@dataclass(frozen=True)
+class Workspace:
+    """An axis-aligned box in the base frame, and a floor no TCP goes below."""
+
+    min_m: tuple[float, float, float]
+    max_m: tuple[float, float, float]
+    z_floor_m: float
+
+    def violation(self, tcp_to_base: np.ndarray) -> str | None:
+        """Why a TCP pose is not allowed, or None when it is."""
+        p = np.asarray(tcp_to_base)[:3, 3]
+        if p[2] < self.z_floor_m:
+            return f"z = {p[2]:.4f} m is below the floor z_floor_m = {self.z_floor_m} m"
+        for k, axis in enumerate("xyz"):
+            if not self.min_m[k] <= p[k] <= self.max_m[k]:
+                return (
+                    f"{axis} = {p[k]:.4f} m is outside the workspace "
+                    f"[{self.min_m[k]}, {self.max_m[k]}] m"
+                )
+        return None
+
+
+@dataclass(frozen=True)
+class GripperSettings:
+    type: str
+    host: str | None = None
+    port: int = 1000
+    timeout_s: float = 3.0
+    motion_timeout_s: float = 10.0
+    max_opening_m: float = 0.10
+    force_n: float = 20.0
+    speed_m_s: float = 0.05
+
+
+@dataclass(frozen=True)
+class MotionSettings:
+    """Speeds and the geometry of the pick (metres above / below the grasp point)."""
+
+    speed_m_s: float = 0.25
+    accel_m_s2: float = 1.2
+    approach_speed_m_s: float = 0.05
+    pregrasp_height_m: float = 0.10
+    lift_height_m: float = 0.20
+    grasp_depth_m: float = 0.03
+    grasp_depth_fraction: float = 0.5
+    opening_margin_m: float = 0.01
+    grip_clearance_m: float = 0.02
+
+
+@dataclass(frozen=True)
+class CameraSettings:
+    source: str
+    files: tuple[Path, ...] = ()
+    intrinsics: Intrinsics | None = None
+    depth_scale: float = 0.001
+    serial: str | None = None
+    depth_topic: str = "/camera/depth/image_rect_raw"
+    info_topic: str = "/camera/depth/camera_info"
+    timeout_s: float = 5.0
+
+
+@dataclass(frozen=True)
+class CellConfig:
+    """A validated cell. Exactly one of ``cam_to_ee`` (camera on the wrist) and
+    ``cam_to_base`` (fixed camera) is set, except for ``backend: sim`` where the scene
+    gives the camera pose."""
+
+    backend: str
+    camera: CameraSettings
+    gripper: GripperSettings
+    view_pose: np.ndarray
+    tote_pose: np.ndarray
+    workspace: Workspace
+    motion: MotionSettings = field(default_factory=MotionSettings)
+    arm_host: str | None = None
+    cam_to_ee: np.ndarray | None = None
+    cam_to_base: np.ndarray | None = None
+    detector: DetectorConfig = field(default_factory=DetectorConfig)
+    csv: Path = Path("picks.csv")
+    max_failures_in_row: int = 2
+    sim_seed: int = 0
+    sim_objects: int = 5
+    sim_noise: bool = True
+
+
+# ---- small typed readers ------------------------------------------------------------
+
+
+def _mapping(value: Any, where: str, allowed: set[str], required: set[str] = frozenset()) -> dict:
+    if not isinstance(value, dict):
+        raise InputError(f"{where} must be a mapping, got {type(value).__name__}")
+    unknown = sorted(set(map(str, value)) - allowed)
+    if unknown:
+        raise InputError(
+            f"{where}: unknown key {unknown[0]!r} (allowed: {', '.join(sorted(allowed))})"
+        )
+    missing = sorted(required - set(value))
+    if missing:
+        raise InputError(f"{where}: missing key {missing[0]!r}")
+    return value
+
+
+def _number(
+    value: Any, where: str, *, positive: bool = False, minimum: float | None = None
+) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise InputError(f"{where} must be a number, got {value!r}")
+    if positive and not value > 0:
+        raise InputError(f"{where} must be positive, got {value!r}")
+    if minimum is not None and value < minimum:
+        raise InputError(f"{where} must be at least {minimum}, got {value!r}")
+    return float(value)
+
+
+def _vector(value: Any, where: str, n: int) -> tuple[float, ...]:
+    if not isinstance(value, (list, tuple)) or len(value) != n:
+        raise InputError(f"{where} must be a list of {n} numbers, got {value!r}")
+    return tuple(_number(v, f"{where}[{i}]") for i, v in enumerate(value))
+
+
+def _string(value: Any, where: str) -> str:
+    if not isinstance(value, str) or not value:
+        raise InputError(f"{where} must be a non-empty string, got {value!r}")
+    return value
+
+
+def _choice(value: Any, where: str, choices: tuple[str, ...]) -> str:
+    if value not in choices:
+        raise InputError(f"{where} must be one of {', '.join(choices)}; got {value!r}")
+    return str(value)
+
+
+def _pose(value: Any, where: str) -> np.ndarray:
+    d = _mapping(value, where, {"xyz_m", "rpy_rad", "yaw_rad", "ur_pose"})
+    if "ur_pose" in d:
+        if len(d) > 1:
+            raise InputError(f"{where}: give ur_pose alone, or xyz_m with rpy_rad or yaw_rad")
+        return matrix_from_ur_pose(_vector(d["ur_pose"], f"{where}.ur_pose", 6))
+    if "xyz_m" not in d:
+        raise InputError(f"{where}: missing key 'xyz_m' (or give ur_pose)")
+    xyz = _vector(d["xyz_m"], f"{where}.xyz_m", 3)
+    if ("rpy_rad" in d) == ("yaw_rad" in d):
+        raise InputError(f"{where}: give exactly one of rpy_rad (any orientation) or yaw_rad "
+                         "(pointing straight down)")  # fmt: skip
+    if "yaw_rad" in d:
+        return top_down_pose(xyz, _number(d["yaw_rad"], f"{where}.yaw_rad"))
+    return pose_from_xyz_rpy(xyz, _vector(d["rpy_rad"], f"{where}.rpy_rad", 3))
+
+
+def _transform(value: Any, where: str, folder: Path) -> np.ndarray:
+    if isinstance(value, str):
+        from ..io import load_transform
+
+        return load_transform(folder / value)
+    try:
+        return check_transform(np.asarray(value, dtype=np.float64), where)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"{where} must be a 4x4 matrix or a file name: {exc}") from None
+
+
+def _intrinsics(value: Any, where: str, folder: Path) -> Intrinsics:
+    if isinstance(value, str):
+        return load_intrinsics(folder / value)
+    d = _mapping(value, where, {"fx", "fy", "cx", "cy", "width", "height"},
+                 {"fx", "fy", "cx", "cy", "width", "height"})  # fmt: skip
+    size = {k: d[k] for k in ("width", "height")}
+    for k, v in size.items():
+        if isinstance(v, bool) or not isinstance(v, int) or v <= 0:
+            raise InputError(f"{where}.{k} must be a positive integer, got {v!r}")
+    nums = {k: _number(d[k], f"{where}.{k}", positive=True) for k in ("fx", "fy", "cx", "cy")}
+    return Intrinsics(nums["fx"], nums["fy"], nums["cx"], nums["cy"], size["width"], size["height"])
+
+
+# ---- sections -----------------------------------------------------------------------
+
+
+def _camera(value: Any, folder: Path, backend: str) -> CameraSettings:
+    keys = {"source", "files", "intrinsics", "depth_scale", "serial", "depth_topic",
+            "info_topic", "timeout_s"}  # fmt: skip
+    d = _mapping(value, "camera", keys, {"source"})
+    source = _choice(d["source"], "camera.source", CAMERA_SOURCES)
+    if (source == "sim") != (backend == "sim"):
+        raise InputError("camera.source sim goes with backend sim, and only with it")
+    kw: dict[str, Any] = {"source": source}
+    if source == "files":
+        for key in ("files", "intrinsics"):
+            if key not in d:
+                raise InputError(f"camera: missing key {key!r} (camera.source files)")
+        patterns = d["files"] if isinstance(d["files"], list) else [d["files"]]
+        paths: list[Path] = []
+        for i, pattern in enumerate(patterns):
+            text = _string(pattern, f"camera.files[{i}]")
+            matched = sorted(glob.glob(str(folder / text)))
+            if not matched:
+                raise InputError(f"camera.files[{i}]: no file matches {text!r}")
+            paths.extend(Path(p) for p in matched)
+        kw["files"] = tuple(paths)
+        kw["intrinsics"] = _intrinsics(d["intrinsics"], "camera.intrinsics", folder)
+        if "depth_scale" in d:
+            kw["depth_scale"] = _number(d["depth_scale"], "camera.depth_scale", positive=True)
+    if source == "realsense" and "serial" in d:
+        kw["serial"] = str(d["serial"])
+    if source == "ros":
+        for key in ("depth_topic", "info_topic"):
+            if key in d:
+                kw[key] = _string(d[key], f"camera.{key}")
+    if "timeout_s" in d:
+        kw["timeout_s"] = _number(d["timeout_s"], "camera.timeout_s", positive=True)
+    return CameraSettings(**kw)
+
+
+def _gripper(value: Any, backend: str) -> GripperSettings:
+    d = _mapping(value, "gripper", {"type", "host", "port", "timeout_s", "motion_timeout_s",
+                                    "max_opening_m", "force_n", "speed_m_s"})  # fmt: skip
+    allowed = GRIPPERS[backend]
+    kind = _choice(d.get("type", allowed[0]), "gripper.type", allowed)
+    kw: dict[str, Any] = {"type": kind}
+    if kind == "wsg50":
+        if "host" not in d:
+            raise InputError("gripper: missing key 'host' (gripper.type wsg50)")
+        kw["host"] = _string(d["host"], "gripper.host")
+        if "port" in d:
+            port = d["port"]
+            if isinstance(port, bool) or not isinstance(port, int) or not 0 < port < 65536:
+                raise InputError(f"gripper.port must be a TCP port number, got {port!r}")
+            kw["port"] = port
+    for key in ("timeout_s", "motion_timeout_s", "max_opening_m", "force_n", "speed_m_s"):
+        if key in d:
+            kw[key] = _number(d[key], f"gripper.{key}", positive=True)
+    return GripperSettings(**kw)
+
+
+def _motion(value: Any) -> MotionSettings:
+    names = set(MotionSettings.__dataclass_fields__)
+    d = _mapping(value, "motion", names)
+    kw = {k: _number(v, f"motion.{k}", positive=True) for k, v in d.items()}
+    if kw.get("grasp_depth_fraction", 0.5) > 1:
+        raise InputError("motion.grasp_depth_fraction must be at most 1")
+    return MotionSettings(**kw)
+
+
+def _workspace(value: Any) -> Workspace:
+    d = _mapping(
+        value, "workspace", {"min_m", "max_m", "z_floor_m"}, {"min_m", "max_m", "z_floor_m"}
+    )
+    lo, hi = _vector(d["min_m"], "workspace.min_m", 3), _vector(d["max_m"], "workspace.max_m", 3)
+    if not all(a < b for a, b in zip(lo, hi)):
+        raise InputError(f"workspace.min_m {list(lo)} must be below max_m {list(hi)} on every axis")
+    return Workspace(lo, hi, _number(d["z_floor_m"], "workspace.z_floor_m"))  # type: ignore[arg-type]
+
+
+def parse_cell_config(data: Any, folder: Path = Path(".")) -> CellConfig:
+    """Validate a parsed YAML document; ``folder`` anchors relative paths."""
+    top = _mapping(
+        data,
+        "config",
+        {"backend", "arm", "gripper", "camera", "hand_eye", "poses", "motion", "workspace",
+         "log", "detector", "sim", "max_failures_in_row"},
+        {"backend", "camera", "poses", "workspace"},
+    )  # fmt: skip
+    backend = _choice(top["backend"], "backend", BACKENDS)
+    camera = _camera(top["camera"], folder, backend)
+    gripper = _gripper(top.get("gripper", {}), backend)
+    poses = _mapping(top["poses"], "poses", {"view", "tote"}, {"view", "tote"})
+    view, tote = _pose(poses["view"], "poses.view"), _pose(poses["tote"], "poses.tote")
+    workspace = _workspace(top["workspace"])
+    for name, pose in (("view", view), ("tote", tote)):
+        why = workspace.violation(pose)
+        if why:
+            raise InputError(f"poses.{name}: {why}")
+    kw: dict[str, Any] = {}
+    if backend == "ur":
+        arm = _mapping(top.get("arm"), "arm", {"host"}, {"host"}) if "arm" in top else None
+        if arm is None:
+            raise InputError("config: missing key 'arm' (backend ur needs arm.host)")
+        kw["arm_host"] = _string(arm["host"], "arm.host")
+        if "hand_eye" not in top:
+            raise InputError("config: missing key 'hand_eye' (cam_to_ee or cam_to_base)")
+    elif "arm" in top:
+        raise InputError("arm: not used with backend sim; remove it")
+    if "hand_eye" in top:
+        if backend == "sim":
+            raise InputError("hand_eye: the simulated scene fixes the camera pose; remove it")
+        he = _mapping(top["hand_eye"], "hand_eye", {"cam_to_ee", "cam_to_base"})
+        if len(he) != 1:
+            raise InputError("hand_eye: give exactly one of cam_to_ee (wrist camera) or "
+                             "cam_to_base (fixed camera)")  # fmt: skip
+        key = next(iter(he))
+        kw[key] = _transform(he[key], f"hand_eye.{key}", folder)
+    if "motion" in top:
+        kw["motion"] = _motion(top["motion"])
+    if "log" in top:
+        log = _mapping(top["log"], "log", {"csv"})
+        if "csv" in log:
+            kw["csv"] = folder / _string(log["csv"], "log.csv")
+    if "detector" in top:
+        det = _mapping(top["detector"], "detector", {"strategy", "paper"})
+        strategy = _choice(det.get("strategy", "skeleton"), "detector.strategy",
+                           ("skeleton", "centroid", "pca"))  # fmt: skip
+        paper = det.get("paper", False)
+        if not isinstance(paper, bool):
+            raise InputError(f"detector.paper must be true or false, got {paper!r}")
+        kw["detector"] = DetectorConfig.paper(strategy) if paper else DetectorConfig(strategy)
+    if "sim" in top:
+        if backend != "sim":
+            raise InputError("sim: only used with backend sim; remove it")
+        s = _mapping(top["sim"], "sim", {"seed", "objects", "noise"})
+        for key, lo in (("seed", 0), ("objects", 1)):
+            if key in s:
+                v = s[key]
+                if isinstance(v, bool) or not isinstance(v, int) or v < lo:
+                    raise InputError(f"sim.{key} must be an integer >= {lo}, got {v!r}")
+                kw[f"sim_{key}"] = v
+        if "noise" in s:
+            if not isinstance(s["noise"], bool):
+                raise InputError(f"sim.noise must be true or false, got {s['noise']!r}")
+            kw["sim_noise"] = s["noise"]
+    if "max_failures_in_row" in top:
+        v = top["max_failures_in_row"]
+        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+            raise InputError(f"max_failures_in_row must be an integer >= 1, got {v!r}")
+        kw["max_failures_in_row"] = v
+    return CellConfig(backend, camera, gripper, view, tote, workspace, **kw)
+
+
+def load_cell_config(path: str | Path) -> CellConfig:
+    """Read and validate a cell YAML file."""
+    path = Path(path)
+    try:
+        import yaml
+    except ImportError:
+        raise InputError("skelgrasp run needs PyYAML: pip install 'skelgrasp[robot]'") from None
+    if not path.is_file():
+        raise InputError(f"config file {str(path)!r} does not exist")
+    try:
+        data = yaml.safe_load(path.read_text())
+    except (yaml.YAMLError, UnicodeDecodeError) as exc:
+        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise InputError(f"cannot parse {str(path)!r} as YAML: {first}") from None
+    return parse_cell_config(data, path.parent)
