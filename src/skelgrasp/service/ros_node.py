@@ -1,0 +1,215 @@
+"""The ROS 1 vision node: the ``~detect_grasps`` service and a topic mode.
+
+Service ``~detect_grasps`` (``skelgrasp_ros/DetectGrasps``): a depth image, its camera
+info and an optional colour image in; every object's best grasp out, in the depth
+image's frame, with a ``reason`` when there is none. A bad request (unknown encoding,
+sizes that disagree) is answered with no grasp and the error as the reason, and the node
+keeps serving.
+
+Topic mode (``~mode: topic`` or ``both``): ``depth`` and ``camera_info`` are
+synchronized by stamp; each pair publishes the best grasp on ``~best_grasp``
+(``geometry_msgs/PoseStamped``) and every grasp on ``~markers``
+(``visualization_msgs/MarkerArray``: one box per grasp, opening x finger width).
+
+The message classes come from a catkin build of ``ros/skelgrasp_ros`` when there is
+one; otherwise genpy generates them from the package's ``.msg``/``.srv`` files into a
+cache folder (``$SKELGRASP_ROS_GEN_DIR``, default ``~/.cache/skelgrasp/ros``), which is
+what a plain Debian ROS install (no catkin workspace) needs.
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from ..errors import InputError
+from .ros_msgs import depth_from_image, intrinsics_from_camera_info, pose_fields_from_matrix
+
+__all__ = ["generate_interfaces", "load_interfaces", "main"]
+
+PACKAGE = "skelgrasp_ros"
+_DEPENDENCIES = ("std_msgs", "geometry_msgs", "sensor_msgs")
+
+
+def _msg_dirs(package: str) -> list[str]:
+    """Folders holding ``package``'s .msg files: ROS_PACKAGE_PATH, then the Debian and
+    ROS-distribution locations."""
+    roots = [p for p in os.environ.get("ROS_PACKAGE_PATH", "").split(os.pathsep) if p]
+    roots += ["/usr/share", *sorted(str(p) for p in Path("/opt/ros").glob("*/share"))]
+    return [str(Path(r) / package / "msg") for r in roots if (Path(r) / package / "msg").is_dir()]
+
+
+def generate_interfaces(package_dir: Path, out_dir: Path) -> Path:
+    """Generate the Python classes of ``package_dir``'s msg/ and srv/ into
+    ``out_dir/skelgrasp_ros``; return ``out_dir`` (to put on ``sys.path``)."""
+    from genpy.generate_initpy import write_modules
+    from genpy.generator import MsgGenerator, SrvGenerator
+
+    search = {PACKAGE: [str(package_dir / "msg")]}
+    for dep in _DEPENDENCIES:
+        dirs = _msg_dirs(dep)
+        if not dirs:
+            deb = "ros-" + dep.replace("_", "-")
+            raise InputError(
+                f"cannot find the {dep} message definitions (Debian: apt install {deb})"
+            )
+        search[dep] = dirs
+    root = out_dir / PACKAGE
+    for kind, gen in (("msg", MsgGenerator()), ("srv", SrvGenerator())):
+        files = sorted(str(p) for p in (package_dir / kind).glob(f"*.{kind}"))
+        target = root / kind
+        target.mkdir(parents=True, exist_ok=True)
+        if gen.generate_messages(PACKAGE, files, str(target), search):
+            raise InputError(f"genpy could not generate the {kind} files of {package_dir}")
+        write_modules(str(target))
+    (root / "__init__.py").write_text("")
+    return out_dir
+
+
+def load_interfaces(package_dir: Path | None) -> tuple[Any, Any]:
+    """The ``skelgrasp_ros.msg`` and ``skelgrasp_ros.srv`` modules (built or generated)."""
+    try:
+        return importlib.import_module(f"{PACKAGE}.msg"), importlib.import_module(f"{PACKAGE}.srv")
+    except ImportError:
+        if package_dir is None:
+            raise
+    cache = Path(os.environ.get("SKELGRASP_ROS_GEN_DIR", Path.home() / ".cache/skelgrasp/ros"))
+    sys.path.insert(0, str(generate_interfaces(package_dir, cache)))
+    for name in [m for m in sys.modules if m == PACKAGE or m.startswith(PACKAGE + ".")]:
+        del sys.modules[name]
+    return importlib.import_module(f"{PACKAGE}.msg"), importlib.import_module(f"{PACKAGE}.srv")
+
+
+class GraspNode:
+    """Runs :func:`skelgrasp.detect` on ROS messages; see the module docstring."""
+
+    def __init__(self, rospy: Any, msg: Any, srv: Any, *, strategy: str) -> None:
+        from ..config import DetectorConfig
+
+        self.rospy, self.msg, self.srv = rospy, msg, srv
+        self.config = DetectorConfig(strategy)
+
+    def detect(self, depth_msg: Any, info_msg: Any):
+        from ..detector import detect
+
+        intr = intrinsics_from_camera_info(info_msg)
+        depth = depth_from_image(depth_msg)
+        if depth.shape != (intr.height, intr.width):
+            raise InputError(
+                f"depth image is {depth.shape[0]}x{depth.shape[1]} but the camera info says "
+                f"{intr.height}x{intr.width}"
+            )
+        return detect(depth, intr, config=self.config)
+
+    def grasp_messages(self, det: Any, header: Any) -> list[Any]:
+        out = []
+        for g in det.grasps:
+            m = self.msg.Grasp()
+            m.pose.header = header
+            f = pose_fields_from_matrix(g.pose_cam)
+            p, q = m.pose.pose.position, m.pose.pose.orientation
+            p.x, p.y, p.z = f["position"]
+            q.x, q.y, q.z, q.w = f["orientation"]
+            m.opening_m, m.grasp_depth_m = float(g.opening_m), float(g.grasp_depth_m)
+            m.score = 1.0 / (1.0 + float(g.centroid_distance_px))
+            m.u_px, m.v_px, m.angle_rad = float(g.u_px), float(g.v_px), float(g.angle_rad)
+            m.object_id = int(g.object_id)
+            out.append(m)
+        return out
+
+    def handle_service(self, req: Any) -> Any:
+        res = self.srv.DetectGraspsResponse()
+        start = time.perf_counter()
+        try:
+            det = self.detect(req.depth, req.info)
+        except InputError as exc:
+            res.reason = f"error: {exc}"
+            self.rospy.logwarn("skelgrasp: bad request: %s", exc)
+            return res
+        res.grasps = self.grasp_messages(det, req.depth.header)
+        res.reason = det.reason or ""
+        res.detect_ms = (time.perf_counter() - start) * 1000.0
+        return res
+
+    def start_topics(self) -> None:
+        import message_filters
+        from geometry_msgs.msg import PoseStamped
+        from sensor_msgs.msg import CameraInfo, Image
+        from visualization_msgs.msg import Marker, MarkerArray
+
+        rospy = self.rospy
+        self._pose_pub = rospy.Publisher("~best_grasp", PoseStamped, queue_size=1)
+        self._marker_pub = rospy.Publisher("~markers", MarkerArray, queue_size=1)
+        self._Marker, self._MarkerArray = Marker, MarkerArray
+        depth_sub = message_filters.Subscriber("depth", Image)
+        info_sub = message_filters.Subscriber("camera_info", CameraInfo)
+        self._sync = message_filters.TimeSynchronizer([depth_sub, info_sub], 5)
+        self._sync.registerCallback(self.handle_frame)
+
+    def handle_frame(self, depth_msg: Any, info_msg: Any) -> None:
+        try:
+            det = self.detect(depth_msg, info_msg)
+        except InputError as exc:
+            self.rospy.logwarn("skelgrasp: skipped a frame: %s", exc)
+            return
+        grasps = self.grasp_messages(det, depth_msg.header)
+        markers = self._MarkerArray()
+        clear = self._Marker()
+        clear.action = self._Marker.DELETEALL
+        markers.markers.append(clear)
+        for i, (g, m) in enumerate(zip(det.grasps, grasps)):
+            box = self._Marker()
+            box.header = depth_msg.header
+            box.ns, box.id, box.type, box.action = (
+                "skelgrasp",
+                i,
+                self._Marker.CUBE,
+                self._Marker.ADD,
+            )
+            box.pose = m.pose.pose
+            box.scale.x = float(g.opening_m)
+            box.scale.y = float(self.config.gripper.finger_width_m)
+            box.scale.z = 0.005
+            box.color.r, box.color.g, box.color.b, box.color.a = (
+                (0.1, 0.9, 0.1, 0.8) if i == 0 else (0.9, 0.6, 0.1, 0.5)
+            )
+            markers.markers.append(box)
+        self._marker_pub.publish(markers)
+        if grasps:
+            self._pose_pub.publish(grasps[0].pose)
+        else:
+            self.rospy.loginfo("skelgrasp: no grasp: %s", det.reason)
+
+
+def main(argv: list[str] | None = None, *, package_dir: Path | None = None) -> int:
+    """Run the node (``rosrun skelgrasp_ros skelgrasp_node``); blocks until shutdown."""
+    try:
+        import rospy
+    except ImportError:
+        print("error: the ROS node needs rospy (see docs/robot.md)", file=sys.stderr)
+        return 2
+    try:
+        msg, srv = load_interfaces(package_dir)
+    except InputError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    rospy.init_node("skelgrasp", argv=argv)
+    mode = rospy.get_param("~mode", "service")
+    strategy = rospy.get_param("~strategy", "skeleton")
+    if mode not in ("service", "topic", "both") or strategy not in ("skeleton", "centroid", "pca"):
+        rospy.logerr(
+            "skelgrasp: ~mode must be service|topic|both and ~strategy skeleton|centroid|pca"
+        )
+        return 2
+    node = GraspNode(rospy, msg, srv, strategy=strategy)
+    if mode in ("service", "both"):
+        rospy.Service("~detect_grasps", srv.DetectGrasps, node.handle_service)
+    if mode in ("topic", "both"):
+        node.start_topics()
+    rospy.loginfo("skelgrasp: ready (%s mode)", mode)
+    rospy.spin()
+    return 0

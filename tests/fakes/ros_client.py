@@ -1,0 +1,94 @@
+"""A rospy client for the node tests: ``ros_client.py service|topic DEPTH.npy INTR.json N``.
+
+Sends the depth frame (32FC1 metres, or 16UC1 millimetres with ``service16``) and prints
+one JSON line: the grasps the node returned and the latency of each service call.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import rospy
+from sensor_msgs.msg import CameraInfo, Image
+
+from skelgrasp.service.ros_msgs import image_fields_from_depth
+from skelgrasp.service.ros_node import load_interfaces
+
+PACKAGE_DIR = Path(__file__).resolve().parents[2] / "ros" / "skelgrasp_ros"
+
+
+def _messages(depth_path: str, intr_path: str, encoding: str) -> tuple[Image, CameraInfo]:
+    depth = np.load(depth_path)
+    intr = json.loads(Path(intr_path).read_text())
+    image = Image(**image_fields_from_depth(depth, encoding))
+    image.header.frame_id = "camera_depth_optical_frame"
+    info = CameraInfo(width=intr["width"], height=intr["height"])
+    info.K = [intr["fx"], 0, intr["cx"], 0, intr["fy"], intr["cy"], 0, 0, 1]
+    info.header.frame_id = image.header.frame_id
+    return image, info
+
+
+def _grasps(grasps) -> list[dict]:
+    return [
+        {"position": [g.pose.pose.position.x, g.pose.pose.position.y, g.pose.pose.position.z],
+         "orientation": [g.pose.pose.orientation.x, g.pose.pose.orientation.y,
+                         g.pose.pose.orientation.z, g.pose.pose.orientation.w],
+         "frame_id": g.pose.header.frame_id, "opening_m": g.opening_m, "score": g.score,
+         "u_px": g.u_px, "v_px": g.v_px}
+        for g in grasps
+    ]  # fmt: skip
+
+
+def main() -> None:
+    mode, depth_path, intr_path, n = sys.argv[1], sys.argv[2], sys.argv[3], int(sys.argv[4])
+    _, srv = load_interfaces(PACKAGE_DIR)
+    rospy.init_node("skelgrasp_test_client", anonymous=True, disable_signals=True)
+    encoding = "16UC1" if mode == "service16" else "32FC1"
+    image, info = _messages(depth_path, intr_path, encoding)
+    out: dict = {}
+    if mode.startswith("service"):
+        rospy.wait_for_service("/skelgrasp/detect_grasps", timeout=60)
+        call = rospy.ServiceProxy("/skelgrasp/detect_grasps", srv.DetectGrasps, persistent=True)
+        latencies, res = [], None
+        for _ in range(n):
+            t0 = time.perf_counter()
+            res = call(depth=image, info=info, color=Image())
+            latencies.append((time.perf_counter() - t0) * 1000.0)
+        bad = Image(**image_fields_from_depth(np.zeros((4, 4)), "32FC1"))
+        bad.encoding = "rgb8"
+        bad_res = call(depth=bad, info=info, color=Image())
+        out = {"grasps": _grasps(res.grasps), "reason": res.reason, "latency_ms": latencies,
+               "detect_ms": res.detect_ms, "bad_reason": bad_res.reason}  # fmt: skip
+    else:
+        from geometry_msgs.msg import PoseStamped
+        from visualization_msgs.msg import MarkerArray
+
+        got: dict = {}
+        rospy.Subscriber("/skelgrasp/best_grasp", PoseStamped, lambda m: got.setdefault("pose", m))
+        rospy.Subscriber("/skelgrasp/markers", MarkerArray, lambda m: got.setdefault("markers", m))
+        pub_d = rospy.Publisher("/depth", Image, queue_size=1, latch=True)
+        pub_i = rospy.Publisher("/camera_info", CameraInfo, queue_size=1, latch=True)
+        deadline = time.monotonic() + 60
+        while len(got) < 2 and time.monotonic() < deadline:
+            stamp = rospy.Time.now()
+            image.header.stamp = info.header.stamp = stamp
+            pub_d.publish(image)
+            pub_i.publish(info)
+            time.sleep(0.5)
+        pose = got.get("pose")
+        out = {
+            "position": None if pose is None else
+            [pose.pose.position.x, pose.pose.position.y, pose.pose.position.z],
+            "frame_id": None if pose is None else pose.header.frame_id,
+            "markers": None if "markers" not in got else
+            [(m.action, m.type, m.scale.x) for m in got["markers"].markers],
+        }  # fmt: skip
+    print(json.dumps(out), flush=True)
+
+
+if __name__ == "__main__":
+    main()

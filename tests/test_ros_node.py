@@ -1,0 +1,178 @@
+"""The ROS 1 node against a real rosmaster: the service called from rospy, the topic mode.
+
+Needs Debian's ROS 1 packages (``.ci/run`` installs them); skipped elsewhere. The node
+and the client run in subprocesses with this interpreter and Debian's dist-packages
+appended to the path (the ROS Python packages are pure Python), so both use the same
+skelgrasp and numpy as the in-process reference detection.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+DIST = "/usr/lib/python3/dist-packages"
+NODE = ROOT / "ros" / "skelgrasp_ros" / "scripts" / "skelgrasp_node"
+CLIENT = Path(__file__).with_name("fakes") / "ros_client.py"
+BOOT = (
+    f"import runpy, sys; sys.path.append({DIST!r}); sys.argv = sys.argv[1:]; "
+    "runpy.run_path(sys.argv[0], run_name='__main__')"
+)
+
+
+def _missing() -> str | None:
+    for what, ok in (
+        ("rospy", (Path(DIST) / "rospy").is_dir()),
+        ("rosmaster", (Path("/usr/bin/rosmaster")).exists()),
+        ("genpy", (Path(DIST) / "genpy").is_dir()),
+        ("message_filters", (Path(DIST) / "message_filters").is_dir()),
+        ("sensor_msgs definitions", Path("/usr/share/sensor_msgs/msg").is_dir()),
+        ("visualization_msgs", (Path(DIST) / "visualization_msgs").is_dir()),
+    ):
+        if not ok:
+            return what
+    return None
+
+
+pytestmark = pytest.mark.skipif(
+    _missing() is not None,
+    reason=f"ROS 1 is not installed ({_missing()} missing): apt install python3-rospy "
+    "python3-rosmaster python3-genpy python3-message-filters ros-std-msgs ros-geometry-msgs "
+    "ros-sensor-msgs python3-sensor-msgs python3-geometry-msgs python3-visualization-msgs",
+)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def ros_env(tmp_path_factory):
+    """A rosmaster on a free port; yields the environment its clients need."""
+    home = tmp_path_factory.mktemp("ros")
+    port = _free_port()
+    env = dict(os.environ)
+    env.update(
+        ROS_MASTER_URI=f"http://127.0.0.1:{port}",
+        ROS_IP="127.0.0.1",
+        ROS_HOME=str(home),
+        ROS_LOG_DIR=str(home / "log"),
+        SKELGRASP_ROS_GEN_DIR=str(home / "gen"),
+        PYTHONPATH=os.pathsep.join([str(ROOT / "src"), env.get("PYTHONPATH", "")]),
+    )
+    env.pop("ROS_HOSTNAME", None)
+    master = subprocess.Popen(
+        ["/usr/bin/rosmaster", "--core", "-p", str(port)],
+        env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline:
+        with socket.socket() as s:
+            if s.connect_ex(("127.0.0.1", port)) == 0:
+                break
+        time.sleep(0.1)
+    else:
+        master.kill()
+        pytest.fail("rosmaster did not start")
+    yield env
+    master.terminate()
+    master.wait(10)
+
+
+@pytest.fixture(scope="module")
+def node(ros_env):
+    log = open(Path(ros_env["ROS_HOME"]) / "node.log", "w")  # noqa: SIM115
+    proc = subprocess.Popen(
+        [sys.executable, "-c", BOOT, str(NODE), "_mode:=both"],
+        env=ros_env, stdout=log, stderr=subprocess.STDOUT,
+    )  # fmt: skip
+    yield proc
+    proc.terminate()
+    try:
+        proc.wait(10)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait(10)
+    log.close()
+
+
+@pytest.fixture(scope="module")
+def frame(tmp_path_factory, demo):
+    folder = tmp_path_factory.mktemp("frame")
+    np.save(folder / "depth.npy", demo.depth.astype(np.float32))
+    i = demo.intrinsics
+    (folder / "intr.json").write_text(json.dumps(
+        {"fx": i.fx, "fy": i.fy, "cx": i.cx, "cy": i.cy, "width": i.width, "height": i.height}
+    ))  # fmt: skip
+    return folder
+
+
+def _client(env, mode: str, frame: Path, n: int = 1) -> dict:
+    out = subprocess.run(
+        [sys.executable, "-c", BOOT, str(CLIENT), mode, str(frame / "depth.npy"),
+         str(frame / "intr.json"), str(n)],
+        env=env, capture_output=True, text=True, timeout=180,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr[-3000:]
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def _reference(demo, depth: np.ndarray):
+    from skelgrasp import detect
+
+    return detect(depth, demo.intrinsics)
+
+
+def test_service_returns_the_grasps_of_detect(ros_env, node, frame, demo):
+    res = _client(ros_env, "service", frame, n=6)
+    ref = _reference(demo, np.load(frame / "depth.npy"))
+    assert ref.grasps, "the demo frame has grasps"
+    assert len(res["grasps"]) == len(ref.grasps)
+    for got, want in zip(res["grasps"], ref.grasps):
+        np.testing.assert_allclose(got["position"], want.pose_cam[:3, 3], atol=1e-9)
+        assert got["opening_m"] == pytest.approx(want.opening_m, abs=1e-12)
+        assert got["frame_id"] == "camera_depth_optical_frame"
+        assert got["score"] == pytest.approx(1 / (1 + want.centroid_distance_px))
+    # The orientation is the grasp's rotation as a unit quaternion (x, y, z, w).
+    from scipy.spatial.transform import Rotation
+
+    q = Rotation.from_matrix(ref.grasps[0].pose_cam[:3, :3]).as_quat()
+    assert abs(abs(float(np.dot(res["grasps"][0]["orientation"], q))) - 1) < 1e-9
+    assert res["reason"] == ""
+    assert res["bad_reason"].startswith("error: depth image encoding must be one of")
+    lat = res["latency_ms"]
+    print(
+        f"\nROS service call latency: first {lat[0]:.1f} ms, median of the next "
+        f"{len(lat) - 1} {statistics.median(lat[1:]):.1f} ms (detect {res['detect_ms']:.1f} ms)"
+    )
+
+
+def test_service_accepts_16uc1_millimetres(ros_env, node, frame, demo):
+    res = _client(ros_env, "service16", frame)
+    depth_mm = np.round(np.load(frame / "depth.npy") * 1000.0) / 1000.0
+    ref = _reference(demo, depth_mm.astype(np.float32))
+    assert [g["u_px"] for g in res["grasps"]] == pytest.approx([g.u_px for g in ref.grasps])
+
+
+def test_topic_mode_publishes_the_best_grasp_and_markers(ros_env, node, frame, demo):
+    res = _client(ros_env, "topic", frame)
+    ref = _reference(demo, np.load(frame / "depth.npy"))
+    assert res["position"] is not None, "no pose on ~best_grasp"
+    np.testing.assert_allclose(res["position"], ref.grasps[0].pose_cam[:3, 3], atol=1e-9)
+    assert res["frame_id"] == "camera_depth_optical_frame"
+    actions = [m[0] for m in res["markers"]]
+    assert actions[0] == 3  # DELETEALL, then one ADD box per grasp
+    assert actions[1:] == [0] * len(ref.grasps)
+    assert res["markers"][1][2] == pytest.approx(ref.grasps[0].opening_m)
