@@ -1,0 +1,75 @@
+"""ROS message conversions, tested without ROS on objects with the messages' fields."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from skelgrasp.errors import InputError
+from skelgrasp.robot.poses import top_down_pose
+from skelgrasp.service.ros_msgs import (
+    depth_from_image,
+    image_fields_from_depth,
+    intrinsics_from_camera_info,
+    pose_fields_from_matrix,
+)
+
+
+def _image(**fields):
+    return SimpleNamespace(**fields)
+
+
+def test_16uc1_is_millimetres_and_respects_the_row_step():
+    # 2 x 3 pixels, rows padded to 8 bytes: 1000 mm, 0 (invalid), 65535 mm / 1, 2, 3 mm.
+    rows = [np.array([1000, 0, 65535], "<u2").tobytes() + b"\xff\xff",
+            np.array([1, 2, 3], "<u2").tobytes() + b"\xff\xff"]  # fmt: skip
+    msg = _image(encoding="16UC1", height=2, width=3, step=8, is_bigendian=0, data=b"".join(rows))
+    depth = depth_from_image(msg)
+    assert depth.dtype == np.float32
+    np.testing.assert_allclose(depth, [[1.0, 0.0, 65.535], [0.001, 0.002, 0.003]], rtol=1e-6)
+
+
+def test_big_endian_32fc1_and_nan_becomes_invalid():
+    data = np.array([[0.5, np.nan], [np.inf, 1.25]], ">f4").tobytes()
+    msg = _image(encoding="32FC1", height=2, width=2, step=8, is_bigendian=1, data=data)
+    np.testing.assert_array_equal(depth_from_image(msg), [[0.5, 0.0], [0.0, 1.25]])
+
+
+@pytest.mark.parametrize("encoding", ["32FC1", "16UC1"])
+def test_round_trip(encoding):
+    depth = np.random.default_rng(0).uniform(0.3, 2.0, (5, 7)).astype(np.float32)
+    back = depth_from_image(_image(**image_fields_from_depth(depth, encoding)))
+    tol = 0.0005 if encoding == "16UC1" else 0.0
+    np.testing.assert_allclose(back, depth, atol=tol + 1e-7)
+
+
+def test_bad_images_are_input_errors():
+    with pytest.raises(InputError, match="encoding must be one of"):
+        depth_from_image(_image(encoding="rgb8", height=1, width=1, step=3, is_bigendian=0,
+                                data=b"abc"))  # fmt: skip
+    with pytest.raises(InputError, match="needs 16 bytes, got 8"):
+        depth_from_image(_image(encoding="32FC1", height=2, width=2, step=8, is_bigendian=0,
+                                data=bytes(8)))  # fmt: skip
+
+
+def test_camera_info_k_to_intrinsics():
+    info = SimpleNamespace(K=[525.0, 0, 319.5, 0, 524.0, 239.5, 0, 0, 1], width=640, height=480)
+    intr = intrinsics_from_camera_info(info)
+    assert (intr.fx, intr.fy, intr.cx, intr.cy, intr.width, intr.height) == (
+        525.0, 524.0, 319.5, 239.5, 640, 480,
+    )  # fmt: skip
+    ros2 = SimpleNamespace(k=[600.0, 0, 100, 0, 600.0, 80, 0, 0, 1], width=200, height=160)
+    assert intrinsics_from_camera_info(ros2).fx == 600.0
+    with pytest.raises(InputError, match="no focal length"):
+        intrinsics_from_camera_info(SimpleNamespace(K=[0.0] * 9, width=640, height=480))
+
+
+def test_pose_fields_quaternion_is_xyzw():
+    fields = pose_fields_from_matrix(top_down_pose((0.1, 0.2, 0.3), 0.0))
+    assert fields["position"] == (0.1, 0.2, 0.3)
+    np.testing.assert_allclose(np.abs(fields["orientation"]), [1, 0, 0, 0], atol=1e-12)
+    rot = Rotation.from_quat(fields["orientation"]).as_matrix()
+    np.testing.assert_allclose(rot[:, 2], [0, 0, -1], atol=1e-12)
