@@ -24,6 +24,7 @@ from .poses import top_down_pose
 __all__ = ["SimArm", "SimCamera", "SimCell", "SimHand"]
 
 _MIN_MOVE_S = 0.05
+_AT_GOAL = 1e-4  # metres or radians: a move shorter than this is no move
 
 
 class SimCell:
@@ -111,6 +112,8 @@ class SimArm(Arm):
         # The yaw hinge takes the short way round.
         goal = goal.copy()
         goal[3] = now[3] + (goal[3] - now[3] + math.pi) % (2 * math.pi) - math.pi
+        if np.abs(goal - now).max() < _AT_GOAL:
+            return  # already there: no motion, and no simulated time passes
         if m_s is not None:
             duration = float(np.linalg.norm(goal[:3] - now[:3])) / m_s
         else:
@@ -142,6 +145,8 @@ class SimHand(Gripper):
 
     def _open_to(self, width_m: float) -> None:
         scene = self.cell.scene
+        if abs(scene.opening_m() - width_m) < _AT_GOAL:
+            return
         duration = abs(scene.opening_m() - width_m) / self.speed_m_s
         scene.move(max(duration, _MIN_MOVE_S), opening_m=width_m)
         scene.step(0.1)

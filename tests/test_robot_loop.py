@@ -1,0 +1,170 @@
+"""The pick-and-place loop on fakes: a recording arm, the real WSG-50 driver on a fake
+gripper server, and the synthetic demo frame as the camera."""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+
+import numpy as np
+import pytest
+
+from fakes.fake_wsg50 import FakeWSG50
+from skelgrasp.robot.base import Arm
+from skelgrasp.robot.cameras import FilesCamera
+from skelgrasp.robot.config import parse_cell_config
+from skelgrasp.robot.loop import DryRunArm, DryRunGripper, plan_pick, run_loop
+from skelgrasp.robot.poses import top_down_pose
+from skelgrasp.robot.wsg50 import WSG50
+
+
+class RecordingArm(Arm):
+    def __init__(self) -> None:
+        self.moves: list[np.ndarray] = []
+
+    def move_linear(self, tcp_to_base, *, speed_m_s, accel_m_s2):
+        self.moves.append(np.asarray(tcp_to_base).copy())
+
+    def move_joints(self, joints_rad, *, speed_rad_s, accel_rad_s2):
+        raise AssertionError("the loop makes no joint moves")
+
+    def tcp_pose(self):
+        return self.moves[-1].copy()
+
+
+def _cfg(tmp_path, **changes):
+    data = {
+        "backend": "ur",
+        "arm": {"host": "robot"},
+        "gripper": {"type": "wsg50", "host": "127.0.0.1", "force_n": 20},
+        "camera": {"source": "files", "files": ["frame.npy", "frame.npy"],
+                   "intrinsics": {"fx": 525.0, "fy": 525.0, "cx": 319.5, "cy": 239.5,
+                                  "width": 640, "height": 480}},
+        "hand_eye": {"cam_to_base": [[1, 0, 0, 0], [0, -1, 0, 0], [0, 0, -1, 0.8],
+                                     [0, 0, 0, 1]]},
+        "poses": {"view": {"xyz_m": [0.0, 0.3, 0.5], "yaw_rad": 0.0},
+                  "tote": {"xyz_m": [0.5, 0.3, 0.3], "yaw_rad": 0.0}},
+        "workspace": {"min_m": [-0.5, -0.5, 0.0], "max_m": [0.8, 0.5, 0.7], "z_floor_m": 0.005},
+        "log": {"csv": "picks.csv"},
+    }  # fmt: skip
+    data.update(changes)
+    return parse_cell_config(data, tmp_path)
+
+
+@pytest.fixture
+def cell(tmp_path, demo):
+    np.save(tmp_path / "frame.npy", demo.depth.astype(np.float32))
+    cfg = _cfg(tmp_path)
+    camera = FilesCamera(list(cfg.camera.files), cfg.camera.intrinsics, depth_scale=0.001)
+    return cfg, camera
+
+
+def _names(arm: RecordingArm, cfg) -> list[str]:
+    """Which configured pose each move went to ('view', 'tote') or 'pick' otherwise."""
+    out = []
+    for pose in arm.moves:
+        if np.allclose(pose, cfg.view_pose):
+            out.append("view")
+        elif np.allclose(pose, cfg.tote_pose):
+            out.append("tote")
+        else:
+            out.append("pick")
+    return out
+
+
+def test_plan_pick_exact_poses(tmp_path, demo_detection):
+    np.save(tmp_path / "frame.npy", np.full((480, 640), 0.8, np.float32))
+    cfg = _cfg(tmp_path)
+    g = dataclasses.replace(
+        demo_detection.grasps[0], pose_base=top_down_pose((0.1, 0.2, 0.05), 0.3),
+        opening_m=0.04, grasp_depth_m=0.02,
+    )  # fmt: skip
+    plan = plan_pick(g, cfg)
+    # below = min(grasp_depth 0.03, 0.5 * (0.05 - 0.005), Grasp.grasp_depth_m 0.02) = 0.02
+    np.testing.assert_allclose(plan.grasp[:3, 3], [0.1, 0.2, 0.03])
+    np.testing.assert_allclose(plan.pregrasp[:3, 3], [0.1, 0.2, 0.15])
+    np.testing.assert_allclose(plan.lift[:3, 3], [0.1, 0.2, 0.23])
+    np.testing.assert_allclose(plan.grasp[:3, :3], g.pose_base[:3, :3])
+    assert (plan.open_m, plan.grip_width_m) == (pytest.approx(0.05), pytest.approx(0.02))
+    # A flat object: half its height above the floor, and never below the floor.
+    flat = dataclasses.replace(g, pose_base=top_down_pose((0.1, 0.2, 0.009), 0.0))
+    assert plan_pick(flat, cfg).grasp[2, 3] == pytest.approx(0.007)
+
+
+def test_successful_picks_follow_the_paper_cycle_and_log_each_pick(cell, tmp_path):
+    cfg, camera = cell
+    arm = RecordingArm()
+    with FakeWSG50(part_width_mm=40.0) as fake:
+        cfg = dataclasses.replace(cfg, gripper=dataclasses.replace(cfg.gripper, port=fake.port))
+        with WSG50("127.0.0.1", fake.port, timeout_s=1.0) as gripper:
+            result = run_loop(cfg, arm, gripper, camera, log=lambda s: None)
+    assert result.end == "no more frames" and result.error is None
+    assert [p.success for p in result.picks] == [True, True]
+    one = ["pick", "pick", "pick", "tote", "view"]  # pre-grasp, grasp, lift, tote, view
+    assert _names(arm, cfg) == ["view", *one, *one]
+    pre, grasp, lift = arm.moves[1:4]
+    assert pre[2, 3] > grasp[2, 3] < lift[2, 3]
+    np.testing.assert_allclose(pre[:2, 3], grasp[:2, 3])
+    commands = [r.split("(")[0] for r in fake.received if "?" not in r]
+    assert commands == ["MOVE", *(["MOVE", "GRIP", "RELEASE", "MOVE"] * 2)]
+    with open(tmp_path / "picks.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert [r["pick"] for r in rows] == ["1", "2"] and rows[0]["success"] == "True"
+
+
+def test_two_empty_grasps_in_a_row_end_the_loop(cell):
+    cfg, camera = cell
+    arm = RecordingArm()
+    with FakeWSG50(part_width_mm=None) as fake, WSG50("127.0.0.1", fake.port) as gripper:
+        result = run_loop(cfg, arm, gripper, camera, log=lambda s: None)
+    assert result.end == "2 failed picks in a row"
+    assert [p.reason for p in result.picks] == ["empty grasp", "empty grasp"]
+    assert _names(arm, cfg) == ["view", *(["pick", "pick", "pick", "view"] * 2)]
+
+
+@pytest.mark.parametrize(
+    ("fault", "message"),
+    [
+        ({"errors": {"GRIP": "E_CMD_FAILED"}},
+         "refused GRIP(20.00,42.37,50.00): E_CMD_FAILED (command failed)"),
+        ({"silent": {"GRIP"}}, "did not answer GRIP(20.00,42.37,50.00) (ACK) in time"),
+        ({"drop": {"GRIP"}}, "closed the connection waiting for GRIP(20.00,42.37,50.00) (ACK)"),
+    ],
+)  # fmt: skip
+def test_a_gripper_fault_stops_the_loop_and_the_arm_moves_no_more(cell, fault, message, capsys):
+    cfg, camera = cell
+    arm = RecordingArm()
+    lines: list[str] = []
+    with FakeWSG50(**fault) as fake:
+        with WSG50("127.0.0.1", fake.port, timeout_s=0.3, motion_timeout_s=0.3) as gripper:
+            result = run_loop(cfg, arm, gripper, camera, log=lines.append)
+    assert result.picks == ()
+    assert result.error == f"WSG-50 at 127.0.0.1:{fake.port} {message}"
+    assert result.end == f"stopped: {result.error}"
+    # The arm reached the grasp pose and was given nothing after the failed close.
+    assert _names(arm, cfg) == ["view", "pick", "pick"]
+    assert lines[-1].startswith("  hand  grip")
+    print(f"\n{next(iter(fault))}: {result.end}")
+
+
+def test_a_grasp_outside_the_workspace_is_a_failed_pick_without_motion(tmp_path, demo):
+    np.save(tmp_path / "frame.npy", demo.depth.astype(np.float32))
+    cfg = _cfg(tmp_path, workspace={"min_m": [-0.5, -0.5, 0.0], "max_m": [0.8, 0.5, 0.7],
+                                    "z_floor_m": 0.1})  # fmt: skip
+    camera = FilesCamera(list(cfg.camera.files), cfg.camera.intrinsics, depth_scale=0.001)
+    arm = RecordingArm()
+    result = run_loop(cfg, arm, DryRunGripper(0.1), camera, log=lambda s: None)
+    assert [p.reason.split(":")[0] for p in result.picks] == ["grasp pose", "grasp pose"]
+    assert "below the floor z_floor_m = 0.1 m" in result.picks[0].reason
+    assert _names(arm, cfg) == ["view"]
+
+
+def test_dry_run_logs_every_motion(cell):
+    cfg, camera = cell
+    lines: list[str] = []
+    result = run_loop(cfg, DryRunArm(cfg.view_pose, lines.append), DryRunGripper(0.1), camera,
+                      log=lines.append, dry_run=True)  # fmt: skip
+    assert result.end == "no more frames" and len(result.picks) == 2
+    motions = [line.split()[2] for line in lines if line.startswith("  arm")]
+    assert motions == ["view", *(["pre-grasp", "grasp", "lift", "tote", "view"] * 2)]
+    assert all(p.reason == "dry run" for p in result.picks)

@@ -1,0 +1,80 @@
+"""``skelgrasp run`` end to end on the simulated cell (MuJoCo): the builtin five-object
+pile of seed 1, the same cycle as on a real cell."""
+
+from __future__ import annotations
+
+import csv
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from skelgrasp.errors import InputError
+from skelgrasp.sim._mujoco import import_mujoco
+
+try:
+    import_mujoco()  # sets MUJOCO_GL before anything imports mujoco
+except InputError:
+    pytest.skip("the simulated cell needs skelgrasp[sim]", allow_module_level=True)
+pytest.importorskip("yaml", reason="skelgrasp run needs PyYAML (skelgrasp[robot])")
+
+from skelgrasp.cli import main  # noqa: E402
+from skelgrasp.robot.cell import open_cell  # noqa: E402
+from skelgrasp.robot.config import load_cell_config  # noqa: E402
+from skelgrasp.robot.loop import run_loop  # noqa: E402
+
+EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "cell_sim.yaml"
+
+
+@pytest.fixture
+def config(tmp_path) -> Path:
+    shutil.copy(EXAMPLE, tmp_path / "cell.yaml")
+    return tmp_path / "cell.yaml"
+
+
+def test_the_loop_clears_the_pile(config, capsys):
+    assert main(["run", "--config", str(config)]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[-3:] == [
+        "picks: 5  successes: 5  objects left: 0",
+        "end: workspace empty",
+        f"csv: {config.parent / 'picks_sim.csv'}",
+    ]
+    with open(config.parent / "picks_sim.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert [r["success"] for r in rows] == ["True"] * 5
+    # Every fingertip height respected the floor of the config.
+    assert min(float(r["tip_z_m"]) for r in rows) >= 0.004
+
+
+def test_the_first_pick_is_the_benchmarks_first_attempt(config):
+    from skelgrasp.sim.config import SimConfig
+    from skelgrasp.sim.protocol import ObjectSource, run_round
+
+    ref = run_round("clutter", ObjectSource("builtin"), "skeleton", 0, seed=1, k=5,
+                    cfg=SimConfig())  # fmt: skip
+    cfg = load_cell_config(config)
+    with open_cell(cfg, dry_run=False, log=lambda s: None) as cell:
+        result = run_loop(cfg, cell.arm, cell.gripper, cell.camera, log=lambda s: None,
+                          max_picks=1, cam_to_base=cell.cam_to_base)  # fmt: skip
+    got, want = result.picks[0], ref.attempts[0]
+    assert (got.u_px, got.v_px, got.opening_m) == (want.u_px, want.v_px, want.opening_m)
+    assert (got.x_m, got.y_m, got.z_m) == (want.x_m, want.y_m, want.z_m)
+    assert got.success == want.success
+
+
+def test_dry_run_moves_nothing(config, capsys):
+    cfg = load_cell_config(config)
+    lines: list[str] = []
+    with open_cell(cfg, dry_run=True, log=lines.append) as cell:
+        before = cell.sim.scene.hand_state()
+        result = run_loop(cfg, cell.arm, cell.gripper, cell.camera, log=lines.append,
+                          max_picks=1, dry_run=True, cam_to_base=cell.cam_to_base)  # fmt: skip
+        np.testing.assert_array_equal(cell.sim.scene.hand_state(), before)
+        assert cell.objects_left() == 5
+    assert len(result.picks) == 1 and result.picks[0].reason == "dry run"
+    assert lines[0] == "dry run: motions are logged, nothing moves"
+    assert sum(line.startswith("  arm") for line in lines) == 6
+    assert main(["run", "--config", str(config), "--dry-run"]) == 0
+    assert "picks: 1  successes: 0  objects left: 5" in capsys.readouterr().out
