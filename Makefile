@@ -18,7 +18,7 @@ demo: venv
 	$(BIN)/skelgrasp demo --out demo_out
 
 test: venv
-	$(BIN)/pip install --quiet -e '.[test,sim,ray,pybullet-data]'
+	$(BIN)/pip install --quiet -e '.[test,sim,ray,pybullet-data,robot,ur]'
 	$(BIN)/ruff check src tests
 	$(BIN)/python -m pytest -q
 

@@ -129,3 +129,15 @@ def test_run_with_a_bad_config_is_one_line_and_exit_2(folder, capsys):
     assert main(["run", "--config", str(folder / "missing.yaml")]) == 2
     assert main(["run", "--config", str(folder / "cell.yaml"), "--max-picks", "0"]) == 2
     json.dumps(UR_CELL)  # the example stays plain data
+
+
+def test_the_ur_example_parses(tmp_path):
+    import shutil
+    from pathlib import Path
+
+    example = Path(__file__).resolve().parents[1] / "examples" / "cell_ur_wsg50.yaml"
+    shutil.copy(example, tmp_path / "cell.yaml")
+    (tmp_path / "cam_to_ee.tf").write_text("camera\nee\n0.05 0.0 0.10\n1 0 0\n0 1 0\n0 0 1\n")
+    cfg = load_cell_config(tmp_path / "cell.yaml")
+    assert (cfg.camera.source, cfg.gripper.motion_timeout_s) == ("realsense", 10.0)
+    np.testing.assert_allclose(cfg.cam_to_ee[:3, 3], [0.05, 0.0, 0.10])

@@ -168,3 +168,26 @@ def test_dry_run_logs_every_motion(cell):
     motions = [line.split()[2] for line in lines if line.startswith("  arm")]
     assert motions == ["view", *(["pre-grasp", "grasp", "lift", "tote", "view"] * 2)]
     assert all(p.reason == "dry run" for p in result.picks)
+
+
+def test_dry_run_from_the_shell_contacts_no_robot(tmp_path, demo, capsys):
+    yaml = pytest.importorskip("yaml", reason="PyYAML is not installed (skelgrasp[robot])")
+    from skelgrasp.cli import main
+
+    np.save(tmp_path / "frame.npy", demo.depth.astype(np.float32))
+    cfg = _cfg(tmp_path)  # validates the same data the file will hold
+    data = {
+        "backend": "ur", "arm": {"host": "192.0.2.1"},  # TEST-NET: nothing answers there
+        "gripper": {"type": "wsg50", "host": "192.0.2.2"},
+        "camera": {"source": "files", "files": "frame.npy",
+                   "intrinsics": dataclasses.asdict(cfg.camera.intrinsics)},
+        "hand_eye": {"cam_to_base": cfg.cam_to_base.tolist()},
+        "poses": {"view": {"xyz_m": [0.0, 0.3, 0.5], "yaw_rad": 0.0},
+                  "tote": {"xyz_m": [0.5, 0.3, 0.3], "yaw_rad": 0.0}},
+        "workspace": {"min_m": [-0.5, -0.5, 0.0], "max_m": [0.8, 0.5, 0.7], "z_floor_m": 0.005},
+    }  # fmt: skip
+    (tmp_path / "cell.yaml").write_text(yaml.safe_dump(data))
+    assert main(["run", "--config", str(tmp_path / "cell.yaml"), "--dry-run"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[0] == "dry run: motions are logged, nothing moves"
+    assert "picks: 1  successes: 0" in out and "end: no more frames" in out

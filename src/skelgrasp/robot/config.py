@@ -128,7 +128,9 @@ class CellConfig:
 # ---- small typed readers ------------------------------------------------------------
 
 
-def _mapping(value: Any, where: str, allowed: set[str], required: set[str] = frozenset()) -> dict:
+def _mapping(
+    value: Any, where: str, allowed: set[str], required: frozenset[str] | set[str] = frozenset()
+) -> dict:
     if not isinstance(value, dict):
         raise InputError(f"{where} must be a mapping, got {type(value).__name__}")
     unknown = sorted(set(map(str, value)) - allowed)

@@ -87,9 +87,10 @@ def plan_pick(grasp: Grasp, cfg: CellConfig) -> PickPlan:
     """Poses and widths of a pick at ``grasp`` (which needs ``pose_base``)."""
     if grasp.pose_base is None:
         raise ValueError("plan_pick needs a grasp with pose_base (detect with cam_to_base)")
+    base = grasp.pose_base
     m, floor = cfg.motion, cfg.workspace.z_floor_m
-    surface = grasp.pose_base[:3, 3]
-    approach = grasp.pose_base[:3, 2]
+    surface = base[:3, 3]
+    approach = base[:3, 2]
     height = max(float(surface[2]) - floor, 0.0)
     below = min(m.grasp_depth_m, m.grasp_depth_fraction * height, float(grasp.grasp_depth_m))
     down = -float(approach[2])  # metres of height lost per metre along the approach
@@ -98,7 +99,7 @@ def plan_pick(grasp: Grasp, cfg: CellConfig) -> PickPlan:
     below = max(below, 0.0)
 
     def at(point: np.ndarray) -> np.ndarray:
-        pose = grasp.pose_base.copy()
+        pose = base.copy()
         pose[:3, 3] = point
         return pose
 
@@ -246,7 +247,7 @@ def run_loop(
         go.open(cfg.gripper.max_opening_m)
         while True:
             if max_picks is not None and len(picks) >= max_picks:
-                end = f"{max_picks} picks made (--max-picks)"
+                end = f"pick limit reached ({max_picks})"
                 break
             depth = camera.capture()
             if depth is None:
@@ -276,15 +277,17 @@ def run_loop(
             else:
                 success, reason = _pick(go, plan, cfg, dry_run)
             pos = g.pose_base[:3, 3] if g.pose_base is not None else np.zeros(3)
+            x, y, z = (round(float(v), 4) for v in pos)
             record = PickRecord(
-                n, success, reason, round(g.u_px, 2), round(g.v_px, 2), round(g.angle_rad, 4),
-                round(g.opening_m, 4), *(round(float(v), 4) for v in pos),
-                round(_yaw(plan.grasp), 4), round(float(plan.grasp[2, 3]), 4),
-                round(det.timings_ms.get("total", 0.0), 1),
+                pick=n, success=success, reason=reason, u_px=round(g.u_px, 2),
+                v_px=round(g.v_px, 2), angle_rad=round(g.angle_rad, 4),
+                opening_m=round(g.opening_m, 4), x_m=x, y_m=y, z_m=z,
+                yaw_rad=round(_yaw(plan.grasp), 4), tip_z_m=round(float(plan.grasp[2, 3]), 4),
+                detect_ms=round(det.timings_ms.get("total", 0.0), 1),
             )  # fmt: skip
             picks.append(record)
             csv_log.write(record)
-            log(f"  -> {'success' if success else 'failed: ' + reason}")
+            log(f"  -> {'success' if success else reason if dry_run else 'failed: ' + reason}")
             if dry_run:
                 continue
             failures = 0 if success else failures + 1

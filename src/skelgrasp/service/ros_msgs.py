@@ -44,9 +44,9 @@ def depth_from_image(msg: Any) -> np.ndarray:
             f"depth image of {height}x{width} with step {step} needs {step * height} bytes, "
             f"got {len(data)}"
         )
-    order = ">" if msg.is_bigendian else "<"
+    wire = np.dtype(dtype).newbyteorder(">" if msg.is_bigendian else "<")
     rows = np.frombuffer(data, dtype=np.uint8, count=step * height).reshape(height, step)
-    raw = rows[:, : width * itemsize].copy().view(np.dtype(dtype).newbyteorder(order))
+    raw = rows[:, : width * itemsize].copy().view(wire)
     depth = raw.reshape(height, width).astype(np.float32) * np.float32(scale)
     depth[~np.isfinite(depth)] = 0.0
     return depth
