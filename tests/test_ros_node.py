@@ -176,3 +176,17 @@ def test_topic_mode_publishes_the_best_grasp_and_markers(ros_env, node, frame, d
     assert actions[0] == 3  # DELETEALL, then one ADD box per grasp
     assert actions[1:] == [0] * len(ref.grasps)
     assert res["markers"][1][2] == pytest.approx(ref.grasps[0].opening_m)
+
+
+@pytest.mark.skipif(not Path("/usr/bin/roslaunch").exists(), reason="roslaunch not installed")
+def test_the_launch_file_starts_the_node_with_its_remappings(tmp_path):
+    env = dict(os.environ, ROS_PACKAGE_PATH=str(ROOT / "ros"), ROS_HOME=str(tmp_path))
+    out = subprocess.run(
+        ["/usr/bin/roslaunch", "--args", "/skelgrasp", "skelgrasp_ros", "skelgrasp.launch",
+         "depth:=/cam/depth", "info:=/cam/info"],
+        env=env, capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    args = out.stdout.split()
+    assert str(NODE) in args
+    assert {"depth:=/cam/depth", "camera_info:=/cam/info", "__name:=skelgrasp"} <= set(args)
