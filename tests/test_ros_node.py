@@ -190,3 +190,11 @@ def test_the_launch_file_starts_the_node_with_its_remappings(tmp_path):
     args = out.stdout.split()
     assert str(NODE) in args
     assert {"depth:=/cam/depth", "camera_info:=/cam/info", "__name:=skelgrasp"} <= set(args)
+
+
+def test_the_loops_ros_camera_source_reads_depth_and_intrinsics(ros_env, frame, demo):
+    res = _client(ros_env, "camera", frame)
+    assert res["max_abs_diff"] == 0.0
+    assert res["shape"] == [demo.intrinsics.height, demo.intrinsics.width]
+    i = demo.intrinsics
+    assert res["intrinsics"] == [i.fx, i.fy, i.cx, i.cy, i.width, i.height]

@@ -50,7 +50,21 @@ def main() -> None:
     encoding = "16UC1" if mode == "service16" else "32FC1"
     image, info = _messages(depth_path, intr_path, encoding)
     out: dict = {}
-    if mode.startswith("service"):
+    if mode == "camera":
+        # The loop's ROS camera source, fed by latched publishers of this same node.
+        from skelgrasp.robot.cameras import RosTopicCamera
+
+        pub_d = rospy.Publisher("/cell_cam/depth", Image, queue_size=1, latch=True)
+        pub_i = rospy.Publisher("/cell_cam/info", CameraInfo, queue_size=1, latch=True)
+        pub_d.publish(image)
+        pub_i.publish(info)
+        cam = RosTopicCamera("/cell_cam/depth", "/cell_cam/info", timeout_s=30)
+        depth = cam.capture()
+        sent = np.load(depth_path)
+        i = cam.intrinsics
+        out = {"max_abs_diff": float(np.abs(depth - sent).max()), "shape": list(depth.shape),
+               "intrinsics": [i.fx, i.fy, i.cx, i.cy, i.width, i.height]}  # fmt: skip
+    elif mode.startswith("service"):
         rospy.wait_for_service("/skelgrasp/detect_grasps", timeout=60)
         call = rospy.ServiceProxy("/skelgrasp/detect_grasps", srv.DetectGrasps, persistent=True)
         latencies, res = [], None
