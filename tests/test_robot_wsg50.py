@@ -34,11 +34,13 @@ def test_commands_go_out_in_millimetres_and_state_comes_back_in_metres():
     ]  # fmt: skip
 
 
-def test_grip_on_nothing_reports_not_holding():
-    with FakeWSG50(part_width_mm=None) as fake, _gripper(fake) as g:
+@pytest.mark.parametrize("no_part_error", [False, True])
+def test_grip_on_nothing_reports_not_holding(no_part_error):
+    with FakeWSG50(part_width_mm=None, no_part_error=no_part_error) as fake, _gripper(fake) as g:
         g.home()
         assert g.grip(0.03, 10.0) is False
         assert g.grip_state() == "NO_PART"
+    assert fake.received[-2:] == ["GRIPSTATE?", "GRIPSTATE?"]
 
 
 def test_error_reply_raises_with_the_code_and_its_meaning():

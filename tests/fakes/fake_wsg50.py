@@ -4,7 +4,9 @@ It answers like the gripper: ``ACK <CMD>`` at once, ``FIN <CMD>`` when the (inst
 motion is done, ``ERR <CMD> <code>`` instead when it refuses, ``NAME=value`` for a query.
 It can also misbehave on chosen commands: answer with an error code (``errors``), stop
 answering (``silent``: no reply at all; ``silent_fin``: ACK but never FIN), or drop the
-connection (``drop``). Every line it received is in ``received``.
+connection (``drop``). A grip on nothing ends with ``FIN GRIP`` and grip state NO_PART,
+or with ``ERR GRIP E_CMD_FAILED`` (``no_part_error``). Every line it received is in
+``received``.
 """
 
 from __future__ import annotations
@@ -26,7 +28,9 @@ class FakeWSG50:
         silent: set[str] = frozenset(),
         silent_fin: set[str] = frozenset(),
         drop: set[str] = frozenset(),
+        no_part_error: bool = False,
     ) -> None:
+        self.no_part_error = no_part_error
         self.part_width_mm = part_width_mm
         self.errors = dict(errors or {})
         self.silent, self.silent_fin, self.drop = set(silent), set(silent_fin), set(drop)
@@ -118,6 +122,9 @@ class FakeWSG50:
                 self.width_mm, self.force_n, self.grip_state = self.part_width_mm, force, 4
             else:
                 self.width_mm, self.force_n, self.grip_state = 0.0, 0.0, 2
+                if self.no_part_error:
+                    send("ERR GRIP E_CMD_FAILED")
+                    return True
             del width
         elif name == "RELEASE":
             self.width_mm = min(self.width_mm + args[0], STROKE_MM)

@@ -12,8 +12,11 @@ of a motion within ``motion_timeout_s``. A silent gripper raises
 :class:`~skelgrasp.robot.errors.DeviceTimeout`, a closed or refused connection
 :class:`~skelgrasp.robot.errors.ConnectionLost`, an error reply
 :class:`~skelgrasp.robot.errors.DeviceError` with the code and its meaning. After any of
-them the connection is closed: the gripper's state is unknown, and the next command must
-not run on a stale line.
+a timeout or a lost connection the socket is closed (a late reply must not be read as
+the answer to the next command) and the next command connects again; an error reply
+leaves the line in step. A grip that finds no part is not an error: :meth:`WSG50.grip`
+returns False, whether the gripper ends it with ``FIN GRIP`` or ``ERR GRIP`` and the
+grip state ``NO_PART``.
 """
 
 from __future__ import annotations
@@ -213,12 +216,8 @@ class WSG50(Gripper):
             if cmd != name:
                 continue  # a late reply to an earlier command
             if word == "ERR":
-                raise self._fail(
-                    DeviceError(
-                        f"{self._where} refused {line}: {describe_code(code)}",
-                        command=name,
-                        code=code,
-                    )
+                raise DeviceError(
+                    f"{self._where} refused {line}: {describe_code(code)}", command=name, code=code
                 )
             if word == "ACK" and stage == "ACK":
                 stage, deadline = "FIN", time.monotonic() + self.motion_timeout_s
@@ -235,12 +234,8 @@ class WSG50(Gripper):
                 return reply.split("=", 1)[1].strip()
             if reply.startswith(f"ERR {name}"):
                 code = reply.split(" ", 2)[2] if reply.count(" ") >= 2 else ""
-                raise self._fail(
-                    DeviceError(
-                        f"{self._where} refused {name}?: {describe_code(code)}",
-                        command=name,
-                        code=code,
-                    )
+                raise DeviceError(
+                    f"{self._where} refused {name}?: {describe_code(code)}", command=name, code=code
                 )
 
     def _number(self, name: str) -> float:
@@ -268,7 +263,14 @@ class WSG50(Gripper):
         self._check_width(width_m)
         if not (math.isfinite(force_n) and 0.0 < force_n <= self.max_force_n):
             raise InputError(f"force must be in (0, {self.max_force_n}] N, got {force_n!r}")
-        self.command("GRIP", f"{force_n:.2f}", _mm(width_m), _mm(self.speed_m_s))
+        try:
+            self.command("GRIP", f"{force_n:.2f}", _mm(width_m), _mm(self.speed_m_s))
+        except DeviceError:
+            # A grip that closed on nothing may end in ERR GRIP rather than FIN GRIP: the
+            # grip state tells an empty grasp (a failed pick) from a fault.
+            if self.grip_state() == "NO_PART":
+                return False
+            raise
         return self.grip_state() == "HOLDING"
 
     def release(self) -> None:
