@@ -144,7 +144,8 @@ def test_a_gripper_fault_stops_the_loop_and_the_arm_moves_no_more(cell, fault, m
     # The arm reached the grasp pose and was given nothing after the failed close.
     assert _names(arm, cfg) == ["view", "pick", "pick"]
     assert lines[-1].startswith("  hand  grip")
-    print(f"\n{next(iter(fault))}: {result.end}")
+    with capsys.disabled():
+        print(f"\ngripper fault {next(iter(fault))!r}: {result.end}; arm moves: {len(arm.moves)}")
 
 
 def test_a_grasp_outside_the_workspace_is_a_failed_pick_without_motion(tmp_path, demo):

@@ -135,7 +135,7 @@ def _reference(demo, depth: np.ndarray):
     return detect(depth, demo.intrinsics)
 
 
-def test_service_returns_the_grasps_of_detect(ros_env, node, frame, demo):
+def test_service_returns_the_grasps_of_detect(ros_env, node, frame, demo, capsys):
     res = _client(ros_env, "service", frame, n=6)
     ref = _reference(demo, np.load(frame / "depth.npy"))
     assert ref.grasps, "the demo frame has grasps"
@@ -152,11 +152,13 @@ def test_service_returns_the_grasps_of_detect(ros_env, node, frame, demo):
     assert abs(abs(float(np.dot(res["grasps"][0]["orientation"], q))) - 1) < 1e-9
     assert res["reason"] == ""
     assert res["bad_reason"].startswith("error: depth image encoding must be one of")
-    lat = res["latency_ms"]
-    print(
-        f"\nROS service call latency: first {lat[0]:.1f} ms, median of the next "
-        f"{len(lat) - 1} {statistics.median(lat[1:]):.1f} ms (detect {res['detect_ms']:.1f} ms)"
-    )
+    lat, det = res["latency_ms"], res["detect_ms"]
+    with capsys.disabled():  # shown in CI's log, not only on failure
+        print(
+            f"\nROS service call latency (640x480 32FC1, rospy client): first call "
+            f"{lat[0]:.1f} ms; next {len(lat) - 1} calls median {statistics.median(lat[1:]):.1f}"
+            f" ms, of which detect() in the node {statistics.median(det[1:]):.1f} ms"
+        )
 
 
 def test_service_accepts_16uc1_millimetres(ros_env, node, frame, demo):

@@ -67,16 +67,17 @@ def main() -> None:
     elif mode.startswith("service"):
         rospy.wait_for_service("/skelgrasp/detect_grasps", timeout=60)
         call = rospy.ServiceProxy("/skelgrasp/detect_grasps", srv.DetectGrasps, persistent=True)
-        latencies, res = [], None
+        latencies, detect_ms, res = [], [], None
         for _ in range(n):
             t0 = time.perf_counter()
             res = call(depth=image, info=info, color=Image())
             latencies.append((time.perf_counter() - t0) * 1000.0)
+            detect_ms.append(res.detect_ms)
         bad = Image(**image_fields_from_depth(np.zeros((4, 4)), "32FC1"))
         bad.encoding = "rgb8"
         bad_res = call(depth=bad, info=info, color=Image())
         out = {"grasps": _grasps(res.grasps), "reason": res.reason, "latency_ms": latencies,
-               "detect_ms": res.detect_ms, "bad_reason": bad_res.reason}  # fmt: skip
+               "detect_ms": detect_ms, "bad_reason": bad_res.reason}  # fmt: skip
     else:
         from geometry_msgs.msg import PoseStamped
         from visualization_msgs.msg import MarkerArray
