@@ -120,6 +120,8 @@ def test_bring_up_commands(capsys):
         assert main([*base, "move", "0.05"]) == 0
         assert "width_m: 0.0500" in capsys.readouterr().out
         assert main([*base, "state"]) == 0
+        assert main(["gripper", "wsg50", "--host", "127.0.0.1", "--port", "70000", "state"]) == 2
+        assert "expected a TCP port in 1..65535, got 70000" in capsys.readouterr().err
         assert main([*base, "move", "0.5"]) == 2  # outside the stroke: checked locally
         assert capsys.readouterr().err.strip().splitlines() == [
             "error: width must be in [0, 0.11] m, got 0.5"

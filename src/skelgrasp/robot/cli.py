@@ -10,6 +10,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from ..cli import positive_float
+
 __all__ = ["add_arm_arguments", "add_gripper_arguments", "add_run_arguments"]
 
 
@@ -25,6 +27,16 @@ def _float(text: str) -> float:
     return value
 
 
+def _port(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a TCP port number, got {text!r}") from None
+    if not 0 < value < 65536:
+        raise argparse.ArgumentTypeError(f"expected a TCP port in 1..65535, got {value}")
+    return value
+
+
 # ---- gripper --------------------------------------------------------------------------
 
 
@@ -32,9 +44,9 @@ def add_gripper_arguments(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="gripper_kind", required=True, parser_class=type(parser))
     wsg = sub.add_parser("wsg50", help="Weiss WSG-50 over its text command interface")
     wsg.add_argument("--host", required=True)
-    wsg.add_argument("--port", type=int, default=1000)
-    wsg.add_argument("--timeout-s", type=_float, default=3.0, help="answer deadline (3)")
-    wsg.add_argument("--speed-m-s", type=_float, default=0.05, help="finger speed (0.05)")
+    wsg.add_argument("--port", type=_port, default=1000)
+    wsg.add_argument("--timeout-s", type=positive_float, default=3.0, help="answer deadline (3)")
+    wsg.add_argument("--speed-m-s", type=positive_float, default=0.05, help="finger speed (0.05)")
     act = wsg.add_subparsers(dest="action", required=True, parser_class=type(parser))
     act.add_parser("home", help="reference the fingers")
     act.add_parser("move", help="move to a width").add_argument("width_m", type=_float)
