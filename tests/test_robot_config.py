@@ -89,6 +89,7 @@ CASES = [
     (lambda d: d.pop("hand_eye"), "config: missing key 'hand_eye'"),
     (lambda d: d.pop("arm"), "config: missing key 'arm'"),
     (lambda d: d.update(sim={"seed": 1}), "sim: only used with backend sim"),
+    (lambda d: d.update(log={"csv": "no/such/folder/picks.csv"}), "log.csv: folder"),
 ]  # fmt: skip
 
 

@@ -337,6 +337,10 @@ def parse_cell_config(data: Any, folder: Path = Path(".")) -> CellConfig:
         log = _mapping(top["log"], "log", {"csv"})
         if "csv" in log:
             kw["csv"] = folder / _string(log["csv"], "log.csv")
+    csv_path = kw.get("csv", folder / "picks.csv")
+    if not csv_path.parent.is_dir():
+        raise InputError(f"log.csv: folder {str(csv_path.parent)!r} does not exist")
+    kw["csv"] = csv_path
     if "detector" in top:
         det = _mapping(top["detector"], "detector", {"strategy", "paper"})
         strategy = _choice(det.get("strategy", "skeleton"), "detector.strategy",
