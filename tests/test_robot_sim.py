@@ -38,7 +38,7 @@ def test_the_loop_clears_the_pile(config, capsys):
     out = capsys.readouterr().out.splitlines()
     assert out[-3:] == [
         "picks: 5  successes: 5  objects left: 0",
-        "end: workspace empty",
+        "end: workspace empty: the detector finds no object",
         f"csv: {config.parent / 'picks_sim.csv'}",
     ]
     with open(config.parent / "picks_sim.csv") as f:

@@ -256,7 +256,7 @@ def run_loop(
             frame_to_base = fixed if fixed is not None else arm.tcp_pose() @ cfg.cam_to_ee
             det = detect(depth, camera.intrinsics, config=cfg.detector, cam_to_base=frame_to_base)
             if not det.objects:
-                end = "workspace empty"
+                end = "workspace empty: the detector finds no object"
                 break
             if not det.grasps:
                 end = f"no grasp: {det.reason}"
