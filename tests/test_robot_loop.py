@@ -104,7 +104,9 @@ def test_successful_picks_follow_the_paper_cycle_and_log_each_pick(cell, tmp_pat
     assert _names(arm, cfg) == ["view", *one, *one]
     pre, grasp, lift = arm.moves[1:4]
     assert pre[2, 3] > grasp[2, 3] < lift[2, 3]
-    np.testing.assert_allclose(pre[:2, 3], grasp[:2, 3])
+    # The descent runs along the grasp's approach (the pose's z axis), the lift straight up.
+    np.testing.assert_allclose(np.cross(grasp[:3, 3] - pre[:3, 3], grasp[:3, 2]), 0, atol=1e-12)
+    np.testing.assert_allclose(lift[:2, 3], grasp[:2, 3])
     commands = [r.split("(")[0] for r in fake.received if "?" not in r]
     assert commands == ["MOVE", *(["MOVE", "GRIP", "RELEASE", "MOVE"] * 2)]
     with open(tmp_path / "picks.csv") as f:
@@ -125,14 +127,17 @@ def test_two_empty_grasps_in_a_row_end_the_loop(cell):
 @pytest.mark.parametrize(
     ("fault", "message"),
     [
-        ({"errors": {"GRIP": "E_CMD_FAILED"}},
-         "refused GRIP(20.00,42.37,50.00): E_CMD_FAILED (command failed)"),
-        ({"silent": {"GRIP"}}, "did not answer GRIP(20.00,42.37,50.00) (ACK) in time"),
-        ({"drop": {"GRIP"}}, "closed the connection waiting for GRIP(20.00,42.37,50.00) (ACK)"),
+        ({"errors": {"GRIP": "E_CMD_FAILED"}}, "refused {grip}: E_CMD_FAILED (command failed)"),
+        ({"silent": {"GRIP"}}, "did not answer {grip} (ACK) in time"),
+        ({"drop": {"GRIP"}}, "closed the connection waiting for {grip} (ACK)"),
     ],
 )  # fmt: skip
-def test_a_gripper_fault_stops_the_loop_and_the_arm_moves_no_more(cell, fault, message, capsys):
+def test_a_gripper_fault_stops_the_loop_and_the_arm_moves_no_more(
+    cell, demo_detection, fault, message, capsys
+):
     cfg, camera = cell
+    width_mm = plan_pick(demo_detection.grasps[0], cfg).grip_width_m * 1000
+    message = message.format(grip=f"GRIP(20.00,{width_mm:.2f},50.00)")
     arm = RecordingArm()
     lines: list[str] = []
     with FakeWSG50(**fault) as fake:

@@ -28,6 +28,13 @@ class Cell:
         """Objects still on the table where the cell can count them (the simulation)."""
         return self.sim.objects_left() if self.sim is not None else None
 
+    def objects_placed(self) -> int | None:
+        """Objects that ended in the tote, where the cell can count them (the simulation)."""
+        if self.sim is None:
+            return None
+        self.sim.sweep()  # the last drop has to land before it is counted
+        return self.sim.placed
+
 
 def _camera(cfg: CellConfig):
     from .cameras import FilesCamera, RealSenseCamera, RosTopicCamera

@@ -154,13 +154,13 @@ def run_run(args: argparse.Namespace) -> int:
                 cfg, cell.arm, cell.gripper, cell.camera, log=print, max_picks=max_picks,
                 dry_run=args.dry_run, cam_to_base=cell.cam_to_base,
             )  # fmt: skip
-            left = cell.objects_left()
+            placed, left = cell.objects_placed(), cell.objects_left()
     except RobotError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
     summary = f"picks: {len(result.picks)}  successes: {result.successes}"
     if left is not None:
-        summary += f"  objects left: {left}"
+        summary += f"  placed in the tote: {placed}  objects left: {left}"
     print(summary)
     print(f"end: {result.end}")
     print(f"csv: {cfg.csv}")

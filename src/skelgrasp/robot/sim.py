@@ -2,7 +2,8 @@
 
 The simulated hand floats: its "arm" is four joints (x, y, z slides and a yaw hinge) of
 the fingertip centre in the world frame, which is the base frame here. So the TCP can
-only point straight down; :meth:`SimArm.move_linear` refuses any other orientation.
+only point straight down: :meth:`SimArm.move_linear` drops a tilt of the approach up to
+10 degrees and refuses more.
 Moves are simulated physically at the requested speed (with the scene's cubic ease), so
 a descent can be blocked and a held object can slip. The camera is the scene's fixed
 top-down view camera, with the benchmark's Kinect noise.
@@ -25,6 +26,7 @@ __all__ = ["SimArm", "SimCamera", "SimCell", "SimHand"]
 
 _MIN_MOVE_S = 0.05
 _AT_GOAL = 1e-4  # metres or radians: a move shorter than this is no move
+_MAX_TILT_RAD = math.radians(10.0)
 
 
 class SimCell:
@@ -89,12 +91,15 @@ class SimArm(Arm):
 
     def move_linear(self, tcp_to_base: np.ndarray, *, speed_m_s: float, accel_m_s2: float) -> None:
         pose = np.asarray(tcp_to_base, dtype=np.float64)
-        if pose[2, 2] > -1 + 1e-6:
+        if -pose[2, 2] < math.cos(_MAX_TILT_RAD):
             raise DeviceError(
-                "the simulated hand only points straight down (approach = -z); "
+                "the simulated hand only points down (approach within "
+                f"{math.degrees(_MAX_TILT_RAD):.0f} deg of -z); "
                 f"got approach {np.round(pose[:3, 2], 4).tolist()}",
                 command="move_linear",
             )
+        # The hand cannot tilt: a small tilt of the approach is dropped, the closing
+        # direction's heading in the table plane kept.
         yaw = math.atan2(pose[1, 0], pose[0, 0])
         self._move(np.array([*pose[:3, 3], yaw]), speed_m_s, rad_s=None)
 
