@@ -2,7 +2,7 @@
 # The pick-and-place loop on the simulated cell: a builtin five-object pile on the table
 # of the MuJoCo benchmark scene, the fixed top-down camera, the floating WSG-50-like hand.
 backend: sim
-sim: {seed: 1, objects: 5, noise: true}
+sim: {seed: 2, objects: 5, noise: true}
 camera: {source: sim}
 poses:
   view: {xyz_m: [0.70, 0.0, 0.40], yaw_rad: 0.0}   # above the tote, out of the camera's view

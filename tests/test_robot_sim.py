@@ -1,5 +1,5 @@
 """``skelgrasp run`` end to end on the simulated cell (MuJoCo): the builtin five-object
-pile of seed 1, the same cycle as on a real cell."""
+pile of ``examples/cell_sim.yaml``, the same cycle as on a real cell."""
 
 from __future__ import annotations
 
@@ -67,9 +67,9 @@ def test_the_first_pick_is_the_benchmarks_first_attempt(config):
     from skelgrasp.sim.config import SimConfig
     from skelgrasp.sim.protocol import ObjectSource, run_round
 
-    ref = run_round("clutter", ObjectSource("builtin"), "skeleton", 0, seed=1, k=5,
-                    cfg=SimConfig())  # fmt: skip
     cfg = load_cell_config(config)
+    ref = run_round("clutter", ObjectSource("builtin"), "skeleton", 0, seed=cfg.sim_seed,
+                    k=cfg.sim_objects, cfg=SimConfig())  # fmt: skip
     with open_cell(cfg, dry_run=False, log=lambda s: None) as cell:
         result = run_loop(cfg, cell.arm, cell.gripper, cell.camera, log=lambda s: None,
                           max_picks=1, cam_to_base=cell.cam_to_base)  # fmt: skip
