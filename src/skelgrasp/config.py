@@ -25,10 +25,13 @@ __all__ = [
     "SkeletonConfig",
     "STRATEGIES",
     "SupportConfig",
+    "PLAN_IN",
+    "PlanConfig",
     "parse_setting",
 ]
 
 STRATEGIES = ("skeleton", "centroid", "pca")
+PLAN_IN = ("support", "camera")
 
 
 def _check_choice(name: str, value: str, choices: tuple[str, ...]) -> None:
@@ -392,10 +395,115 @@ class SelectionConfig:
 
 
 @dataclass(frozen=True)
+class PlanConfig:
+    """Planning on the support surface (``DetectorConfig.plan_in="support"``; ours).
+
+    The support (table or bin floor) is found in 3-D, the cloud is re-gridded into an
+    orthographic height map over the workspace, and every stage after the boundary
+    score runs on that grid (see :mod:`skelgrasp.plan`). Pixel-valued settings of the
+    later stages (``min_region_px``, ``prune_px``, ``fit_radius_px``, ...) then count
+    height-map cells of ``cell_m``.
+
+    Attributes
+    ----------
+    cell_m : float
+        Height-map cell size: the resolution follows the gripper, not the camera.
+    margin_m : float
+        The grid reaches this far beyond the workspace, so fingers beside an object at
+        the workspace's edge are still tested against what is there (a bin wall).
+    fit_region : float
+        The support plane is fitted on the points seen in the middle of the image, this
+        fraction of its width and height: the view pose looks at the workspace, so a
+        bin's floor wins over the table around the bin.
+    min_plane_fraction : float
+        Least share of those points on the RANSAC support plane; below it no support is
+        found (an error that suggests ``--cam-to-base``).
+    extent_band_m : float
+        The grid covers the points within this height of the plane (and the margin):
+        the support, also where it curves away from the plane, but not the floor beyond
+        a table's edge nor the top of a bin's walls.
+    max_deviation_m : float
+        The plane is the support when the smooth surface under everything (the grey
+        opening below) stays within this of it, as the median over the cells on that
+        surface. Otherwise the support is not flat (a sagging bin, cloth, Cornell's
+        table; measured medians: 0.4-2 mm on the shared Primesense and PhoXi frames and
+        the synthetic scene, 9-11 mm on Cornell) and the smooth surface, under the
+        plane's normal, is used (``model="smooth"``).
+    smooth_window_m : float
+        Window of the grey opening that gives the smooth support: wider than any object.
+    wall_margin_m : float
+        The automatic workspace (the support's extent) is shrunk by this much, which
+        keeps the foot of a bin's walls out.
+    table_z_m : float or None
+        With ``cam_to_base``: the support's height in the base frame (base z is the
+        support normal). The support is then taken as given, not fitted.
+    workspace_box : six floats or None
+        ``(xmin, xmax, ymin, ymax, zmin, zmax)`` in metres: the base frame when
+        ``cam_to_base`` is given, else the support frame. None finds the workspace.
+    """
+
+    cell_m: float = 0.0025
+    margin_m: float = 0.05
+    fit_region: float = 0.6
+    min_plane_fraction: float = 0.08
+    extent_band_m: float = 0.05
+    max_deviation_m: float = 0.005
+    smooth_window_m: float = 0.15
+    wall_margin_m: float = 0.01
+    table_z_m: float | None = None
+    workspace_box: tuple[float, float, float, float, float, float] | None = None
+
+    def __post_init__(self) -> None:
+        _check_positive(self, "cell_m", most=0.05)
+        _check_positive(
+            self, "margin_m", "smooth_window_m", "extent_band_m", "max_deviation_m", most=10.0
+        )
+        _check_positive(self, "min_plane_fraction", "fit_region", most=1.0)
+        if not (math.isfinite(self.wall_margin_m) and 0 <= self.wall_margin_m <= 1.0):
+            raise InputError(f"wall_margin_m must lie in [0, 1], got {self.wall_margin_m!r}")
+        if self.table_z_m is not None and not (
+            isinstance(self.table_z_m, (int, float)) and math.isfinite(self.table_z_m)
+        ):
+            raise InputError(f"table_z_m must be a finite number, got {self.table_z_m!r}")
+        if self.workspace_box is not None:
+            object.__setattr__(self, "workspace_box", check_workspace_box(self.workspace_box))
+
+
+def check_workspace_box(box: Any) -> tuple[float, float, float, float, float, float]:
+    """Validate ``(xmin, xmax, ymin, ymax, zmin, zmax)``: six finite numbers, min < max."""
+    try:
+        values = tuple(float(v) for v in box)
+    except (TypeError, ValueError):
+        raise InputError(f"workspace must be 6 numbers, got {box!r}") from None
+    if len(values) != 6 or not all(math.isfinite(v) for v in values):
+        raise InputError(f"workspace must be 6 finite numbers, got {box!r}")
+    for axis, lo, hi in zip("xyz", values[0::2], values[1::2]):
+        if not lo < hi:
+            raise InputError(f"workspace {axis}min={lo} is not below {axis}max={hi}")
+    return values[0], values[1], values[2], values[3], values[4], values[5]
+
+
+def parse_workspace(text: str) -> tuple[float, float, float, float, float, float]:
+    """Parse ``xmin,xmax,ymin,ymax,zmin,zmax`` (metres), as ``--workspace`` takes it."""
+    parts = [p.strip() for p in text.split(",")]
+    try:
+        values = [float(p) for p in parts]
+    except ValueError:
+        raise InputError(f"workspace must be 6 comma-separated numbers, got {text!r}") from None
+    return check_workspace_box(values)
+
+
+@dataclass(frozen=True)
 class DetectorConfig:
-    """All settings of the detector. ``DetectorConfig.paper()`` gives the literal paper."""
+    """All settings of the detector. ``DetectorConfig.paper()`` gives the literal paper.
+
+    ``plan_in`` chooses where the stages after the boundary score run: ``"support"``
+    (default) on a metric height map over the support surface, seen from straight
+    above as the paper's robot grasps; ``"camera"`` in the camera image.
+    """
 
     strategy: str = "skeleton"
+    plan_in: str = "support"
     gripper: GripperConfig = field(default_factory=GripperConfig)
     boundary: BoundaryConfig = field(default_factory=BoundaryConfig)
     cleanup: CleanupConfig = field(default_factory=CleanupConfig)
@@ -405,9 +513,11 @@ class DetectorConfig:
     skeleton: SkeletonConfig = field(default_factory=SkeletonConfig)
     candidates: CandidateConfig = field(default_factory=CandidateConfig)
     selection: SelectionConfig = field(default_factory=SelectionConfig)
+    plan: PlanConfig = field(default_factory=PlanConfig)
 
     def __post_init__(self) -> None:
         _check_choice("strategy", self.strategy, STRATEGIES)
+        _check_choice("plan_in", self.plan_in, PLAN_IN)
         if self.selection.clearance_along == "support" and not self.support.enabled:
             raise InputError("clearance_along='support' needs the support stage (enabled)")
 
@@ -415,9 +525,10 @@ class DetectorConfig:
     def paper(cls, strategy: str = "skeleton") -> DetectorConfig:
         """The method as printed: exact score everywhere, no cleanup, no support stage,
         flood fill, morphological skeleton, eq. (10) literally, fingers at the maximum
-        opening, a fixed 3 cm clearance from the centroid."""
+        opening, a fixed 3 cm clearance from the centroid, planned in the camera image."""
         return cls(
             strategy=strategy,
+            plan_in="camera",
             boundary=BoundaryConfig(method="exact"),
             cleanup=CleanupConfig(enabled=False),
             support=SupportConfig(enabled=False),

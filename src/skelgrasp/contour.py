@@ -27,7 +27,14 @@ from scipy import ndimage
 from .config import LoopConfig
 from .skeleton import thin
 
-__all__ = ["Loop", "find_loops", "footprint_loops", "layer_masks", "link_components"]
+__all__ = [
+    "Loop",
+    "core_loops",
+    "find_loops",
+    "footprint_loops",
+    "layer_masks",
+    "link_components",
+]
 
 
 class Loop(NamedTuple):
@@ -302,3 +309,38 @@ def find_loops(
         loops += footprint_loops(footprint, depth, config)
         loops.sort(key=lambda loop: loop.start_depth_m)
     return loops, curves
+
+
+def core_loops(
+    footprint: np.ndarray,
+    height: np.ndarray,
+    known: np.ndarray,
+    depth: np.ndarray,
+    *,
+    jump_m: float,
+    min_core_px: int,
+) -> list[tuple[Loop, np.ndarray]]:
+    """Objects of a footprint split where one meets a higher one (ours, support planning).
+
+    In a pile the footprint is one component, and the walk closes few loops through the
+    network of boundary curves. Where an object lies against a higher one, its cells
+    next to the step have a neighbour (within two cells) higher by more than ``jump_m``;
+    without them the footprint falls apart into one core per object. An object on its
+    own keeps its whole top; objects that touch at the same height stay one. Returns
+    ``(loop, region)`` pairs: the outer contour of each core, and the core.
+    """
+    top = np.where(known, height, np.float32(-1e3)).astype(np.float32)
+    higher = cv2.dilate(top, np.ones((5, 5), np.uint8)) > top + jump_m
+    cores = (footprint & ~higher).astype(np.uint8)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(cores, connectivity=4)
+    out = []
+    for label in range(1, n):
+        if stats[label, cv2.CC_STAT_AREA] < min_core_px:
+            continue
+        x, y, w, h = stats[label, :4]
+        region = np.zeros(footprint.shape, dtype=bool)
+        region[y : y + h, x : x + w] = labels[y : y + h, x : x + w] == label
+        loops = footprint_loops(region, depth, LoopConfig(min_loop_points=1))
+        if loops:
+            out.append((loops[0], region))
+    return out

@@ -47,6 +47,11 @@ def _detector_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--strategy", choices=_STRATEGIES, default="skeleton")
     g.add_argument("--paper", action="store_true", help="the paper's literal method")
     g.add_argument(
+        "--plan-in",
+        choices=("support", "camera"),
+        help="plan on a height map of the support (default), or in the image",
+    )
+    g.add_argument(
         "--set",
         dest="settings",
         type=_setting,
@@ -101,8 +106,11 @@ def _config(args: argparse.Namespace) -> Any:
     from ..config import DetectorConfig
 
     base = DetectorConfig.paper(args.strategy) if args.paper else DetectorConfig(args.strategy)
+    settings = dict(args.settings)
+    if args.plan_in is not None:
+        settings["plan_in"] = args.plan_in
     try:
-        return base.with_options(**dict(args.settings))
+        return base.with_options(**settings)
     except (TypeError, AttributeError) as exc:
         raise InputError(f"bad --set: {exc}") from None
 
