@@ -197,3 +197,28 @@ def test_dry_run_from_the_shell_contacts_no_robot(tmp_path, demo, capsys):
     out = capsys.readouterr().out.splitlines()
     assert out[0] == "dry run: motions are logged, nothing moves"
     assert "picks: 1  successes: 0" in out and "end: no more frames" in out
+
+
+def test_the_loops_realsense_source_on_a_software_device():
+    rs = pytest.importorskip(
+        "pyrealsense2", reason="pyrealsense2 (skelgrasp[realsense]) or libusb-1.0 is missing",
+        exc_type=ImportError,
+    )  # fmt: skip
+    from skelgrasp.realsense import RealSenseCamera
+    from skelgrasp.robot.cameras import RealSenseSource
+    from skelgrasp.robot.errors import DeviceTimeout
+    from test_realsense import SCALE, SMALL, SoftwareCamera, _scene, _units
+
+    scenes = [_scene(seed, False) for seed in range(2)]
+    units = _units(scenes)
+    cam = SoftwareCamera(rs, units, [s.color for s in scenes])
+    source = RealSenseSource(
+        camera=RealSenseCamera(cam.wait_for_frames, cam.depth_scale(), timeout_ms=500)
+    )
+    assert source.intrinsics == SMALL
+    depth = source.capture()
+    assert any(np.array_equal(depth, u.astype(np.float32) * np.float32(SCALE)) for u in units)
+    with pytest.raises(DeviceTimeout, match="RealSense: no frame from the RealSense camera"):
+        for _ in range(len(units) + 1):
+            source.capture()
+    source.close()

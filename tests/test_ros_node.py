@@ -151,7 +151,7 @@ def test_service_returns_the_grasps_of_detect(ros_env, node, frame, demo, capsys
     q = Rotation.from_matrix(ref.grasps[0].pose_cam[:3, :3]).as_quat()
     assert abs(abs(float(np.dot(res["grasps"][0]["orientation"], q))) - 1) < 1e-9
     assert res["reason"] == ""
-    assert res["bad_reason"].startswith("error: depth image encoding must be one of")
+    assert res["bad_reason"].startswith("error: depth image encoding 'rgb8' is not supported")
     lat, det = res["latency_ms"], res["detect_ms"]
     with capsys.disabled():  # shown in CI's log, not only on failure
         print(

@@ -1,4 +1,5 @@
-"""ROS message conversions, tested without ROS on objects with the messages' fields."""
+"""ROS message conversions, tested without ROS on objects with the messages' fields (the
+image and camera-info readers are the bag reader's, used here the way the node uses them)."""
 
 from __future__ import annotations
 
@@ -32,10 +33,10 @@ def test_16uc1_is_millimetres_and_respects_the_row_step():
     np.testing.assert_allclose(depth, [[1.0, 0.0, 65.535], [0.001, 0.002, 0.003]], rtol=1e-6)
 
 
-def test_big_endian_32fc1_and_nan_becomes_invalid():
-    data = np.array([[0.5, np.nan], [np.inf, 1.25]], ">f4").tobytes()
+def test_big_endian_32fc1_keeps_invalid_pixels_invalid():
+    data = np.array([[0.5, np.nan], [0.0, 1.25]], ">f4").tobytes()
     msg = _image(encoding="32FC1", height=2, width=2, step=8, is_bigendian=1, data=data)
-    np.testing.assert_array_equal(depth_from_image(msg), [[0.5, 0.0], [0.0, 1.25]])
+    np.testing.assert_array_equal(depth_from_image(msg), [[0.5, np.nan], [0.0, 1.25]])
 
 
 @pytest.mark.parametrize("encoding", ["32FC1", "16UC1"])
@@ -47,7 +48,7 @@ def test_round_trip(encoding):
 
 
 def test_bad_images_are_input_errors():
-    with pytest.raises(InputError, match="encoding must be one of"):
+    with pytest.raises(InputError, match="encoding 'rgb8' is not supported"):
         depth_from_image(_image(encoding="rgb8", height=1, width=1, step=3, is_bigendian=0,
                                 data=b"abc"))  # fmt: skip
     with pytest.raises(InputError, match="needs 16 bytes, got 8"):
@@ -63,7 +64,7 @@ def test_camera_info_k_to_intrinsics():
     )  # fmt: skip
     ros2 = SimpleNamespace(k=[600.0, 0, 100, 0, 600.0, 80, 0, 0, 1], width=200, height=160)
     assert intrinsics_from_camera_info(ros2).fx == 600.0
-    with pytest.raises(InputError, match="no focal length"):
+    with pytest.raises(InputError, match="no camera matrix K"):
         intrinsics_from_camera_info(SimpleNamespace(K=[0.0] * 9, width=640, height=480))
 
 

@@ -62,7 +62,12 @@ def _pixels(msg: Any, what: str) -> np.ndarray:
     dt = np.dtype(dtype).newbyteorder(">" if msg.is_bigendian else "<")
     height, width, step = int(msg.height), int(msg.width), int(msg.step)
     row_bytes = width * channels * dt.itemsize
-    data = np.asarray(msg.data, dtype=np.uint8).reshape(-1)
+    raw = msg.data
+    # rosbags gives a numpy array; a rospy (genpy) message gives bytes.
+    if isinstance(raw, (bytes, bytearray, memoryview)):
+        data = np.frombuffer(raw, dtype=np.uint8)
+    else:
+        data = np.asarray(raw, dtype=np.uint8).reshape(-1)
     if height == 0 or width == 0 or step < row_bytes or data.size < height * step:
         raise InputError(
             f"{what} image is malformed: {width}x{height} {msg.encoding} with step {step} "

@@ -8,14 +8,15 @@ A camera source has ``intrinsics``, ``capture() -> depth (H, W) float32 metres``
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from ..camera import Intrinsics
 from ..errors import InputError
-from .errors import ConnectionLost, DeviceTimeout
+from .errors import DeviceTimeout
 
-__all__ = ["FilesCamera", "RealSenseCamera", "RosTopicCamera"]
+__all__ = ["FilesCamera", "RealSenseSource", "RosTopicCamera"]
 
 
 class FilesCamera:
@@ -45,43 +46,37 @@ class FilesCamera:
         pass
 
 
-class RealSenseCamera:
-    """An Intel RealSense through ``pyrealsense2`` (extra ``skelgrasp[realsense]``):
-    depth aligned to colour, intrinsics of the colour stream, z in metres."""
+class RealSenseSource:
+    """An Intel RealSense (extra ``skelgrasp[realsense]``): one frame of
+    :class:`skelgrasp.realsense.RealSenseCamera` per capture, depth aligned to colour.
 
-    def __init__(self, *, serial: str | None = None, width: int = 640, height: int = 480) -> None:
+    ``camera`` is an opened ``RealSenseCamera`` (tests pass one on a software device);
+    by default the camera with ``serial`` (else the first) is opened.
+    """
+
+    def __init__(self, *, serial: str | None = None, camera=None) -> None:
+        from ..realsense import RealSenseCamera
+
+        self._camera = camera if camera is not None else RealSenseCamera.open(serial)
+        self._frames: Any = self._camera.frames()  # a generator: close() stops the camera
+        self._first = self._next()
+        self.intrinsics = self._first.intrinsics
+
+    def _next(self):
         try:
-            import pyrealsense2 as rs
-        except ImportError:
-            raise InputError(
-                "camera.source realsense needs pyrealsense2: pip install 'skelgrasp[realsense]'"
-            ) from None
-        self._rs = rs
-        self._pipe = rs.pipeline()
-        cfg = rs.config()
-        if serial:
-            cfg.enable_device(str(serial))
-        cfg.enable_stream(rs.stream.depth, width, height, rs.format.z16, 30)
-        cfg.enable_stream(rs.stream.color, width, height, rs.format.bgr8, 30)
-        try:
-            profile = self._pipe.start(cfg)
-        except RuntimeError as exc:
-            raise ConnectionLost(f"RealSense: cannot start the camera: {exc}") from None
-        self._scale = profile.get_device().first_depth_sensor().get_depth_scale()
-        self._align = rs.align(rs.stream.color)
-        i = profile.get_stream(rs.stream.color).as_video_stream_profile().get_intrinsics()
-        self.intrinsics = Intrinsics(i.fx, i.fy, i.ppx, i.ppy, i.width, i.height)
+            return next(self._frames)
+        except InputError as exc:  # the camera stopped delivering: a device fault
+            raise DeviceTimeout(f"RealSense: {exc}") from None
 
     def capture(self) -> np.ndarray | None:
-        try:
-            frames = self._align.process(self._pipe.wait_for_frames(5000))
-        except RuntimeError as exc:
-            raise DeviceTimeout(f"RealSense: no frame: {exc}") from None
-        raw = np.asanyarray(frames.get_depth_frame().get_data())
-        return raw.astype(np.float32) * np.float32(self._scale)
+        if self._first is not None:
+            frame, self._first = self._first, None
+        else:
+            frame = self._next()
+        return frame.depth_m
 
     def close(self) -> None:
-        self._pipe.stop()
+        self._frames.close()  # ends the generator, which stops the pipeline
 
 
 class RosTopicCamera:

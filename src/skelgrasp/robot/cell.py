@@ -37,14 +37,14 @@ class Cell:
 
 
 def _camera(cfg: CellConfig):
-    from .cameras import FilesCamera, RealSenseCamera, RosTopicCamera
+    from .cameras import FilesCamera, RealSenseSource, RosTopicCamera
 
     c = cfg.camera
     if c.source == "files":
         assert c.intrinsics is not None
         return FilesCamera(list(c.files), c.intrinsics, depth_scale=c.depth_scale)
     if c.source == "realsense":
-        return RealSenseCamera(serial=c.serial)
+        return RealSenseSource(serial=c.serial)
     return RosTopicCamera(c.depth_topic, c.info_topic, timeout_s=c.timeout_s)
 
 
