@@ -1,0 +1,117 @@
+"""Where the loop's depth frames come from: files, a RealSense, or a ROS topic.
+
+A camera source has ``intrinsics``, ``capture() -> depth (H, W) float32 metres`` (or
+``None`` when a finite source is used up) and ``close()``. The simulated camera lives in
+:mod:`skelgrasp.robot.sim`.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..camera import Intrinsics
+from ..errors import InputError
+from .errors import DeviceTimeout
+
+__all__ = ["FilesCamera", "RealSenseSource", "RosTopicCamera"]
+
+
+class FilesCamera:
+    """Depth frames read from files in order, one per capture (any ``detect --depth``
+    format); ``None`` after the last."""
+
+    def __init__(self, paths: list[Path], intrinsics: Intrinsics, *, depth_scale: float) -> None:
+        from ..io import load_depth
+
+        if not paths:
+            raise InputError("camera.files matched no depth file")
+        self.intrinsics = intrinsics
+        # Read every frame now: a corrupt file is a config error, found before anything moves.
+        self._frames = [
+            load_depth(p, intrinsics=intrinsics, depth_scale=depth_scale) for p in paths
+        ]
+        self.paths = list(paths)
+        self._next = 0
+
+    def capture(self) -> np.ndarray | None:
+        if self._next >= len(self._frames):
+            return None
+        self._next += 1
+        return self._frames[self._next - 1]
+
+    def close(self) -> None:
+        pass
+
+
+class RealSenseSource:
+    """An Intel RealSense (extra ``skelgrasp[realsense]``): one frame of
+    :class:`skelgrasp.realsense.RealSenseCamera` per capture, depth aligned to colour.
+
+    ``camera`` is an opened ``RealSenseCamera`` (tests pass one on a software device);
+    by default the camera with ``serial`` (else the first) is opened.
+    """
+
+    def __init__(self, *, serial: str | None = None, camera=None) -> None:
+        from ..realsense import RealSenseCamera
+
+        self._camera = camera if camera is not None else RealSenseCamera.open(serial)
+        self._frames: Any = self._camera.frames()  # a generator: close() stops the camera
+        self._first = self._next()
+        self.intrinsics = self._first.intrinsics
+
+    def _next(self):
+        try:
+            return next(self._frames)
+        except InputError as exc:  # the camera stopped delivering: a device fault
+            raise DeviceTimeout(f"RealSense: {exc}") from None
+
+    def capture(self) -> np.ndarray | None:
+        if self._first is not None:
+            frame, self._first = self._first, None
+        else:
+            frame = self._next()
+        return frame.depth_m
+
+    def close(self) -> None:
+        self._frames.close()  # ends the generator, which stops the pipeline
+
+
+class RosTopicCamera:
+    """One synchronized depth image and camera info from ROS 1 topics per capture
+    (needs ``rospy``, see docs/robot.md)."""
+
+    def __init__(self, depth_topic: str, info_topic: str, *, timeout_s: float = 5.0) -> None:
+        try:
+            import rospy
+            from sensor_msgs.msg import CameraInfo, Image
+        except ImportError:
+            raise InputError(
+                "camera.source ros needs rospy and sensor_msgs (the ROS 1 Python packages; "
+                "see docs/robot.md)"
+            ) from None
+        from ..service.ros_msgs import depth_from_image, intrinsics_from_camera_info
+
+        self._rospy, self._image, self._info = rospy, Image, CameraInfo
+        self._depth_from_image = depth_from_image
+        self.depth_topic, self.info_topic, self.timeout_s = depth_topic, info_topic, timeout_s
+        if not rospy.core.is_initialized():
+            rospy.init_node("skelgrasp_run", anonymous=True, disable_signals=True)
+        info = self._wait(info_topic, CameraInfo)
+        self.intrinsics = intrinsics_from_camera_info(info)
+
+    def _wait(self, topic: str, kind):
+        try:
+            return self._rospy.wait_for_message(topic, kind, timeout=self.timeout_s)
+        except self._rospy.ROSException as exc:
+            raise DeviceTimeout(
+                f"ROS: nothing on {topic} within {self.timeout_s} s: {exc}"
+            ) from None
+
+    def capture(self) -> np.ndarray | None:
+        return self._depth_from_image(self._wait(self.depth_topic, self._image))
+
+    def close(self) -> None:
+        pass
