@@ -256,6 +256,7 @@ def find_support(
 _WALL_MIN_M = 0.03  # a bin's wall rises at least this far above its floor
 _WALL_RING_M = 0.04  # and stands within this of the floor's edge
 _BIN_CELL_M = 0.01  # grid of the wall test
+_BIN_MAX_M = 3.0  # larger floors are not a bin's
 
 
 def _bin_floor(
@@ -286,6 +287,11 @@ def _walls_around(sample: np.ndarray, normal: np.ndarray, offset: float, on: np.
     frame = _frame_from_plane(normal, offset)
     local = sample @ frame[:3, :3].T + frame[:3, 3]
     lo = local[on, :2].min(axis=0) - 2 * _WALL_RING_M
+    if np.any(local[on, :2].max(axis=0) - lo > _BIN_MAX_M):
+        return False  # no bin is this large
+    near = np.all(np.abs(local[:, :2] - lo) < 2 * _BIN_MAX_M, axis=1)
+    local = local[near]
+    on = on[near]
     cells = np.floor((local[:, :2] - lo) / _BIN_CELL_M).astype(np.int64)
     pad = int(4 * _WALL_RING_M / _BIN_CELL_M)
     cols, rows = (int(v) + 1 + pad for v in cells[on].max(axis=0))
