@@ -240,13 +240,15 @@ def find_support(
             fraction = float(np.mean(on_plane))
         walled = floor is not None or _walls_around(sample, normal, offset, on_plane)
         model, cam_to_support = "plane", _frame_from_plane(normal, offset)
-    near = np.abs(sample @ normal + offset) <= plan.extent_band_m
-    chosen = near if workspace_mask_px is None else workspace_mask_px.reshape(-1)[sample_px]
+    # The grid covers the whole view's points near the support (or in the mask).
+    view, view_px = _valid_sample(depth, intrinsics, support.sample_points)
+    near = np.abs(view @ normal + offset) <= plan.extent_band_m
+    chosen = near if workspace_mask_px is None else workspace_mask_px.reshape(-1)[view_px]
     if not chosen.any():
         if workspace_mask_px is not None:
             raise InputError("the workspace mask holds no valid depth pixel")
-        chosen = np.ones(len(sample), dtype=bool)  # nothing on the plane: all points
-    xy = sample[chosen] @ cam_to_support[:2, :3].T + cam_to_support[:2, 3]
+        chosen = np.ones(len(view), dtype=bool)  # nothing near the plane: all points
+    xy = view[chosen] @ cam_to_support[:2, :3].T + cam_to_support[:2, 3]
     extent = np.stack([xy.min(axis=0), xy.max(axis=0)])
     return Support(
         model, cam_to_support, normal, offset, fraction, 0.0, len(sample), extent, walled
@@ -257,6 +259,7 @@ _WALL_MIN_M = 0.03  # a bin's wall rises at least this far above its floor
 _WALL_RING_M = 0.04  # and stands within this of the floor's edge
 _BIN_CELL_M = 0.01  # grid of the wall test
 _BIN_MAX_M = 3.0  # larger floors are not a bin's
+_PATCH_GAP_M = 0.05  # pieces of the support closer than this are one
 
 
 def _bin_floor(
@@ -568,7 +571,7 @@ def build_heightmap(
         on = known & (np.abs(height - surface) <= support_config.inlier_m)
         on &= np.abs(height) <= plan.extent_band_m
         if support.walled:  # the table around a bin is not its floor
-            on &= _support_hull(height, known, support_config.inlier_m)
+            on &= _support_hull(height, known, support_config.inlier_m, plan.cell_m)
         deviation = float(np.median(np.abs(surface[on]))) if on.any() else 0.0
         model = "smooth" if deviation > plan.max_deviation_m else "plane"
         if model == "smooth":
@@ -576,7 +579,7 @@ def build_heightmap(
             hidden = (hidden - surface).astype(np.float32)
             surface = np.zeros_like(surface)
         support = replace(support, model=model, deviation_m=deviation)
-    hull = _support_hull(height, known, support_config.inlier_m)
+    hull = _support_hull(height, known, support_config.inlier_m, plan.cell_m)
     z_limits = (-np.inf, np.inf)
     if workspace_mask_px is not None:
         flat_mask = workspace_mask_px.reshape(-1)
@@ -657,19 +660,31 @@ def _view_edge(
     return edge.astype(bool)
 
 
-def _support_hull(height: np.ndarray, known: np.ndarray, inlier_m: float) -> np.ndarray:
-    """The convex hull of the cells on the support (speckles of fewer than 20 cells
-    left out): the support's extent."""
+def _support_hull(
+    height: np.ndarray, known: np.ndarray, inlier_m: float, cell_m: float = 0.0025
+) -> np.ndarray:
+    """The support's extent: the convex hull of its main piece.
+
+    The cells on the support, closed over ``_PATCH_GAP_M`` (the floor seen between the
+    objects of a pile joins up), form pieces; the largest and those at least a quarter
+    of its size (a bin's floor cut in two by a long object) are the support. A stray
+    patch at the support's height (a robot's base plate, the floor of another room) is
+    not.
+    """
     on = (known & (np.abs(height) <= inlier_m)).astype(np.uint8)
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(on, connectivity=8)
-    keep = stats[:, cv2.CC_STAT_AREA] >= 20
-    keep[0] = False
-    on = keep[labels]
     hull = np.zeros(height.shape, dtype=np.uint8)
-    if on.any():
-        contours, _ = cv2.findContours(
-            on.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE
-        )
+    if not on.any():
+        return hull.astype(bool)
+    k = max(1, int(round(_PATCH_GAP_M / cell_m / 2)))
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * k + 1, 2 * k + 1))
+    joined = cv2.morphologyEx(on, cv2.MORPH_CLOSE, kernel)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(joined, connectivity=8)
+    area = stats[:, cv2.CC_STAT_AREA].astype(np.float64)
+    area[0] = 0
+    keep = area >= max(20.0, 0.25 * area.max())
+    pieces = (keep[labels] & (on > 0)).astype(np.uint8)
+    contours, _ = cv2.findContours(pieces, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    if contours:
         cv2.fillConvexPoly(hull, cv2.convexHull(np.concatenate(contours)), 1)
     return hull.astype(bool)
 
