@@ -284,9 +284,9 @@ def _bin_floor(
 
 
 def _walls_around(sample: np.ndarray, normal: np.ndarray, offset: float, on: np.ndarray) -> bool:
-    """Whether walls surround a plane's inliers: most sampled points within
+    """Whether walls surround a plane's inliers: on most sides, sampled points within
     ``_WALL_RING_M`` outside their convex hull stand ``_WALL_MIN_M`` above the plane. A
-    large box's top has the lower table around it instead."""
+    large box's top has the lower table all around it instead."""
     frame = _frame_from_plane(normal, offset)
     local = sample @ frame[:3, :3].T + frame[:3, 3]
     lo = local[on, :2].min(axis=0) - 2 * _WALL_RING_M
@@ -305,7 +305,15 @@ def _walls_around(sample: np.ndarray, normal: np.ndarray, offset: float, on: np.
     inside = (cells[:, 0] >= 0) & (cells[:, 1] >= 0) & (cells[:, 0] < cols) & (cells[:, 1] < rows)
     c = np.where(inside[:, None], cells, 0)
     ring = inside & (grown[c[:, 1], c[:, 0]] > 0) & (hull[c[:, 1], c[:, 0]] == 0)
-    return bool(ring.sum() >= 10 and np.mean(local[ring, 2] > _WALL_MIN_M) > 0.5)
+    # Walls on most sides: of eight sectors around the floor's centre, six hold a point
+    # of the ring that stands high (a wall may be thin, with the table beyond it).
+    centre = local[on, :2].mean(axis=0)
+    offsets = local[ring, :2] - centre
+    sector = ((np.arctan2(offsets[:, 1], offsets[:, 0]) + np.pi) / (2 * np.pi) * 8).astype(int)
+    high = local[ring, 2] > _WALL_MIN_M
+    walled = np.zeros(8, dtype=bool)
+    walled[np.clip(sector[high], 0, 7)] = True
+    return int(walled.sum()) >= 6
 
 
 @dataclass(frozen=True, eq=False)
@@ -566,12 +574,13 @@ def build_heightmap(
     # smooth support is taken off.
     hidden = hidden_heights(height, known, camera_cell)
     surface = _smooth_support(height, known, plan)
-    if support.model == "plane":
+    # A bin's floor is its support: the walls prove it, and the table around the bin
+    # would pull the opening down near them.
+    if support.model == "plane" and not support.walled:
         # The cells that lie on the smooth surface near the plane: the seen support.
         on = known & (np.abs(height - surface) <= support_config.inlier_m)
         on &= np.abs(height) <= plan.extent_band_m
-        if support.walled:  # the table around a bin is not its floor
-            on &= _support_hull(height, known, support_config.inlier_m, plan.cell_m)
+
         deviation = float(np.median(np.abs(surface[on]))) if on.any() else 0.0
         model = "smooth" if deviation > plan.max_deviation_m else "plane"
         if model == "smooth":
@@ -579,7 +588,12 @@ def build_heightmap(
             hidden = (hidden - surface).astype(np.float32)
             surface = np.zeros_like(surface)
         support = replace(support, model=model, deviation_m=deviation)
-    hull = _support_hull(height, known, support_config.inlier_m, plan.cell_m)
+    seen = known
+    if support.walled:  # the floor inside the walls, not the table around the bin
+        inside = _inside_walls(height, known)
+        if inside is not None:
+            seen = known & inside
+    hull = _support_hull(height, seen, support_config.inlier_m, plan.cell_m)
     z_limits = (-np.inf, np.inf)
     if workspace_mask_px is not None:
         flat_mask = workspace_mask_px.reshape(-1)
@@ -658,6 +672,16 @@ def _view_edge(
         runs = [np.round(pts).astype(np.int32)]
     cv2.polylines(edge, runs, bool(ok.all()), 1, 2 * width_cells + 1)
     return edge.astype(bool)
+
+
+def _inside_walls(height: np.ndarray, known: np.ndarray) -> np.ndarray | None:
+    """What a closed ring of walls (cells ``_WALL_MIN_M`` above the floor) encloses, or
+    None when the walls do not close (a bin cut by the view)."""
+    from scipy import ndimage
+
+    walls = known & (height > _WALL_MIN_M)
+    inside = ndimage.binary_fill_holes(walls) & ~walls
+    return inside if inside.sum() > 0.05 * known.sum() else None
 
 
 def _support_hull(
