@@ -152,7 +152,8 @@ def ransac_plane(
     """Dominant plane of ``sample (N, 3)``: ``(normal, offset, inlier mask)``, normal
     towards the camera (negative z), refined by least squares on the inliers.
 
-    All ``config.iterations`` hypotheses are scored at once; the seed fixes them.
+    All ``config.iterations`` hypotheses are scored at once (MSAC: the sum of squared
+    distances truncated at ``inlier_m``); the seed fixes them.
     """
     if len(sample) < 3:
         return None
@@ -166,8 +167,11 @@ def ransac_plane(
     normals = normals[good] / norms[good, None]
     origins = tri[good, 0]
     dist = np.abs(sample @ normals.T - np.sum(normals * origins, axis=1))
-    counts = np.sum(dist <= config.inlier_m, axis=0)
-    best = int(np.argmax(counts))  # first best: deterministic
+    # MSAC: the truncated squared distance, so a plane that fits its inliers tightly
+    # beats one that bridges two surfaces a centimetre apart within the inlier band.
+    t2 = config.inlier_m**2
+    cost = np.minimum(dist * dist, t2).sum(axis=0)
+    best = int(np.argmin(cost))  # first best: deterministic
     inliers = dist[:, best] <= config.inlier_m
     centre = sample[inliers].mean(axis=0)
     _, _, vt = np.linalg.svd(sample[inliers] - centre, full_matrices=False)
@@ -214,6 +218,8 @@ def find_support(
         workspace mask holds no valid point.
     """
     sample, sample_px = _valid_sample(depth, intrinsics, support.sample_points, plan.fit_region)
+    # The whole view: where the grid goes, and where a bin's walls may stand.
+    view, view_px = _valid_sample(depth, intrinsics, support.sample_points)
     if cam_to_base is not None and plan.table_z_m is not None:
         base_to_support = np.eye(4)
         base_to_support[2, 3] = -plan.table_z_m
@@ -234,14 +240,13 @@ def find_support(
                 "(--plan-in camera)"
             )
         normal, offset, on_plane = fit
-        floor = _bin_floor(sample, normal, offset, support, plan)
+        floor = _bin_floor(sample, view, normal, offset, support, plan)
         if floor is not None:  # a bin stands on the table: its floor is the support
             normal, offset, on_plane = floor
             fraction = float(np.mean(on_plane))
-        walled = floor is not None or _walls_around(sample, normal, offset, on_plane)
+        walled = floor is not None or _walls_around(view, normal, offset, support.inlier_m)
         model, cam_to_support = "plane", _frame_from_plane(normal, offset)
     # The grid covers the whole view's points near the support (or in the mask).
-    view, view_px = _valid_sample(depth, intrinsics, support.sample_points)
     near = np.abs(view @ normal + offset) <= plan.extent_band_m
     chosen = near if workspace_mask_px is None else workspace_mask_px.reshape(-1)[view_px]
     if not chosen.any():
@@ -263,11 +268,16 @@ _PATCH_GAP_M = 0.05  # pieces of the support closer than this are one
 
 
 def _bin_floor(
-    sample: np.ndarray, normal: np.ndarray, offset: float, support: SupportConfig, plan: PlanConfig
+    sample: np.ndarray,
+    view: np.ndarray,
+    normal: np.ndarray,
+    offset: float,
+    support: SupportConfig,
+    plan: PlanConfig,
 ) -> tuple[np.ndarray, float, np.ndarray] | None:
     """A bin's floor standing on the fitted table: the second plane among the sampled
     points above the table (parallel to it, at most ``extent_band_m`` above) with walls
-    around it (:func:`_walls_around`), or None."""
+    around it in the whole ``view``'s sample (:func:`_walls_around`), or None."""
     above = sample @ normal + offset
     cand = (above > support.inlier_m) & (above < plan.extent_band_m)
     if cand.sum() < plan.min_plane_fraction * len(sample):
@@ -280,15 +290,18 @@ def _bin_floor(
     parallel = float(n2 @ normal) > np.cos(np.radians(5.0))
     if not parallel or on2.sum() < plan.min_plane_fraction * len(sample):
         return None
-    return (n2, d2, on2) if _walls_around(sample, n2, d2, on2) else None
+    return (n2, d2, on2) if _walls_around(view, n2, d2, support.inlier_m) else None
 
 
-def _walls_around(sample: np.ndarray, normal: np.ndarray, offset: float, on: np.ndarray) -> bool:
+def _walls_around(sample: np.ndarray, normal: np.ndarray, offset: float, inlier_m: float) -> bool:
     """Whether walls surround a plane's inliers: on most sides, sampled points within
     ``_WALL_RING_M`` outside their convex hull stand ``_WALL_MIN_M`` above the plane. A
     large box's top has the lower table all around it instead."""
     frame = _frame_from_plane(normal, offset)
     local = sample @ frame[:3, :3].T + frame[:3, 3]
+    on = np.abs(local[:, 2]) <= inlier_m
+    if on.sum() < 3:
+        return False
     lo = local[on, :2].min(axis=0) - 2 * _WALL_RING_M
     if np.any(local[on, :2].max(axis=0) - lo > _BIN_MAX_M):
         return False  # no bin is this large
