@@ -35,7 +35,7 @@ import math
 import numba as nb
 import numpy as np
 
-from .camera import Intrinsics
+from .camera import DEPTH_RANGE_M, Intrinsics
 from .errors import InputError
 
 __all__ = [
@@ -464,15 +464,24 @@ _MAX_GRID_CELLS = 20_000_000
 
 
 def check_cloud(points: object) -> np.ndarray:
-    """Validate an unorganized cloud; return finite rows as C-contiguous float64 ``(N, 3)``."""
+    """Validate an unorganized cloud; return its valid rows as C-contiguous float64 ``(N, 3)``.
+
+    A row is valid when it is finite and no coordinate is beyond the farthest depth a
+    sensor measures (``camera.DEPTH_RANGE_M``; such points are in a wrong unit).
+    """
     arr = np.asarray(points)
     if arr.ndim != 2 or arr.shape[1] != 3:
         raise InputError(f"a point cloud must have shape (N, 3), got {arr.shape}")
+    if not np.issubdtype(arr.dtype, np.number) or np.issubdtype(arr.dtype, np.complexfloating):
+        raise InputError(f"a point cloud must hold real numbers, got dtype {arr.dtype}")
     arr = np.ascontiguousarray(arr, dtype=np.float64)
-    keep = np.isfinite(arr).all(axis=1)
+    with np.errstate(invalid="ignore"):
+        keep = (np.abs(arr) <= DEPTH_RANGE_M[1]).all(axis=1)  # NaN fails too
     arr = arr[keep]
     if len(arr) == 0:
-        raise InputError("the point cloud has no finite point")
+        raise InputError(
+            f"the point cloud has no finite point within {DEPTH_RANGE_M[1]:g} m of the camera"
+        )
     return arr
 
 
@@ -487,10 +496,12 @@ def boundary_score_cloud(
     radius_m = _check_radius(radius_m)
     pts = np.ascontiguousarray(points, dtype=np.float64)
     lo = pts.min(axis=0)
+    with np.errstate(over="ignore"):  # a huge extent: inf, and the k-d tree below
+        cells = np.prod(np.floor((pts.max(axis=0) - lo) / radius_m) + 1)
+    if not cells <= _MAX_GRID_CELLS:
+        return boundary_score_kdtree(pts, radius_m=radius_m)
     cell_of = np.floor((pts - lo) / radius_m).astype(np.int64)
     dims = cell_of.max(axis=0) + 1
-    if int(np.prod(dims)) > _MAX_GRID_CELLS:
-        return boundary_score_kdtree(pts, radius_m=radius_m)
     flat = (cell_of[:, 0] * dims[1] + cell_of[:, 1]) * dims[2] + cell_of[:, 2]
     order = np.argsort(flat, kind="stable")
     counts = np.bincount(flat, minlength=int(np.prod(dims)))

@@ -7,7 +7,8 @@ Conventions
 * The camera frame is the optical frame: x right, y down, z forward (into the scene).
 * ``depth`` is z-depth in metres (distance along the optical axis), ``range`` is the
   Euclidean distance to the camera centre. Cornell ``d.tiff`` files hold range.
-* A depth pixel that is 0, NaN or +/-inf is invalid.
+* A depth pixel that is 0, NaN or +/-inf is invalid, and so is one outside
+  ``DEPTH_RANGE_M`` (1 mm to 10 km), which no sensor measures.
 """
 
 from __future__ import annotations
@@ -22,11 +23,22 @@ import numpy as np
 
 from .errors import InputError
 
+# Plausible ranges: beyond them a value is a mistake (a wrong unit, an uninitialized
+# field), and arithmetic on it would overflow further down the pipeline.
+MAX_SIDE_PX = 65536
+FOCAL_RANGE_PX = (1e-2, 1e7)
+MAX_PRINCIPAL_PX = 1e7
+# No depth sensor measures nearer than a few centimetres or beyond kilometres. A frame in
+# the wrong unit (1e-30 m, denormals) would otherwise make every window span the image
+# and the neighbour searches quadratic; its pixels are invalid, and the error says why.
+DEPTH_RANGE_M = (1e-3, 1e4)
+
 __all__ = [
     "Intrinsics",
     "check_depth",
     "depth_from_range",
     "load_intrinsics",
+    "pixels_for",
     "points_from_depth",
     "project_points",
     "valid_mask",
@@ -64,14 +76,27 @@ class Intrinsics:
             ):
                 raise InputError(f"intrinsics {name} must be a finite number, got {value!r}")
             object.__setattr__(self, name, float(value))  # numpy scalars become floats
-        if self.fx <= 0 or self.fy <= 0:
+        lo, hi = FOCAL_RANGE_PX
+        if not (lo <= self.fx <= hi and lo <= self.fy <= hi):
             raise InputError(
-                f"intrinsics fx and fy must be positive, got fx={self.fx!r}, fy={self.fy!r}"
+                f"intrinsics fx and fy must be focal lengths in pixels between {lo:g} and "
+                f"{hi:g}, got fx={self.fx!r}, fy={self.fy!r}"
+            )
+        if abs(self.cx) > MAX_PRINCIPAL_PX or abs(self.cy) > MAX_PRINCIPAL_PX:
+            raise InputError(
+                f"intrinsics cx and cy must be pixel coordinates within +/-{MAX_PRINCIPAL_PX:g}, "
+                f"got cx={self.cx!r}, cy={self.cy!r}"
             )
         for name in ("width", "height"):
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value <= 0:
-                raise InputError(f"intrinsics {name} must be a positive integer, got {value!r}")
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, numbers.Integral)
+                or not 0 < value <= MAX_SIDE_PX
+            ):
+                raise InputError(
+                    f"intrinsics {name} must be an integer from 1 to {MAX_SIDE_PX}, got {value!r}"
+                )
             object.__setattr__(self, name, int(value))
 
     @property
@@ -154,14 +179,17 @@ def load_intrinsics(path: str | Path) -> Intrinsics:
 
 
 def valid_mask(depth: np.ndarray) -> np.ndarray:
-    """Boolean mask of valid depth pixels: finite and strictly positive."""
-    return np.isfinite(depth) & (depth > 0)
+    """Boolean mask of valid depth pixels: finite and within ``DEPTH_RANGE_M``."""
+    lo, hi = DEPTH_RANGE_M
+    with np.errstate(invalid="ignore"):
+        return np.isfinite(depth) & (depth >= lo) & (depth <= hi)
 
 
 def check_depth(depth: object, intrinsics: Intrinsics | None = None) -> np.ndarray:
     """Validate a depth image and return it as C-contiguous float32 ``(H, W)`` metres.
 
-    Accepts ``(H, W)`` or ``(H, W, 1)``. Invalid pixels (0, NaN, inf, negative) become 0.
+    Accepts ``(H, W)`` or ``(H, W, 1)``. Invalid pixels (0, NaN, inf, negative, or
+    outside ``DEPTH_RANGE_M``) become 0.
 
     Raises
     ------
@@ -173,20 +201,38 @@ def check_depth(depth: object, intrinsics: Intrinsics | None = None) -> np.ndarr
         arr = arr[:, :, 0]
     if arr.ndim != 2:
         raise InputError(f"depth must have shape (H, W) or (H, W, 1), got {arr.shape}")
-    if not np.issubdtype(arr.dtype, np.number):
-        raise InputError(f"depth must be numeric, got dtype {arr.dtype}")
+    if not np.issubdtype(arr.dtype, np.number) or np.issubdtype(arr.dtype, np.complexfloating):
+        raise InputError(f"depth must hold real numbers, got dtype {arr.dtype}")
     if intrinsics is not None and arr.shape != intrinsics.shape:
         raise InputError(
             f"depth is {arr.shape[1]}x{arr.shape[0]} (WxH) but the intrinsics say "
             f"{intrinsics.width}x{intrinsics.height}"
         )
-    out = np.ascontiguousarray(arr, dtype=np.float32)
+    with np.errstate(over="ignore"):  # beyond float32's range: inf, an invalid pixel
+        out = np.ascontiguousarray(arr, dtype=np.float32)
     ok = valid_mask(out)
     if not ok.any():
-        raise InputError("depth has no valid pixel (all are 0, NaN or inf)")
+        lo, hi = DEPTH_RANGE_M
+        raise InputError(
+            f"depth has no valid pixel (all are 0, NaN, inf or outside {lo:g} to {hi:g} m; "
+            "is the depth scale right?)"
+        )
     if not ok.all():
         out = np.where(ok, out, np.float32(0.0))
     return out
+
+
+def pixels_for(length_m: float, focal_px: float, depth_m: float, *, most_px: float) -> float:
+    """How many pixels ``length_m`` spans at ``depth_m`` (``length * f / z``), at most
+    ``most_px``.
+
+    Window sizes come from this. A tiny depth makes the ratio overflow (to inf, or
+    beyond any integer OpenCV takes); a window larger than the image does no more than
+    one as large as it, so the count is capped at ``most_px`` (pass the image's side).
+    """
+    with np.errstate(all="ignore"):
+        n = float(np.float64(length_m) * np.float64(focal_px) / np.float64(depth_m))
+    return n if n < most_px else float(most_px)  # NaN, inf and overflow: the cap
 
 
 def _pixel_rays(intrinsics: Intrinsics) -> tuple[np.ndarray, np.ndarray]:

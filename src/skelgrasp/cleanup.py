@@ -24,7 +24,7 @@ def inside_view(depth: np.ndarray, fx: float, fy: float, radius_m: float) -> np.
     would call it a boundary point; such points are left unjudged. ``(H, W)`` bool.
     """
     h, w = depth.shape
-    with np.errstate(divide="ignore"):
+    with np.errstate(divide="ignore", over="ignore"):  # inf reach: not inside
         reach_u = np.where(
             depth > 0, np.ceil(fx * radius_m / np.maximum(depth - radius_m, 1e-6)), w
         )

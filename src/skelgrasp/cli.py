@@ -23,8 +23,11 @@ __all__ = ["main", "positive_float"]
 _PLUGINS = {
     ("bench", "speed"): "skelgrasp.bench.speed",
     ("bench", "sim"): "skelgrasp.sim.cli",
+    ("bench", "stability"): "skelgrasp.bench.stability",
     ("eval", None): "skelgrasp.eval.cli",
+    ("selftest", None): "skelgrasp.selftest",
 }
+_GROUPS = {"bench": "benchmarks", "eval": "evaluation on datasets", "selftest": "self tests"}
 
 
 class _Parser(argparse.ArgumentParser):
@@ -97,14 +100,15 @@ def _build_parser() -> _Parser:
     det.add_argument("--viz", type=Path, help="write the stages picture (PNG) here")
     _add_detector_options(det)
 
-    for group, helptext in (("bench", "benchmarks"), ("eval", "evaluation on datasets")):
+    for group, helptext in _GROUPS.items():
         gp = sub.add_parser(group, help=helptext)
-        if group == "eval":
-            _plugin_arguments(gp, "eval", None)
+        if (group, None) in _PLUGINS:
+            _plugin_arguments(gp, group, None)
             continue
         gsub = gp.add_subparsers(dest="bench_command", required=True, parser_class=_Parser)
-        for name in ("speed", "sim"):
-            _plugin_arguments(gsub.add_parser(name, help=f"{name} benchmark"), group, name)
+        for g, name in _PLUGINS:
+            if g == group and name is not None:
+                _plugin_arguments(gsub.add_parser(name, help=f"{name} benchmark"), group, name)
     return parser
 
 

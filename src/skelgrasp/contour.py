@@ -17,6 +17,7 @@ start. We keep that walk and add what it needs to work on real frames:
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import cv2
@@ -24,6 +25,7 @@ import numba as nb
 import numpy as np
 from scipy import ndimage
 
+from .camera import pixels_for
 from .config import LoopConfig
 from .skeleton import thin
 
@@ -287,7 +289,8 @@ def find_loops(
     if median_z is None:
         valid_z = depth[depth > 0]
         median_z = float(np.median(valid_z)) if len(valid_z) else 1.0
-    window_px = max(1, int(np.ceil(focal_px * config.layer_window_m / median_z)))
+    reach_px = pixels_for(config.layer_window_m, focal_px, median_z, most_px=max(depth.shape))
+    window_px = max(1, math.ceil(reach_px))
     rim, rest = layer_masks(boundary, depth, window_px=window_px, jump_m=config.layer_jump_m)
     if config.layer_split == "linked":
         labels, _ = link_components(boundary, points_cam, link_radius_m=config.link_radius_m)

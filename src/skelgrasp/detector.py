@@ -18,7 +18,7 @@ import cv2
 import numpy as np
 
 from .boundary import boundary_score, boundary_score_cloud, boundary_score_pruned, check_cloud
-from .camera import Intrinsics, check_depth, points_from_depth
+from .camera import DEPTH_RANGE_M, Intrinsics, check_depth, pixels_for, points_from_depth
 from .candidates import centroid_candidates, pca_candidates, skeleton_candidates
 from .cleanup import clean_boundary, inside_view
 from .config import DetectorConfig
@@ -112,9 +112,11 @@ def detect_cloud(
     timer = _Timer()
     start = time.perf_counter()
     pts = check_cloud(points_cam)
-    pts = pts[pts[:, 2] > 0]
+    pts = pts[pts[:, 2] >= DEPTH_RANGE_M[0]]
     if len(pts) == 0:
-        raise InputError("the point cloud has no point in front of the camera (z > 0)")
+        raise InputError(
+            f"the point cloud has no point in front of the camera (z >= {DEPTH_RANGE_M[0]:g} m)"
+        )
     cam_to_base = None if cam_to_base is None else check_transform(cam_to_base, "cam_to_base")
     with timer.stage("boundary"):
         score_pts, _ = boundary_score_cloud(pts, radius_m=config.boundary.radius_m)
@@ -218,7 +220,8 @@ def _support_height(
     if config.support.method == "plane":
         plane = fit_support_plane(points_cam, config.support)
         return None if plane is None else plane.height_m
-    window = int(round(config.support.background_window_m * intrinsics.fx / median_z)) | 1
+    size_m = config.support.background_window_m
+    window = int(round(pixels_for(size_m, intrinsics.fx, median_z, most_px=max(depth.shape)))) | 1
     return height_above_background(depth, window)
 
 

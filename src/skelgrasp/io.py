@@ -16,8 +16,11 @@ Depth formats
 
 from __future__ import annotations
 
+import contextlib
 import json
-from collections.abc import Sequence
+import struct
+import zlib
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 import cv2
@@ -28,6 +31,88 @@ from .errors import InputError
 from .transforms import check_transform
 
 __all__ = ["load_cloud", "load_color", "load_depth", "load_transform", "save_json", "write_files"]
+
+
+def _first_line(exc: BaseException) -> str:
+    """A library's exception as one line (some span many, e.g. pydantic's)."""
+    lines = str(exc).strip().splitlines()
+    return lines[0] if lines else type(exc).__name__
+
+
+@contextlib.contextmanager
+def _quiet_opencv() -> Iterator[None]:
+    """Silence OpenCV's own log lines (a corrupt PNG logs one to stderr); our error says it."""
+    level = cv2.utils.logging.getLogLevel()
+    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
+    try:
+        yield
+    finally:
+        cv2.utils.logging.setLogLevel(level)
+
+
+def _imread(path: Path, flags: int) -> np.ndarray | None:
+    if path.suffix.lower() == ".png":
+        _check_png(path)
+    with _quiet_opencv():
+        return cv2.imread(str(path), flags)
+
+
+def _check_png(path: Path) -> None:
+    """Check a PNG's chunk checksums and compressed stream before OpenCV decodes it.
+
+    libpng prints its own ``libpng error: ...`` line on a corrupt file, past OpenCV's
+    log switch; checking first keeps the output to our one error line.
+    """
+    data = path.read_bytes()
+    what = f"PNG file {str(path)!r} is corrupt or truncated"
+    if not data.startswith(b"\x89PNG\r\n\x1a\n"):
+        raise InputError(f"{str(path)!r} is not a PNG file (no PNG signature)")
+    pos, idat, names = 8, [], []
+    while pos + 12 <= len(data):
+        (length,) = struct.unpack(">I", data[pos : pos + 4])
+        kind = data[pos + 4 : pos + 8]
+        body = data[pos + 8 : pos + 8 + length]
+        crc = data[pos + 8 + length : pos + 12 + length]
+        if len(body) != length or len(crc) != 4:
+            raise InputError(f"{what} (chunk {kind!r} ends early)")
+        if zlib.crc32(kind + body) != struct.unpack(">I", crc)[0]:
+            raise InputError(f"{what} (checksum of chunk {kind!r})")
+        names.append(kind)
+        if kind == b"IDAT":
+            idat.append(body)
+        pos += 12 + length
+        if kind == b"IEND":
+            break
+    if not names or names[0] != b"IHDR" or names[-1] != b"IEND" or not idat:
+        raise InputError(f"{what} (missing IHDR, IDAT or IEND)")
+    try:
+        stream, rest = zlib.decompressobj(), b"".join(idat)
+        while rest and not stream.eof:  # in pieces: a small file may inflate to gigabytes
+            stream.decompress(rest, 1 << 22)
+            rest = stream.unconsumed_tail
+        if not stream.eof:
+            raise zlib.error("incomplete stream")
+    except zlib.error as exc:
+        raise InputError(f"{what} (image data: {exc})") from None
+
+
+def _read_tiff(path: Path) -> np.ndarray:
+    import logging
+
+    import tifffile
+
+    # tifffile logs what it skips in a corrupt file; the one error line below says it.
+    log = logging.getLogger("tifffile")
+    disabled, log.disabled = log.disabled, True
+    try:
+        image = tifffile.imread(path)
+    except Exception as exc:  # tifffile raises several types on corrupt files
+        raise InputError(f"cannot read {str(path)!r} as a TIFF image: {_first_line(exc)}") from None
+    finally:
+        log.disabled = disabled
+    if image.size == 0:
+        raise InputError(f"TIFF file {str(path)!r} holds no image data (truncated or corrupt?)")
+    return image
 
 
 def _exists(path: Path, what: str) -> None:
@@ -42,7 +127,7 @@ def _read_pcd(path: Path):
         pc = PointCloud.from_path(path)
         xyz = pc.numpy(("x", "y", "z")).astype(np.float64)
     except Exception as exc:  # pypcd4 raises many types on corrupt files
-        raise InputError(f"cannot read PCD file {str(path)!r}: {exc}") from None
+        raise InputError(f"cannot read PCD file {str(path)!r}: {_first_line(exc)}") from None
     return xyz, int(pc.metadata.width), int(pc.metadata.height)
 
 
@@ -95,8 +180,8 @@ def _parse_ply(data: bytes) -> np.ndarray:
 def _read_npy(path: Path) -> np.ndarray:
     try:
         return np.load(path, allow_pickle=False)
-    except (ValueError, OSError, EOFError) as exc:
-        raise InputError(f"cannot read {str(path)!r} as a .npy array: {exc}") from None
+    except Exception as exc:  # a corrupt header raises anything its parser can
+        raise InputError(f"cannot read {str(path)!r} as a .npy array: {_first_line(exc)}") from None
 
 
 def load_depth(
@@ -127,23 +212,19 @@ def load_depth(
         raise InputError(f"depth scale must be positive, got {depth_scale!r}")
     suffix = path.suffix.lower()
     if suffix == ".png":
-        raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        raw = _imread(path, cv2.IMREAD_UNCHANGED)
         if raw is None:
             raise InputError(f"cannot read {str(path)!r} as a PNG image")
         if raw.dtype != np.uint16 or raw.ndim != 2:
             raise InputError(
                 f"a depth PNG must be single-channel 16-bit, got {raw.dtype} with shape {raw.shape}"
             )
-        depth = raw.astype(np.float32) * np.float32(depth_scale)
+        with np.errstate(over="ignore"):  # beyond float32: inf, an invalid pixel
+            depth = raw.astype(np.float32) * np.float32(depth_scale)
     elif suffix == ".npy":
         depth = _read_npy(path)
     elif suffix in (".tif", ".tiff"):
-        import tifffile
-
-        try:
-            depth = tifffile.imread(path)
-        except Exception as exc:  # tifffile raises several types on corrupt files
-            raise InputError(f"cannot read {str(path)!r} as a TIFF image: {exc}") from None
+        depth = _read_tiff(path)
     elif suffix == ".pcd":
         xyz, width, height = _read_pcd(path)
         if height <= 1:
@@ -155,15 +236,17 @@ def load_depth(
                 f"PCD file {str(path)!r} holds {len(xyz)} points, not width x height = "
                 f"{width} x {height}"
             )
-        depth = xyz[:, 2].reshape(height, width).astype(np.float32)
+        with np.errstate(over="ignore"):
+            depth = xyz[:, 2].reshape(height, width).astype(np.float32)
     else:
         raise InputError(
             f"unknown depth format {suffix!r} of {str(path)!r}; use .png, .npy, .tiff or .pcd"
         )
-    if np.issubdtype(depth.dtype, np.integer):  # integer units, as in a 16-bit PNG
-        depth = np.asarray(depth, dtype=np.float32) * np.float32(depth_scale)
-    elif depth.dtype == np.float64:
-        depth = np.asarray(depth, dtype=np.float32)
+    with np.errstate(over="ignore"):  # beyond float32: inf, an invalid pixel
+        if np.issubdtype(depth.dtype, np.integer):  # integer units, as in a 16-bit PNG
+            depth = np.asarray(depth, dtype=np.float32) * np.float32(depth_scale)
+        elif depth.dtype == np.float64:
+            depth = np.asarray(depth, dtype=np.float32)
     depth = check_depth(depth, intrinsics)
     if depth_kind == "range":
         if intrinsics is None:
@@ -197,7 +280,7 @@ def load_color(path: str | Path, shape: tuple[int, int] | None = None) -> np.nda
     """Load a colour image (PNG/JPG) as BGR uint8 ``(H, W, 3)``; grey is expanded."""
     path = Path(path)
     _exists(path, "colour")
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    img = _imread(path, cv2.IMREAD_COLOR)
     if img is None:
         raise InputError(f"cannot read {str(path)!r} as a colour image")
     if shape is not None and img.shape[:2] != tuple(shape):

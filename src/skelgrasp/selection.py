@@ -172,11 +172,17 @@ def evaluate_candidates(
 
     f_along = focal_along(intrinsics, angles)
     f_across = focal_along(intrinsics, angles + np.pi / 2)
-    with np.errstate(invalid="ignore"):
+    with np.errstate(invalid="ignore", over="ignore"):
         length_px = gripper.max_opening_m * f_along / z0
         breadth_px = gripper.finger_width_m * f_across / z0
         thick_px = gripper.finger_thickness_m * f_along / z0
         margin_px = config.finger_margin_m * f_along / z0
+    # A tiny depth makes these overflow. A rectangle longer than the image's perimeter
+    # reaches outside it from any centre: the cap makes no invalid candidate valid.
+    cap = 2.0 * (h + w)
+    length_px, breadth_px, thick_px, margin_px = (
+        np.minimum(x, cap) for x in (length_px, breadth_px, thick_px, margin_px)
+    )
     no_depth = ~np.isfinite(z0)
     reason[(reason == 0) & no_depth] = REASONS.index("no_depth")
     length_px = np.where(no_depth, 0.0, length_px)

@@ -106,7 +106,7 @@ def height_above_background(depth: np.ndarray, window_px: int) -> np.ndarray:
     smooth = cv2.medianBlur(np.where(valid, depth, np.float32(0)).astype(np.float32), 5)
     # The background is smooth: close a 4x subsampled image, then interpolate it back.
     # Sampling every 4th pixel from the 3rd aligns the grids to within half a pixel.
-    step = 4 if window_px >= 16 else 1
+    step = 4 if window_px >= 16 and min(depth.shape) >= 16 else 1
     coarse = smooth[step // 2 :: step, step // 2 :: step]
     size = max(3, window_px // step) | 1
     kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (size, size))

@@ -27,7 +27,9 @@ def check_transform(matrix: object, name: str = "transform") -> np.ndarray:
     if not np.allclose(arr[3], [0, 0, 0, 1], atol=1e-9):
         raise InputError(f"{name} bottom row must be [0, 0, 0, 1], got {arr[3].tolist()}")
     rot = arr[:3, :3]
-    if not np.allclose(rot.T @ rot, np.eye(3), atol=1e-4) or np.linalg.det(rot) < 0:
+    with np.errstate(all="ignore"):  # huge entries overflow: not a rotation either way
+        orthonormal = np.allclose(rot.T @ rot, np.eye(3), atol=1e-4)
+    if not orthonormal or np.linalg.det(rot) < 0:
         raise InputError(f"{name} rotation part is not a proper rotation (orthonormal, det +1)")
     return arr
 

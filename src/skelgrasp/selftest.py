@@ -1,0 +1,898 @@
+"""``skelgrasp selftest fuzz``: hostile inputs for every loader, the detector and the CLI.
+
+One generator, :func:`make_case`, builds case ``i`` of seed ``s`` from
+``SeedSequence([s, i])`` alone, so a case is reproducible on its own
+(``skelgrasp selftest fuzz --seed S --case I`` reruns it and shows its traceback). The
+tests draw case numbers with hypothesis and run the very same cases.
+
+A case is one call: a loader of :mod:`skelgrasp.io` or :mod:`skelgrasp.camera` on a
+written (and often truncated or bit-flipped) file, :func:`~skelgrasp.detect` or
+:func:`~skelgrasp.detect_cloud` on an odd array (wrong dtype or number of dimensions,
+empty, 1x1, NaN, inf, negative, huge, tiny or denormal depths, one valid pixel, constant
+depth, hostile intrinsics, configs and transforms), or the ``skelgrasp detect`` command
+line run in-process through :func:`skelgrasp.cli.main` with the process's stdout and
+stderr file descriptors captured (so C libraries' messages count too). Most images are
+tiny (at most 48x48), so a case takes about a millisecond.
+
+Outcomes:
+
+* ``result``: the call returned (the CLI: exit 0, and its JSON is there and parses);
+* ``clean error``: an :class:`~skelgrasp.errors.InputError` with a one-line message (the
+  CLI: exit 2, stderr exactly one ``error: ...`` line, no output file written);
+* ``crash``: anything else, a warning included (warnings are errors here, as in the tests);
+* ``hang``: no answer within ``--limit-s``. Cases run in worker processes; a worker that
+  does not answer in time is killed and replaced, so a hang is counted, never waited on.
+
+Bags are not fuzzed here.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import io
+import json
+import math
+import os
+import sys
+import tempfile
+import threading
+import time
+import traceback
+import warnings
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError
+
+__all__ = ["CaseOutcome", "FuzzSummary", "add_arguments", "fuzz", "make_case", "run", "run_case"]
+
+_MAX_SIDE_PX = 48
+_DTYPES = (
+    "float32",
+    "float64",
+    "float16",
+    "int8",
+    "uint8",
+    "uint16",
+    "int32",
+    "int64",
+    "bool",
+    "complex64",
+    "object",
+    "<U4",
+)
+_HOSTILE_FLOATS = (
+    math.nan,
+    math.inf,
+    -math.inf,
+    0.0,
+    -1.0,
+    1e308,
+    1e-308,
+    5e-324,
+    1e-30,
+    1e30,
+    1e12,
+    1e-12,
+)
+
+# (kind, weight): the share of each kind of case.
+_KINDS = (
+    ("detect", 30),
+    ("detect_cloud", 12),
+    ("load_depth", 20),
+    ("load_cloud", 10),
+    ("load_intrinsics", 8),
+    ("load_transform", 8),
+    ("load_color", 2),
+    ("cli", 10),
+)
+
+
+@dataclass(frozen=True)
+class Case:
+    """One fuzz case: ``run(tmp_dir)`` does the call; ``kind`` and ``what`` describe it."""
+
+    index: int
+    kind: str
+    what: str
+    run: Callable[[Path], str | None]
+
+
+@dataclass(frozen=True)
+class CaseOutcome:
+    """``status`` is ``result``, ``error`` (clean), ``crash`` or ``hang``."""
+
+    index: int
+    kind: str
+    what: str
+    status: str
+    ms: float
+    detail: str = ""
+
+
+# --------------------------------------------------------------------------- arrays
+
+
+def _scene_depth(rng: np.random.Generator) -> np.ndarray:
+    """A small top-down table scene: a tilted plane with a few boxes, some holes."""
+    h, w = (int(x) for x in rng.integers(8, _MAX_SIDE_PX + 1, size=2))
+    z0 = rng.uniform(0.3, 1.5)
+    rows, cols = np.mgrid[0:h, 0:w]
+    depth = z0 + rng.uniform(-1e-3, 1e-3) * rows + rng.uniform(-1e-3, 1e-3) * cols
+    for _ in range(int(rng.integers(0, 4))):
+        r0, c0 = int(rng.integers(0, h)), int(rng.integers(0, w))
+        r1, c1 = r0 + int(rng.integers(2, h // 2 + 3)), c0 + int(rng.integers(2, w // 2 + 3))
+        depth[r0:r1, c0:c1] -= rng.uniform(0.01, 0.12)
+    depth += rng.normal(0, rng.choice([0.0, 1e-3, 5e-3]), size=depth.shape)
+    depth[rng.random(depth.shape) < rng.choice([0.0, 0.02, 0.3])] = 0.0
+    return depth.astype(np.float32)
+
+
+def _corrupt_values(rng: np.random.Generator, depth: np.ndarray) -> np.ndarray:
+    """Replace the values: scales to tiny/denormal/huge, NaN/inf/negative, a single pixel..."""
+    d = depth.astype(np.float64)
+    pick = int(rng.integers(0, 12))
+    if pick == 0:
+        d = d * float(rng.choice([1e-30, 1e-40, 1e-45, 1e-300, 1e30, 1e38, 1e300, -1.0]))
+    elif pick == 1:
+        frac = rng.uniform(0, 1)
+        d[rng.random(d.shape) < frac] = float(rng.choice([math.nan, math.inf, -math.inf, -1.0]))
+    elif pick == 2:
+        d = np.full(d.shape, float(rng.choice([0.5, 1e-30, 1e30, 0.0, math.nan])))
+    elif pick == 3:  # a single valid pixel
+        keep = d.flat[int(rng.integers(0, d.size))] if d.size else 0.5
+        d = np.zeros(d.shape)
+        if d.size:
+            d.flat[int(rng.integers(0, d.size))] = keep
+    elif pick == 4:
+        d[rng.random(d.shape) < 0.05] = float(rng.choice([1e30, 1e-30, 5e-324, 1e308]))
+    elif pick == 5:
+        d = rng.uniform(-1, 3, size=d.shape)  # white noise, half invalid
+    return d
+
+
+def _odd_dtype(rng: np.random.Generator, arr: np.ndarray) -> object:
+    name = str(rng.choice(_DTYPES))
+    with np.errstate(all="ignore"):
+        if name == "object":
+            return arr.astype(object)
+        if name == "<U4":
+            return arr.astype("<U4")
+        if name == "bool":
+            return arr > 0.5
+        if np.issubdtype(np.dtype(name), np.integer):
+            info = np.iinfo(name)
+            clean = np.nan_to_num(arr * 1000, nan=0, posinf=info.max, neginf=info.min)
+            return np.clip(clean, info.min, info.max).astype(name)
+        return arr.astype(name)
+
+
+def _odd_shape(rng: np.random.Generator, arr: np.ndarray) -> object:
+    pick = int(rng.integers(0, 9))
+    if pick == 0:
+        return arr.flat[0] if arr.size else np.float32(0.5)  # 0-d
+    if pick == 1:
+        return arr.ravel()
+    if pick == 2:
+        return arr[:, :, None]
+    if pick == 3:
+        return np.repeat(arr[:, :, None], int(rng.integers(2, 4)), axis=2)
+    if pick == 4:
+        return arr[None, :, :, None]
+    if pick == 5:
+        return arr[:0] if rng.random() < 0.5 else arr[:, :0]
+    if pick == 6:
+        return arr[:1, :1]
+    if pick == 7:
+        return arr[: int(rng.integers(1, 4)), : int(rng.integers(1, 4))]
+    return arr.tolist() if arr.size < 400 else arr
+
+
+def _hostile_array(rng: np.random.Generator) -> object:
+    arr: object = _scene_depth(rng)
+    if rng.random() < 0.4:
+        arr = _corrupt_values(rng, arr)  # type: ignore[arg-type]
+    if rng.random() < 0.25:
+        arr = _odd_dtype(rng, np.asarray(arr))
+    if rng.random() < 0.2:
+        arr = _odd_shape(rng, np.asarray(arr))
+    return arr
+
+
+def _intrinsics_values(rng: np.random.Generator, shape: tuple[int, ...]) -> dict[str, object]:
+    h, w = (shape + (16, 16))[:2] if len(shape) >= 2 else (16, 16)
+    h, w = max(int(h), 1), max(int(w), 1)
+    f = float(w * rng.uniform(0.7, 2.0))
+    values: dict[str, object] = {
+        "fx": f,
+        "fy": f * rng.uniform(0.95, 1.05),
+        "cx": (w - 1) / 2,
+        "cy": (h - 1) / 2,
+        "width": w,
+        "height": h,
+    }
+    if rng.random() < 0.3:
+        key = str(rng.choice(list(values)))
+        values[key] = _hostile_value(rng)
+    return values
+
+
+def _hostile_value(rng: np.random.Generator) -> object:
+    pick = int(rng.integers(0, 6))
+    if pick <= 2:
+        return float(rng.choice(_HOSTILE_FLOATS))
+    choices: list[object] = [0, -3, 10**30, 2**40, 1.5, True, None, "12", [1.0], {"a": 1}]
+    return choices[int(rng.integers(0, len(choices)))]
+
+
+def _intrinsics(rng: np.random.Generator, shape: tuple[int, ...]):
+    from .camera import Intrinsics
+
+    return Intrinsics.from_dict(_intrinsics_values(rng, shape))
+
+
+def _config(rng: np.random.Generator):
+    from .config import STRATEGIES, DetectorConfig
+
+    strategy = str(rng.choice(STRATEGIES))
+    config = DetectorConfig.paper(strategy) if rng.random() < 0.3 else DetectorConfig(strategy)
+    if rng.random() < 0.1:
+        key = str(
+            rng.choice(
+                [
+                    "boundary__radius_m",
+                    "boundary__threshold",
+                    "gripper__max_opening_m",
+                    "selection__finger_clearance_m",
+                ]
+            )
+        )
+        config = config.with_options(**{key: _hostile_value(rng)})
+    return config
+
+
+def _rotation(rng: np.random.Generator) -> np.ndarray:
+    q = rng.normal(size=4)
+    q /= np.linalg.norm(q)
+    w, x, y, z = q
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def _transform(rng: np.random.Generator) -> np.ndarray:
+    """A rigid 4x4 transform, often broken (NaN, inf, scaled, a wrong bottom row)."""
+    m = np.eye(4)
+    m[:3, :3] = _rotation(rng)
+    m[:3, 3] = rng.uniform(-2, 2, size=3)
+    pick = int(rng.integers(0, 8))
+    if pick == 0:
+        m[int(rng.integers(0, 4)), int(rng.integers(0, 4))] = float(rng.choice(_HOSTILE_FLOATS))
+    elif pick == 1:
+        m[:3, :3] *= rng.uniform(0.5, 2)
+    elif pick == 2:
+        m[3, int(rng.integers(0, 3))] = 1.0
+    elif pick == 3:
+        m = m[:3]
+    elif pick == 4:
+        m[:3, :3] = -m[:3, :3]  # a reflection
+    return m
+
+
+def _maybe_transform(rng: np.random.Generator) -> np.ndarray | None:
+    return None if rng.random() < 0.6 else _transform(rng)
+
+
+def _cloud(rng: np.random.Generator) -> object:
+    depth = _scene_depth(rng).astype(np.float64)
+    h, w = depth.shape
+    rows, cols = np.mgrid[0:h, 0:w]
+    f = w * rng.uniform(0.7, 2.0)
+    pts = np.stack([(cols - w / 2) / f * depth, (rows - h / 2) / f * depth, depth], -1)
+    pts = pts.reshape(-1, 3)
+    pts = pts[pts[:, 2] > 0].astype(np.float64)
+    pick = int(rng.integers(0, 12))
+    if pick == 0:
+        pts = pts[: int(rng.integers(0, 3))]
+    elif pick == 1:
+        pts = pts * float(rng.choice([1e-30, 1e30, 1e300, -1.0, 1e-300]))
+    elif pick == 2:
+        pts[rng.random(len(pts)) < rng.uniform(0, 1), int(rng.integers(0, 3))] = float(
+            rng.choice([math.nan, math.inf, -math.inf])
+        )
+    elif pick == 3:
+        pts = np.repeat(pts[:1], len(pts), axis=0)
+    elif pick == 4:
+        return _odd_dtype(rng, pts)
+    elif pick == 5:
+        return pts[:, : int(rng.integers(0, 3))] if rng.random() < 0.5 else np.c_[pts, pts[:, :1]]
+    elif pick == 6:
+        return pts.ravel() if rng.random() < 0.5 else pts[None]
+    return pts
+
+
+# --------------------------------------------------------------------------- files
+
+
+def _mutate(rng: np.random.Generator, data: bytes) -> bytes:
+    """Often leave the file intact; else truncate it, flip bits, or add garbage."""
+    pick = int(rng.integers(0, 6))
+    if pick <= 1 or not data:
+        return data
+    if pick == 2:
+        return data[: int(rng.integers(0, len(data)))]
+    if pick == 3:
+        buf = bytearray(data)
+        for _ in range(int(rng.integers(1, 9))):
+            buf[int(rng.integers(0, len(buf)))] ^= 1 << int(rng.integers(0, 8))
+        return bytes(buf)
+    if pick == 4:
+        return data + rng.bytes(int(rng.integers(1, 64)))
+    return rng.bytes(int(rng.integers(0, 256)))
+
+
+def _png_bytes(rng: np.random.Generator) -> bytes:
+    import cv2
+
+    depth = _scene_depth(rng)
+    with np.errstate(all="ignore"):
+        arr: np.ndarray = np.nan_to_num(depth * 1000).clip(0, 65535).astype(np.uint16)
+    pick = int(rng.integers(0, 5))
+    if pick == 0:
+        arr = (arr // 256).astype(np.uint8)
+    elif pick == 1:
+        arr = np.repeat(arr[:, :, None], 3, axis=2)
+    elif pick == 2:
+        arr = arr[:1, :1]
+    ok, png = cv2.imencode(".png", arr)
+    return png.tobytes() if ok else b""
+
+
+def _npy_bytes(rng: np.random.Generator, arr: object) -> bytes:
+    buf = io.BytesIO()
+    a = np.asarray(arr)
+    np.save(buf, a, allow_pickle=a.dtype == object)
+    return buf.getvalue()
+
+
+def _tiff_bytes(rng: np.random.Generator) -> bytes:
+    import tifffile
+
+    arr = np.asarray(_hostile_array(rng))
+    if arr.dtype.kind in "OU" or arr.ndim == 0 or arr.size == 0:
+        arr = _scene_depth(rng)
+    buf = io.BytesIO()
+    tifffile.imwrite(buf, arr)
+    return buf.getvalue()
+
+
+def _pcd_bytes(rng: np.random.Generator, *, organized: bool) -> bytes:
+    depth = _scene_depth(rng)
+    h, w = depth.shape
+    rows, cols = np.mgrid[0:h, 0:w]
+    pts = np.stack([(cols - w / 2) / w * depth, (rows - h / 2) / w * depth, depth], -1)
+    pts = pts.reshape(-1, 3).astype(np.float32)
+    if rng.random() < 0.3:
+        pts[rng.random(len(pts)) < 0.2] = np.nan
+    width, height = (w, h) if organized else (len(pts), 1)
+    binary = rng.random() < 0.5
+    header = (
+        "# .PCD v0.7 - Point Cloud Data file format\nVERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\n"
+        f"TYPE F F F\nCOUNT 1 1 1\nWIDTH {width}\nHEIGHT {height}\nVIEWPOINT 0 0 0 1 0 0 0\n"
+        f"POINTS {len(pts)}\nDATA {'binary' if binary else 'ascii'}\n"
+    )
+    if binary:
+        return header.encode() + pts.astype("<f4").tobytes()
+    body = "\n".join(" ".join(f"{v:.6g}" for v in p) for p in pts)
+    return (header + body + "\n").encode()
+
+
+def _ply_bytes(rng: np.random.Generator) -> bytes:
+    pts = np.asarray(_cloud(rng))
+    if pts.ndim != 2 or pts.shape[1] != 3 or pts.dtype.kind not in "fiub":
+        pts = np.zeros((4, 3)) + 0.5
+    pts = pts.astype(np.float32)
+    binary = rng.random() < 0.5
+    fmt = "binary_little_endian" if binary else "ascii"
+    header = (
+        f"ply\nformat {fmt} 1.0\nelement vertex {len(pts)}\nproperty float x\n"
+        "property float y\nproperty float z\nend_header\n"
+    )
+    if binary:
+        return header.encode() + pts.astype("<f4").tobytes()
+    return (header + "".join(f"{x:g} {y:g} {z:g}\n" for x, y, z in pts)).encode()
+
+
+def _json_bytes(value: object) -> bytes:
+    return json.dumps(value).encode()
+
+
+def _intrinsics_bytes(rng: np.random.Generator, shape: tuple[int, ...]) -> bytes:
+    values = _intrinsics_values(rng, shape)
+    if rng.random() < 0.3:  # gqcnn's .intr keys
+        values = {"_" + k: v for k, v in values.items()}
+    if rng.random() < 0.1:
+        values.pop(str(rng.choice(list(values))))
+    if rng.random() < 0.05:
+        return _json_bytes([values])
+    return _json_bytes(values)
+
+
+def _transform_file(rng: np.random.Generator) -> tuple[str, bytes]:
+    m = _transform(rng)
+    pick = int(rng.integers(0, 5))
+    if pick == 0:
+        return ".json", _json_bytes(m.tolist())
+    if pick == 1:
+        return ".json", _json_bytes({"matrix": m.tolist()})
+    if pick == 2:
+        return ".npy", _npy_bytes(rng, m)
+    if pick == 3:
+        return ".txt", "\n".join(" ".join(repr(float(x)) for x in r) for r in m).encode()
+    rot, t = m[:3, :3], m[:3, 3] if m.shape[0] >= 3 else np.zeros(3)
+    rows = [" ".join(repr(float(x)) for x in r) for r in rot]
+    return ".tf", (
+        "camera\nworld\n" + " ".join(repr(float(x)) for x in t) + "\n" + "\n".join(rows) + "\n"
+    ).encode()
+
+
+def _depth_file(rng: np.random.Generator) -> tuple[str, bytes]:
+    pick = int(rng.integers(0, 5))
+    if pick == 0:
+        return ".png", _png_bytes(rng)
+    if pick == 1:
+        return ".npy", _npy_bytes(rng, _hostile_array(rng))
+    if pick == 2:
+        return str(rng.choice([".tiff", ".tif"])), _tiff_bytes(rng)
+    if pick == 3:
+        return ".pcd", _pcd_bytes(rng, organized=rng.random() < 0.8)
+    return str(rng.choice([".jpg", ".exr", ".txt", ".PNG"])), rng.bytes(int(rng.integers(0, 64)))
+
+
+def _cloud_file(rng: np.random.Generator) -> tuple[str, bytes]:
+    pick = int(rng.integers(0, 4))
+    if pick == 0:
+        return ".pcd", _pcd_bytes(rng, organized=rng.random() < 0.2)
+    if pick == 1:
+        return ".ply", _ply_bytes(rng)
+    if pick == 2:
+        return ".npy", _npy_bytes(rng, _cloud(rng))
+    return ".xyz", rng.bytes(16)
+
+
+def _write(tmp: Path, name: str, data: bytes) -> Path:
+    path = tmp / name
+    path.write_bytes(data)
+    return path
+
+
+# --------------------------------------------------------------------------- cases
+
+
+def _detect_case(rng: np.random.Generator) -> tuple[str, Callable[[Path], str | None]]:
+    depth = _hostile_array(rng)
+    shape = np.shape(depth)
+    cam_to_base = _maybe_transform(rng)
+    seed = int(rng.integers(0, 2**31))
+
+    def run(_tmp: Path) -> str | None:
+        from .detector import detect
+
+        r = np.random.default_rng(seed)
+        intr = _intrinsics(r, shape)
+        det = detect(depth, intr, config=_config(r), cam_to_base=cam_to_base)  # type: ignore[arg-type]
+        json.dumps(det.to_dict(version="fuzz"), allow_nan=False)
+        return None
+
+    return f"shape {shape} dtype {getattr(depth, 'dtype', type(depth).__name__)}", run
+
+
+def _detect_cloud_case(rng: np.random.Generator) -> tuple[str, Callable[[Path], str | None]]:
+    pts = _cloud(rng)
+    cam_to_base = _maybe_transform(rng)
+    seed = int(rng.integers(0, 2**31))
+
+    def run(_tmp: Path) -> str | None:
+        from .detector import detect_cloud
+
+        r = np.random.default_rng(seed)
+        intr = _intrinsics(r, (int(r.integers(4, _MAX_SIDE_PX)), int(r.integers(4, _MAX_SIDE_PX))))
+        det = detect_cloud(pts, intr, config=_config(r), cam_to_base=cam_to_base)  # type: ignore[arg-type]
+        json.dumps(det.to_dict(version="fuzz"), allow_nan=False)
+        return None
+
+    return f"cloud shape {np.shape(pts)}", run
+
+
+def _loader_case(rng: np.random.Generator, kind: str) -> tuple[str, Callable[[Path], str | None]]:
+    from . import camera
+    from . import io as sio
+
+    if kind == "load_depth":
+        suffix, data = _depth_file(rng)
+        shape = (int(rng.integers(8, _MAX_SIDE_PX + 1)),) * 2
+        intr_values = _intrinsics_values(rng, shape) if rng.random() < 0.3 else None
+        scale = (
+            float(rng.choice([0.001, 1.0, 1e-30, 1e30, 5e-324])) if rng.random() < 0.2 else 0.001
+        )
+        depth_kind = str(rng.choice(["z", "range"])) if rng.random() < 0.3 else "z"
+
+        def call(path: Path) -> object:
+            intr = None if intr_values is None else camera.Intrinsics.from_dict(intr_values)
+            return sio.load_depth(path, intrinsics=intr, depth_scale=scale, depth_kind=depth_kind)
+    elif kind == "load_cloud":
+        suffix, data = _cloud_file(rng)
+        call = sio.load_cloud
+    elif kind == "load_intrinsics":
+        suffix = str(rng.choice([".json", ".intr"]))
+        data = _intrinsics_bytes(rng, (int(rng.integers(1, 600)), int(rng.integers(1, 800))))
+        call = camera.load_intrinsics
+    elif kind == "load_transform":
+        suffix, data = _transform_file(rng)
+        call = sio.load_transform
+    else:
+        suffix, data = str(rng.choice([".png", ".jpg"])), _png_bytes(rng)
+        call = sio.load_color
+    data = _mutate(rng, data)
+
+    def run(tmp: Path) -> str | None:
+        call(_write(tmp, "input" + suffix, data))
+        return None
+
+    return f"{suffix} file of {len(data)} bytes", run
+
+
+def _cli_case(rng: np.random.Generator) -> tuple[str, Callable[[Path], str | None]]:
+    files: dict[str, bytes] = {}
+    argv = ["detect"]
+    if rng.random() < 0.75:
+        suffix, data = _depth_file(rng)
+        files["depth" + suffix] = _mutate(rng, data)
+        argv += ["--depth", "depth" + suffix]
+    else:
+        suffix, data = _cloud_file(rng)
+        files["cloud" + suffix] = _mutate(rng, data)
+        argv += ["--cloud", "cloud" + suffix]
+    if rng.random() < 0.7:
+        files["cam.intr"] = _mutate(rng, _intrinsics_bytes(rng, (_MAX_SIDE_PX, _MAX_SIDE_PX)))
+        argv += ["--intrinsics", "cam.intr"]
+    else:
+        v = _intrinsics_values(rng, (_MAX_SIDE_PX, _MAX_SIDE_PX))
+        for name in ("fx", "fy", "cx", "cy", "width", "height"):
+            if rng.random() < 0.95:
+                argv += [f"--{name}", str(v[name])]
+    if rng.random() < 0.3:
+        suffix, data = _transform_file(rng)
+        files["pose" + suffix] = _mutate(rng, data)
+        argv += ["--cam-to-base", "pose" + suffix]
+    if rng.random() < 0.2:
+        argv += ["--depth-scale", str(rng.choice(["0.001", "1", "1e-30", "-1", "nan", "x"]))]
+    if rng.random() < 0.2:
+        argv += ["--strategy", str(rng.choice(["skeleton", "centroid", "pca", "bogus"]))]
+    if rng.random() < 0.2:
+        argv += ["--paper"]
+    if rng.random() < 0.1:
+        argv += [
+            str(rng.choice(["--radius-m", "--threshold"])),
+            str(rng.choice(["0", "nan", "1e308"])),
+        ]
+    outputs = ["out.json"]
+    argv += ["--json", "out.json"]
+    if rng.random() < 0.05:
+        outputs.append("out.png")
+        argv += ["--viz", "out.png"]
+
+    def run(tmp: Path) -> str | None:
+        for name, data in files.items():
+            _write(tmp, name, data)
+        args = [a if not (tmp / a).exists() and a not in outputs else str(tmp / a) for a in argv]
+        code, out, err = _run_cli(args)
+        lines = err.splitlines()
+        if code == 0:
+            if err.strip():
+                return f"exit 0 but stderr {err[:300]!r}"
+            json.loads((tmp / "out.json").read_text())
+            return "result"
+        if code != 2 or len(lines) != 1 or not lines[0].startswith("error: "):
+            return f"exit {code}, stderr {err[-600:]!r}"
+        left = [p for p in tmp.iterdir() if p.name in outputs or p.name.endswith(".tmp")]
+        if left:
+            return f"exit 2 but left {[p.name for p in left]}"
+        return "error"
+
+    return " ".join(argv), run
+
+
+def make_case(seed: int, index: int) -> Case:
+    """Case ``index`` of ``seed``: a pure function of the two numbers."""
+    rng = np.random.default_rng(np.random.SeedSequence([seed, index]))
+    names = [k for k, _ in _KINDS]
+    weights = np.array([w for _, w in _KINDS], dtype=np.float64)
+    kind = names[int(rng.choice(len(names), p=weights / weights.sum()))]
+    if kind == "detect":
+        what, fn = _detect_case(rng)
+    elif kind == "detect_cloud":
+        what, fn = _detect_cloud_case(rng)
+    elif kind == "cli":
+        what, fn = _cli_case(rng)
+    else:
+        what, fn = _loader_case(rng, kind)
+    return Case(index, kind, what, fn)
+
+
+@contextlib.contextmanager
+def _captured_fds() -> Iterator[dict[str, str]]:
+    """Capture file descriptors 1 and 2 (Python's and C libraries' output) into strings."""
+    got: dict[str, str] = {}
+    sys.stdout.flush()
+    sys.stderr.flush()
+    saved = {fd: os.dup(fd) for fd in (1, 2)}
+    files = {fd: tempfile.TemporaryFile() for fd in (1, 2)}
+    try:
+        for fd, f in files.items():
+            os.dup2(f.fileno(), fd)
+        out = io.TextIOWrapper(os.fdopen(os.dup(1), "wb"))
+        err = io.TextIOWrapper(os.fdopen(os.dup(2), "wb"))
+        try:
+            with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+                yield got
+        finally:
+            out.close()
+            err.close()
+    finally:
+        for fd in (1, 2):
+            os.dup2(saved[fd], fd)
+            os.close(saved[fd])
+        for fd, f in files.items():
+            f.seek(0)
+            got["stdout" if fd == 1 else "stderr"] = f.read().decode("utf-8", "replace")
+            f.close()
+
+
+def _run_cli(argv: list[str]) -> tuple[int, str, str]:
+    from .cli import main
+
+    with _captured_fds() as got:
+        code = main(argv)
+    return code, got["stdout"], got["stderr"]
+
+
+def run_case(seed: int, index: int, tmp_root: Path | None = None) -> CaseOutcome:
+    """Run one case in this process and classify its outcome (no time limit here)."""
+    case = make_case(seed, index)
+    with tempfile.TemporaryDirectory(dir=tmp_root) as tmp:
+        start = time.perf_counter()
+        status, detail = "result", ""
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("error")
+                warnings.simplefilter("ignore", DeprecationWarning)
+                verdict = case.run(Path(tmp))
+            if verdict == "error":
+                status = "error"
+            elif verdict not in (None, "result"):
+                status, detail = "crash", verdict
+        except InputError as exc:
+            text = str(exc)
+            if not text or "\n" in text:
+                status, detail = "crash", f"InputError message not one line: {text!r}"
+            else:
+                status = "error"
+        except Exception as exc:  # a crash is what this function looks for
+            tb = traceback.extract_tb(exc.__traceback__)[-1]
+            status = "crash"
+            detail = f"{type(exc).__name__}: {str(exc)[:300]} at {tb.filename}:{tb.lineno}"
+        ms = (time.perf_counter() - start) * 1e3
+    return CaseOutcome(index, case.kind, case.what[:300], status, ms, detail)
+
+
+# --------------------------------------------------------------------------- runner
+
+
+def warm_up() -> None:
+    """Compile (or load from the cache) every kernel once, so case times are the cases'."""
+    from .camera import Intrinsics, points_from_depth
+    from .config import STRATEGIES, DetectorConfig
+    from .detector import detect, detect_cloud
+
+    depth = np.full((48, 48), 0.8, np.float32)
+    depth[16:32, 12:36] = 0.75
+    intr = Intrinsics(60.0, 60.0, 23.5, 23.5, 48, 48)
+    pts = points_from_depth(depth, intr).reshape(-1, 3)
+    for strategy in STRATEGIES:
+        for config in (DetectorConfig(strategy), DetectorConfig.paper(strategy)):
+            detect(depth, intr, config=config, cam_to_base=np.eye(4))
+            detect_cloud(pts, intr, config=config)
+
+
+def _worker(conn, seed: int, tmp_root: str | None) -> None:  # pragma: no cover - subprocess
+    root = Path(tmp_root) if tmp_root else None
+    warm_up()
+    while True:
+        index = conn.recv()
+        if index is None:
+            return
+        o = run_case(seed, index, root)
+        conn.send((o.index, o.kind, o.what, o.status, o.ms, o.detail))
+
+
+@dataclass
+class FuzzSummary:
+    """Counts of one fuzz run; ``failures`` holds the crashes and hangs (at most 50)."""
+
+    cases: int = 0
+    results: int = 0
+    errors: int = 0
+    crashes: int = 0
+    hangs: int = 0
+    slowest_ms: float = 0.0
+    slowest: str = ""
+    wall_s: float = 0.0
+    failures: list[CaseOutcome] | None = None
+
+    def add(self, o: CaseOutcome) -> None:
+        self.cases += 1
+        if o.status == "result":
+            self.results += 1
+        elif o.status == "error":
+            self.errors += 1
+        elif o.status == "crash":
+            self.crashes += 1
+        else:
+            self.hangs += 1
+        if o.status != "hang" and o.ms > self.slowest_ms:
+            self.slowest_ms, self.slowest = o.ms, f"#{o.index} {o.kind}"
+        if o.status in ("crash", "hang"):
+            self.failures = self.failures or []
+            if len(self.failures) < 50:
+                self.failures.append(o)
+
+    def line(self, seed: int) -> str:
+        return (
+            f"fuzz seed {seed}: {self.cases} cases, {self.results} results, {self.errors} clean "
+            f"errors, {self.crashes} crashes, {self.hangs} hangs; slowest case "
+            f"{self.slowest_ms:.0f} ms ({self.slowest}); {self.wall_s:.0f} s"
+        )
+
+
+def fuzz(
+    cases: int,
+    seed: int = 0,
+    *,
+    workers: int = 1,
+    limit_s: float = 20.0,
+    start: int = 0,
+    progress: Callable[[int], None] | None = None,
+) -> FuzzSummary:
+    """Run cases ``start .. start + cases - 1`` of ``seed`` in ``workers`` processes.
+
+    A worker that gives no answer within ``limit_s`` seconds is killed, the case is
+    counted as a hang, and a fresh worker goes on with the next case.
+    """
+    import multiprocessing as mp
+
+    ctx = mp.get_context("spawn")
+    summary = FuzzSummary()
+    lock = threading.Lock()
+    began = time.perf_counter()
+    tmp_root = tempfile.mkdtemp(prefix="skelgrasp-fuzz-")
+
+    def spawn():
+        parent, child = ctx.Pipe()
+        proc = ctx.Process(target=_worker, args=(child, seed, tmp_root), daemon=True)
+        proc.start()
+        child.close()
+        return proc, parent
+
+    def stream(k: int) -> None:
+        proc, conn = spawn()
+        first = True
+        for index in range(start + k, start + cases, workers):
+            conn.send(index)
+            # The first case of a worker also pays its imports and the JIT cache load.
+            if conn.poll(limit_s + (120.0 if first else 0.0)):
+                o = CaseOutcome(*conn.recv())
+                first = False
+            else:
+                proc.kill()
+                proc.join()
+                c = make_case(seed, index)
+                o = CaseOutcome(index, c.kind, c.what[:300], "hang", limit_s * 1e3)
+                proc, conn = spawn()
+                first = True
+            with lock:
+                summary.add(o)
+                if progress is not None:
+                    progress(summary.cases)
+        conn.send(None)
+        proc.join(10)
+
+    threads = [threading.Thread(target=stream, args=(k,)) for k in range(max(1, workers))]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    import shutil
+
+    shutil.rmtree(tmp_root, ignore_errors=True)
+    summary.wall_s = time.perf_counter() - began
+    return summary
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add ``fuzz`` to the ``selftest`` parser."""
+    from .cli import positive_float
+
+    sub = parser.add_subparsers(dest="selftest_command", required=True, parser_class=type(parser))
+    f = sub.add_parser("fuzz", help="hostile inputs for the loaders, the detector and the CLI")
+    f.add_argument("--cases", type=int, default=1000, help="number of cases (default 1000)")
+    f.add_argument("--seed", type=int, default=0)
+    f.add_argument("--start", type=int, default=0, help="first case number (default 0)")
+    f.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
+    f.add_argument(
+        "--limit-s",
+        type=positive_float,
+        default=20.0,
+        help="a case slower than this is a hang (default 20)",
+    )
+    f.add_argument("--case", type=int, help="run this one case here and show its traceback")
+    f.add_argument("--json", type=Path, help="write the summary and failures here")
+
+
+def _one_case(seed: int, index: int) -> int:
+    case = make_case(seed, index)
+    print(f"case #{index} of seed {seed}: {case.kind}: {case.what}")
+    with tempfile.TemporaryDirectory() as tmp, warnings.catch_warnings():
+        warnings.simplefilter("error")
+        warnings.simplefilter("ignore", DeprecationWarning)
+        try:
+            verdict = case.run(Path(tmp))
+        except InputError as exc:
+            print(f"clean error: {exc}")
+            return 0
+    print(f"outcome: {verdict or 'result'}")
+    return 0 if verdict in (None, "result", "error") else 1
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the parsed ``selftest`` subcommand; exit 0 when nothing crashed or hung."""
+    if args.cases < 0 or args.workers < 1 or args.start < 0:
+        raise InputError("--cases and --start must be >= 0 and --workers >= 1")
+    if args.case is not None:
+        return _one_case(args.seed, args.case)
+    if args.json is not None and not args.json.parent.is_dir():
+        raise InputError(f"the folder of --json, {str(args.json.parent)!r}, does not exist")
+    step = max(1, args.cases // 20)
+
+    def progress(n: int) -> None:
+        if n % step == 0 or n == args.cases:
+            print(f"  {n}/{args.cases}", file=sys.stderr, flush=True)
+
+    s = fuzz(
+        args.cases,
+        args.seed,
+        workers=args.workers,
+        limit_s=args.limit_s,
+        start=args.start,
+        progress=progress,
+    )
+    for o in s.failures or []:
+        print(f"{o.status}: case #{o.index} {o.kind} ({o.what}): {o.detail}")
+    print(s.line(args.seed))
+    if args.json is not None:
+        from .io import save_json
+
+        doc = {k: v for k, v in s.__dict__.items() if k != "failures"}
+        doc["seed"] = args.seed
+        doc["failures"] = [o.__dict__ for o in s.failures or []]
+        save_json(args.json, doc)
+    return 0 if s.crashes == 0 and s.hangs == 0 else 1
