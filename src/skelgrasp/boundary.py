@@ -47,8 +47,10 @@ __all__ = [
 ]
 
 # Fast-math without "contract": fusing rx * z - x into an FMA would make a point's
-# distance to itself non-zero and count it as its own neighbour.
-_FASTMATH = {"nnan", "ninf", "nsz", "arcp", "afn", "reassoc"}
+# distance to itself non-zero and count it as its own neighbour. Without "reassoc" too:
+# with it, a kernel loaded from numba's cache gave scores 1 ulp off those of the same
+# kernel freshly compiled, so results depended on whether the cache was warm.
+_FASTMATH = {"nnan", "ninf", "nsz", "arcp", "afn"}
 _LANES = 16  # centres scored together, one per SIMD lane
 _INVALID = np.float32(1e10)  # depth of invalid pixels: farther than any radius
 _RADIUS_SLACK = 1.0001  # window bounds use a slightly larger radius than the test
@@ -474,7 +476,8 @@ def check_cloud(points: object) -> np.ndarray:
         raise InputError(f"a point cloud must have shape (N, 3), got {arr.shape}")
     if not np.issubdtype(arr.dtype, np.number) or np.issubdtype(arr.dtype, np.complexfloating):
         raise InputError(f"a point cloud must hold real numbers, got dtype {arr.dtype}")
-    arr = np.ascontiguousarray(arr, dtype=np.float64)
+    with np.errstate(invalid="ignore"):  # a signalling NaN stays NaN: dropped below
+        arr = np.ascontiguousarray(arr, dtype=np.float64)
     with np.errstate(invalid="ignore"):
         keep = (np.abs(arr) <= DEPTH_RANGE_M[1]).all(axis=1)  # NaN fails too
     arr = arr[keep]

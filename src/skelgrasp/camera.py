@@ -208,7 +208,7 @@ def check_depth(depth: object, intrinsics: Intrinsics | None = None) -> np.ndarr
             f"depth is {arr.shape[1]}x{arr.shape[0]} (WxH) but the intrinsics say "
             f"{intrinsics.width}x{intrinsics.height}"
         )
-    with np.errstate(over="ignore"):  # beyond float32's range: inf, an invalid pixel
+    with np.errstate(over="ignore", invalid="ignore"):  # inf or NaN: invalid pixels
         out = np.ascontiguousarray(arr, dtype=np.float32)
     ok = valid_mask(out)
     if not ok.any():

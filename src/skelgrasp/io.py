@@ -125,7 +125,8 @@ def _read_pcd(path: Path):
 
     try:
         pc = PointCloud.from_path(path)
-        xyz = pc.numpy(("x", "y", "z")).astype(np.float64)
+        with np.errstate(invalid="ignore"):  # a signalling NaN stays NaN (invalid)
+            xyz = pc.numpy(("x", "y", "z")).astype(np.float64)
     except Exception as exc:  # pypcd4 raises many types on corrupt files
         raise InputError(f"cannot read PCD file {str(path)!r}: {_first_line(exc)}") from None
     return xyz, int(pc.metadata.width), int(pc.metadata.height)
@@ -173,7 +174,8 @@ def _parse_ply(data: bytes) -> np.ndarray:
     if fmt == "binary_little_endian":
         dtype = np.dtype([(n, "<" + _PLY_TYPES[t]) for n, t in props])
         arr = np.frombuffer(body, dtype=dtype, count=count)
-        return np.stack([arr[a].astype(np.float64) for a in "xyz"], axis=1)
+        with np.errstate(invalid="ignore"):  # a signalling NaN stays NaN (dropped later)
+            return np.stack([arr[a].astype(np.float64) for a in "xyz"], axis=1)
     raise ValueError(f"format {fmt!r} is not supported (ascii, binary_little_endian)")
 
 
@@ -219,7 +221,7 @@ def load_depth(
             raise InputError(
                 f"a depth PNG must be single-channel 16-bit, got {raw.dtype} with shape {raw.shape}"
             )
-        with np.errstate(over="ignore"):  # beyond float32: inf, an invalid pixel
+        with np.errstate(over="ignore", invalid="ignore"):  # inf or NaN: invalid pixels
             depth = raw.astype(np.float32) * np.float32(depth_scale)
     elif suffix == ".npy":
         depth = _read_npy(path)
@@ -236,13 +238,13 @@ def load_depth(
                 f"PCD file {str(path)!r} holds {len(xyz)} points, not width x height = "
                 f"{width} x {height}"
             )
-        with np.errstate(over="ignore"):
+        with np.errstate(over="ignore", invalid="ignore"):
             depth = xyz[:, 2].reshape(height, width).astype(np.float32)
     else:
         raise InputError(
             f"unknown depth format {suffix!r} of {str(path)!r}; use .png, .npy, .tiff or .pcd"
         )
-    with np.errstate(over="ignore"):  # beyond float32: inf, an invalid pixel
+    with np.errstate(over="ignore", invalid="ignore"):  # inf or NaN: invalid pixels
         if np.issubdtype(depth.dtype, np.integer):  # integer units, as in a 16-bit PNG
             depth = np.asarray(depth, dtype=np.float32) * np.float32(depth_scale)
         elif depth.dtype == np.float64:

@@ -1,0 +1,66 @@
+"""``bench stability``: the mapping of moved images back to the world, and the rates."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from skelgrasp import detect
+from skelgrasp.bench.stability import _warp, same_grasp, view_homography
+from skelgrasp.camera import Intrinsics
+
+
+def test_same_grasp_compares_position_and_closing_direction_modulo_pi():
+    tol = math.radians(10)
+    a = (0.0, 0.0, 0.1, 0.05)
+    assert same_grasp(a, (0.009, 0.0, 0.1, 0.05 + math.pi - 0.1), 0.01, tol)
+    assert not same_grasp(a, (0.011, 0.0, 0.1, 0.05), 0.01, tol)
+    assert not same_grasp(a, (0.0, 0.0, 0.1, 0.05 + math.radians(11)), 0.01, tol)
+    assert same_grasp(None, None, 0.01, tol) and not same_grasp(a, None, 0.01, tol)
+
+
+def test_view_homography_rotates_about_the_principal_point_then_shifts():
+    intr = Intrinsics(500.0, 500.0, 320.0, 240.0, 640, 480)
+    h = view_homography(intr, shift_px=(2, -1), rotate_rad=math.pi / 2)
+    p = h @ np.array([330.0, 240.0, 1.0])  # 10 px right of the principal point
+    assert p[:2] / p[2] == pytest.approx([320.0 + 2, 250.0 - 1])
+
+
+def _world_grasp(det, cam_to_world):
+    g = det.grasps[0]
+    return (*g.position_base_m, g.yaw_base_rad)
+
+
+def test_shifted_and_rotated_views_map_back_to_the_same_world_grasp(demo):
+    """Exact depth, no noise: the moved views must give the unmoved grasp in the world."""
+    intr, pose = demo.intrinsics, demo.cam_to_world
+    base = _world_grasp(detect(demo.depth, intr, cam_to_base=pose), pose)
+    moved = _warp(demo.depth, view_homography(intr, shift_px=(2, 0)))
+    shifted = Intrinsics(intr.fx, intr.fy, intr.cx + 2, intr.cy, intr.width, intr.height)
+    g = _world_grasp(detect(moved, shifted, cam_to_base=pose), pose)
+    assert same_grasp(base, g, 1e-6, 1e-6)  # an integer shift is exact
+    a = math.radians(1)
+    turned = _warp(demo.depth, view_homography(intr, rotate_rad=a))
+    rz_t = np.eye(4)
+    rz_t[:2, :2] = [[math.cos(a), math.sin(a)], [-math.sin(a), math.cos(a)]]
+    g = _world_grasp(detect(turned, intr, cam_to_base=pose @ rz_t), pose)
+    assert same_grasp(base, g, 0.01, math.radians(10))
+
+
+def test_stability_command_writes_rates(tmp_path, capsys):
+    from skelgrasp.cli import main
+    from skelgrasp.sim._mujoco import mujoco_available
+
+    if not mujoco_available():  # sets MUJOCO_GL before MuJoCo loads
+        pytest.skip("MuJoCo is not installed: pip install 'skelgrasp[sim]'")
+
+    assert main(["bench", "stability", "--frames", "2", "--out", str(tmp_path)]) == 0
+    import json
+
+    doc = json.loads((tmp_path / "stability_isolated_skeleton.json").read_text())
+    assert set(doc["same_rate"]) == {"noise", "shift", "rotate", "found"}
+    assert all(0 <= v <= 1 for v in doc["same_rate"].values())
+    assert len(doc["per_scene"][0]["per_frame"]) == 2
+    assert "isolated" in capsys.readouterr().out
