@@ -63,6 +63,8 @@ def _output_options(p: argparse.ArgumentParser, default_out: str) -> None:
                    help=f"folder for the CSV and gallery PNG (default {default_out})")  # fmt: skip
     g.add_argument("--json", type=Path, help="write the summary JSON here")
     g.add_argument("--quiet", action="store_true", help="print the summary only")
+    g.add_argument("--resume", action="store_true",
+                   help="continue a killed run in --out: keep its finished samples")  # fmt: skip
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -137,47 +139,53 @@ def _check_json(path: Path | None) -> None:
 def _run_cornell(args: argparse.Namespace) -> int:
     from ..io import load_color, save_json
     from ..viz import depth_to_bgr, save_png
-    from .cornell import evaluate_cornell, find_cornell_samples, load_cornell_depth, summary
-    from .report import cornell_gallery, write_csv
+    from .cornell import evaluate_sample, find_cornell_samples, load_cornell_depth, summary
+    from .gallery import tile_grid
+    from .report import cornell_tile, write_csv
+    from .store import SampleStore
 
     _prepare_out(args.out)
     _check_json(args.json)
     config = _config(args)
     intr = _cornell_intrinsics(args)
     samples = find_cornell_samples(args.dir, ids=args.ids)
+    extra = {
+        "intrinsics": intr.to_dict(),
+        "length": args.length,
+        "paper": bool(args.paper),
+        "settings": {k: v for k, v in args.settings},
+    }
+    wanted = {"command": "cornell", "dir": str(args.dir.resolve()), "source": args.source,
+              "samples": [s.sample_id for s in samples], "config": config.to_dict(),
+              **extra}  # fmt: skip
+    store = SampleStore(args.out, wanted, resume=args.resume)
 
-    def progress(r: Any) -> None:
-        if not args.quiet:
-            d = r.to_dict()
-            print(f"{r.sample_id}  {'ok  ' if r.correct else 'FAIL'}  {r.failure:<11} "
-                  f"iou={d['best_iou_any_angle']}  d_angle={d['angle_error_deg']}  "
-                  f"{r.time_ms:.0f} ms", flush=True)  # fmt: skip
-
-    results = evaluate_cornell(
-        samples, intrinsics=intr, config=config, length=args.length, source=args.source,
-        progress=progress,
-    )  # fmt: skip
-    doc = summary(
-        results,
-        strategy=config.strategy,
-        extra={
-            "intrinsics": intr.to_dict(),
-            "length": args.length,
-            "paper": bool(args.paper),
-            "settings": {k: v for k, v in args.settings},
-        },
-    )
-    fails = [(r, s) for r, s in zip(results, samples, strict=True) if not r.correct][
-        : args.gallery_max
-    ]
-    colors = []
-    for _, s in fails:
-        if s.color_path is not None:
-            colors.append(load_color(s.color_path, intr.shape))
-        else:
-            colors.append(depth_to_bgr(load_cornell_depth(s, intr, source=args.source)))
-    gallery = cornell_gallery([r for r, _ in fails], colors)
-    args.out.mkdir(exist_ok=True)
+    results, tiles = [], []
+    for sample in samples:
+        done = store.get(sample.sample_id)
+        if done is None:
+            r = evaluate_sample(sample, intrinsics=intr, config=config, length=args.length,
+                                source=args.source)  # fmt: skip
+            tile = None
+            if not r.correct:
+                if sample.color_path is not None:
+                    color = load_color(sample.color_path, intr.shape)
+                else:
+                    color = depth_to_bgr(load_cornell_depth(sample, intr, source=args.source))
+                tile = cornell_tile(r, color)
+            store.put(sample.sample_id, r.to_dict(), tile)
+            if not args.quiet:
+                d = r.to_dict()
+                print(f"{r.sample_id}  {'ok  ' if r.correct else 'FAIL'}  {r.failure:<11} "
+                      f"iou={d['best_iou_any_angle']}  d_angle={d['angle_error_deg']}  "
+                      f"{r.time_ms:.0f} ms", flush=True)  # fmt: skip
+            done = store.get(sample.sample_id)
+            assert done is not None
+        results.append(done[0])
+        tiles.append(done[1])
+    doc = summary(results, strategy=config.strategy, extra=extra)  # type: ignore[arg-type]
+    fails = [t for r, t in zip(results, tiles, strict=True) if not r.correct and t is not None]
+    gallery = tile_grid(fails[: args.gallery_max], columns=5, tile_width=320)
     write_csv(args.out / "per_sample.csv", doc["per_sample"])
     save_png(args.out / "failures.png", gallery)
     if args.json is not None:
@@ -196,43 +204,48 @@ def _run_frames(args: argparse.Namespace) -> int:
     from ..camera import load_intrinsics
     from ..io import load_color, save_json
     from ..viz import depth_to_bgr, save_png, stages_image
-    from .frames import evaluate_frames, find_frames, frames_summary, load_segmask
+    from .frames import evaluate_frame, find_frames, frames_summary, load_segmask
     from .report import frames_gallery, frames_tile, write_csv
+    from .store import SampleStore
 
     _prepare_out(args.out)
     _check_json(args.json)
     config = _config(args)
     intr = load_intrinsics(args.intrinsics)
     frames = find_frames(args.dir)
+    extra = {"intrinsics": intr.to_dict(), "paper": bool(args.paper),
+             "settings": {k: v for k, v in args.settings}}  # fmt: skip
+    wanted = {"command": "frames", "dir": str(args.dir.resolve()), "depth_scale": args.depth_scale,
+              "frames": [f.name for f in frames], "stages": bool(args.stages),
+              "config": config.to_dict(), **extra}  # fmt: skip
+    store = SampleStore(args.out, wanted, resume=args.resume)
 
-    def progress(r: Any) -> None:
-        if not args.quiet:
-            d = r.to_dict()
-            print(f"{r.name:<28} {'ok  ' if r.success else 'FAIL'}  found={d['found']}  "
-                  f"in_mask={d['centre_in_mask']}  out_mask={d['fingers_outside_mask']}  "
-                  f"free={d['fingers_free']}  {r.time_ms:.0f} ms", flush=True)  # fmt: skip
-
-    pairs = evaluate_frames(frames, intr, config=config, depth_scale=args.depth_scale,
-                            progress=progress)  # fmt: skip
-    tiles, stages = [], []
-    for frame, (res, det) in zip(frames, pairs, strict=True):
-        color = None if frame.color_path is None else load_color(frame.color_path, intr.shape)
-        mask = None if frame.segmask_path is None else load_segmask(frame.segmask_path, intr.shape)
-        tiles.append(frames_tile(res, color if color is not None else depth_to_bgr(det.depth),
-                                 mask))  # fmt: skip
-        if args.stages:
-            stages.append((frame, stages_image(det, color)))
-    results = [r for r, _ in pairs]
-    doc = frames_summary(results, strategy=config.strategy,
-                         extra={"intrinsics": intr.to_dict(), "paper": bool(args.paper),
-                                "settings": {k: v for k, v in args.settings}})  # fmt: skip
-    gallery = frames_gallery(tiles)
-
-    args.out.mkdir(exist_ok=True)
-    save_png(args.out / "gallery.png", gallery)
-    for frame, img in stages:
-        stem = frame.name.rsplit(".", 1)[0].replace("/", "_")
-        save_png(args.out / f"stages_{stem}.png", img)
+    results, tiles = [], []
+    for frame in frames:
+        done = store.get(frame.name)
+        if done is None:
+            res, det = evaluate_frame(frame, intr, config=config, depth_scale=args.depth_scale)
+            color = None if frame.color_path is None else load_color(frame.color_path, intr.shape)
+            mask = None
+            if frame.segmask_path is not None:
+                mask = load_segmask(frame.segmask_path, intr.shape)
+            base = color if color is not None else depth_to_bgr(det.depth)
+            if args.stages:  # before the record that marks the frame done
+                args.out.mkdir(exist_ok=True)
+                stem = frame.name.rsplit(".", 1)[0].replace("/", "_")
+                save_png(args.out / f"stages_{stem}.png", stages_image(det, color))
+            store.put(frame.name, res.to_dict(), frames_tile(res, base, mask))
+            if not args.quiet:
+                d = res.to_dict()
+                print(f"{res.name:<28} {'ok  ' if res.success else 'FAIL'}  found={d['found']}  "
+                      f"in_mask={d['centre_in_mask']}  out_mask={d['fingers_outside_mask']}  "
+                      f"free={d['fingers_free']}  {res.time_ms:.0f} ms", flush=True)  # fmt: skip
+            done = store.get(frame.name)
+            assert done is not None
+        results.append(done[0])
+        tiles.append(done[1])
+    doc = frames_summary(results, strategy=config.strategy, extra=extra)  # type: ignore[arg-type]
+    save_png(args.out / "gallery.png", frames_gallery(tiles))  # type: ignore[arg-type]
     write_csv(args.out / "per_frame.csv", doc["per_frame"])
     if args.json is not None:
         save_json(args.json, doc)

@@ -24,6 +24,13 @@ def _write(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
+def _savefig(fig, path: Path) -> None:
+    """Save a figure atomically: a kill never leaves half a PNG."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    fig.savefig(tmp, dpi=100, format="png")
+    os.replace(tmp, path)
+
+
 def _csv(results: list[RoundResult]) -> str:
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
@@ -56,7 +63,7 @@ def _plots(out: Path, strategies: dict) -> list[str]:
     ax.set_ylim(0, 100)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(out / "success_per_strategy.png", dpi=100)
+    _savefig(fig, out / "success_per_strategy.png")
     plt.close(fig)
     made.append("success_per_strategy.png")
 
@@ -83,7 +90,7 @@ def _plots(out: Path, strategies: dict) -> list[str]:
         ax.set_ylim(0, 100)
         ax.legend(fontsize=7)
         fig.tight_layout()
-        fig.savefig(out / "success_per_object.png", dpi=100)
+        _savefig(fig, out / "success_per_object.png")
         plt.close(fig)
         made.append("success_per_object.png")
     return made

@@ -143,6 +143,9 @@ def _prepare(spec: BenchSpec, out: Path, resume: bool) -> None:
             )  # noqa: E501
     (out / "rounds").mkdir(parents=True, exist_ok=True)
     (out / "failures").mkdir(exist_ok=True)
+    for folder in (out, out / "rounds", out / "failures"):
+        for stale in folder.glob(".*.tmp"):  # a write a kill interrupted: never renamed
+            stale.unlink()
     if not config_path.exists():
         _write_atomic(config_path, json.dumps(wanted, indent=1, sort_keys=True))
 
