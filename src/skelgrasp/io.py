@@ -18,7 +18,9 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
 import struct
+import tempfile
 import zlib
 from collections.abc import Iterator, Sequence
 from pathlib import Path
@@ -50,11 +52,42 @@ def _quiet_opencv() -> Iterator[None]:
         cv2.utils.logging.setLogLevel(level)
 
 
-def _imread(path: Path, flags: int) -> np.ndarray | None:
-    if path.suffix.lower() == ".png":
+@contextlib.contextmanager
+def _codec_messages() -> Iterator[list[str]]:
+    """Collect what C codecs print on file descriptor 2 (libjpeg: "Premature end of JPEG
+    file"), past OpenCV's log switch; yields a list that holds those lines afterwards."""
+    lines: list[str] = []
+    try:
+        saved = os.dup(2)
+    except OSError:  # no stderr to guard
+        yield lines
+        return
+    with tempfile.TemporaryFile() as sink:
+        os.dup2(sink.fileno(), 2)
+        try:
+            yield lines
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            sink.seek(0)
+            lines.extend(sink.read().decode("utf-8", "replace").splitlines())
+
+
+def _imread(path: Path, flags: int, what: str) -> np.ndarray:
+    """``cv2.imread`` that fails with one InputError line on a corrupt or truncated file."""
+    with path.open("rb") as f:
+        is_png = f.read(8) == _PNG_SIGNATURE
+    if is_png:  # by content: OpenCV decodes a PNG whatever its name
         _check_png(path)
-    with _quiet_opencv():
-        return cv2.imread(str(path), flags)
+    with _quiet_opencv(), _codec_messages() as messages:
+        image = cv2.imread(str(path), flags)
+    if image is None or messages:
+        detail = f": {messages[0].strip()}" if messages else ""
+        raise InputError(f"cannot read {str(path)!r} as {what}{detail}")
+    return image
+
+
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 
 def _check_png(path: Path) -> None:
@@ -65,7 +98,7 @@ def _check_png(path: Path) -> None:
     """
     data = path.read_bytes()
     what = f"PNG file {str(path)!r} is corrupt or truncated"
-    if not data.startswith(b"\x89PNG\r\n\x1a\n"):
+    if not data.startswith(_PNG_SIGNATURE):
         raise InputError(f"{str(path)!r} is not a PNG file (no PNG signature)")
     pos, idat, names = 8, [], []
     while pos + 12 <= len(data):
@@ -214,9 +247,7 @@ def load_depth(
         raise InputError(f"depth scale must be positive, got {depth_scale!r}")
     suffix = path.suffix.lower()
     if suffix == ".png":
-        raw = _imread(path, cv2.IMREAD_UNCHANGED)
-        if raw is None:
-            raise InputError(f"cannot read {str(path)!r} as a PNG image")
+        raw = _imread(path, cv2.IMREAD_UNCHANGED, "a PNG image")
         if raw.dtype != np.uint16 or raw.ndim != 2:
             raise InputError(
                 f"a depth PNG must be single-channel 16-bit, got {raw.dtype} with shape {raw.shape}"
@@ -282,9 +313,7 @@ def load_color(path: str | Path, shape: tuple[int, int] | None = None) -> np.nda
     """Load a colour image (PNG/JPG) as BGR uint8 ``(H, W, 3)``; grey is expanded."""
     path = Path(path)
     _exists(path, "colour")
-    img = _imread(path, cv2.IMREAD_COLOR)
-    if img is None:
-        raise InputError(f"cannot read {str(path)!r} as a colour image")
+    img = _imread(path, cv2.IMREAD_COLOR, "a colour image")
     if shape is not None and img.shape[:2] != tuple(shape):
         raise InputError(
             f"colour image is {img.shape[1]}x{img.shape[0]} but depth is {shape[1]}x{shape[0]}"

@@ -19,7 +19,8 @@ Outcomes:
 * ``result``: the call returned (the CLI: exit 0, and its JSON is there and parses);
 * ``clean error``: an :class:`~skelgrasp.errors.InputError` with a one-line message (the
   CLI: exit 2, stderr exactly one ``error: ...`` line, no output file written);
-* ``crash``: anything else, a warning included (warnings are errors here, as in the tests);
+* ``crash``: anything else: another exception, a warning (warnings are errors here, as in
+  the tests), or anything printed on stderr by the call itself (a C library's own line);
 * ``hang``: no answer within ``--limit-s``. Cases run in worker processes; a worker that
   does not answer in time is killed and replaced, so a hang is counted, never waited on.
 
@@ -672,8 +673,9 @@ def run_case(seed: int, index: int, tmp_root: Path | None = None) -> CaseOutcome
     with tempfile.TemporaryDirectory(dir=tmp_root) as tmp:
         start = time.perf_counter()
         status, detail = "result", ""
+        printed: dict[str, str] = {}
         try:
-            with warnings.catch_warnings():
+            with warnings.catch_warnings(), _captured_fds() as printed:
                 warnings.simplefilter("error")
                 warnings.simplefilter("ignore", DeprecationWarning)
                 verdict = case.run(Path(tmp))
@@ -692,6 +694,8 @@ def run_case(seed: int, index: int, tmp_root: Path | None = None) -> CaseOutcome
             status = "crash"
             detail = f"{type(exc).__name__}: {str(exc)[:300]} at {tb.filename}:{tb.lineno}"
         ms = (time.perf_counter() - start) * 1e3
+        if status != "crash" and printed.get("stderr", "").strip():
+            status, detail = "crash", f"printed {printed['stderr'][-300:]!r}"  # beside ours
     return CaseOutcome(index, case.kind, case.what[:300], status, ms, detail)
 
 
@@ -712,6 +716,19 @@ def warm_up() -> None:
         for config in (DetectorConfig(strategy), DetectorConfig.paper(strategy)):
             detect(depth, intr, config=config, cam_to_base=np.eye(4))
             detect_cloud(pts, intr, config=config)
+    from . import io as sio
+
+    rng = np.random.default_rng(0)
+    with tempfile.TemporaryDirectory() as tmp:  # the loaders' imports and first calls
+        for suffix, data in (
+            (".png", _png_bytes(rng)),
+            (".tiff", _tiff_bytes(rng)),
+            (".pcd", _pcd_bytes(rng, organized=True)),
+        ):
+            with contextlib.suppress(InputError):
+                sio.load_depth(_write(Path(tmp), "d" + suffix, data))
+        with contextlib.suppress(InputError):
+            sio.load_cloud(_write(Path(tmp), "c.ply", _ply_bytes(rng)))
 
 
 def _worker(conn, seed: int, tmp_root: str | None) -> None:  # pragma: no cover - subprocess
