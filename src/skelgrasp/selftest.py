@@ -615,7 +615,11 @@ def _cli_case(rng: np.random.Generator) -> tuple[str, Callable[[Path], str | Non
 
 def make_case(seed: int, index: int) -> Case:
     """Case ``index`` of ``seed``: a pure function of the two numbers."""
-    rng = np.random.default_rng(np.random.SeedSequence([seed, index]))
+    with np.errstate(all="ignore"):  # the generator's own casts of hostile values
+        return _make_case(np.random.default_rng(np.random.SeedSequence([seed, index])), index)
+
+
+def _make_case(rng: np.random.Generator, index: int) -> Case:
     names = [k for k, _ in _KINDS]
     weights = np.array([w for _, w in _KINDS], dtype=np.float64)
     kind = names[int(rng.choice(len(names), p=weights / weights.sum()))]
