@@ -32,11 +32,22 @@ _PLUGINS = {
     ("bench", "speed"): "skelgrasp.bench.speed",
     ("bench", "sim"): "skelgrasp.sim.cli",
     ("bench", "serve"): "skelgrasp.service.bench",
+    ("bench", "stability"): "skelgrasp.bench.stability",
     ("eval", None): "skelgrasp.eval.cli",
     ("serve", None): "skelgrasp.service.http",
     ("gripper", None): "skelgrasp.robot.cli",
     ("arm", None): "skelgrasp.robot.cli",
     ("run", None): "skelgrasp.robot.cli",
+    ("selftest", None): "skelgrasp.selftest",
+}
+_GROUPS = {
+    "bench": "benchmarks",
+    "eval": "evaluation on datasets",
+    "serve": "the HTTP vision service",
+    "gripper": "bring up a gripper: home, move, grip, release, state",
+    "arm": "bring up an arm: print its TCP pose",
+    "run": "the pick-and-place loop on a cell (docs/robot.md)",
+    "selftest": "self tests",
 }
 
 
@@ -141,25 +152,15 @@ def _build_parser() -> _Parser:
     stream.add_argument("--serial", help="realsense: the camera's serial number")
     add_detector_options(det)
 
-    groups = (
-        ("bench", "benchmarks"),
-        ("eval", "evaluation on datasets"),
-        ("serve", "the HTTP vision service"),
-    )
-    for group, helptext in groups:
+    for group, helptext in _GROUPS.items():
         gp = sub.add_parser(group, help=helptext)
-        if group in ("eval", "serve"):
+        if (group, None) in _PLUGINS:
             _plugin_arguments(gp, group, None)
             continue
         gsub = gp.add_subparsers(dest="bench_command", required=True, parser_class=_Parser)
-        for name in ("speed", "sim", "serve"):
-            _plugin_arguments(gsub.add_parser(name, help=f"{name} benchmark"), group, name)
-    for group, helptext in (
-        ("gripper", "bring up a gripper: home, move, grip, release, state"),
-        ("arm", "bring up an arm: print its TCP pose"),
-        ("run", "the pick-and-place loop on a cell (docs/robot.md)"),
-    ):
-        _plugin_arguments(sub.add_parser(group, help=helptext), group, None)
+        for g, name in _PLUGINS:
+            if g == group and name is not None:
+                _plugin_arguments(gsub.add_parser(name, help=f"{name} benchmark"), group, name)
     return parser
 
 

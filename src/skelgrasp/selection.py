@@ -175,7 +175,7 @@ def evaluate_candidates(
         fallback_z = float(np.median(region_depth)) if len(region_depth) else np.nan
         z0 = np.where(z0 > 0, z0, fallback_z)
 
-    with np.errstate(invalid="ignore"):
+    with np.errstate(invalid="ignore", over="ignore"):
         if px_per_m is None:
             along = focal_along(intrinsics, angles) / z0  # px per metre at each candidate
             across = focal_along(intrinsics, angles + np.pi / 2) / z0
@@ -185,6 +185,12 @@ def evaluate_candidates(
         breadth_px = gripper.finger_width_m * across
         thick_px = gripper.finger_thickness_m * along
         margin_px = config.finger_margin_m * along
+    # A tiny depth makes these overflow. A rectangle longer than the image's perimeter
+    # reaches outside it from any centre: the cap makes no invalid candidate valid.
+    cap = 2.0 * (h + w)
+    length_px, breadth_px, thick_px, margin_px = (
+        np.minimum(x, cap) for x in (length_px, breadth_px, thick_px, margin_px)
+    )
     no_depth = ~np.isfinite(z0)
     reason[(reason == 0) & no_depth] = REASONS.index("no_depth")
     length_px = np.where(no_depth, 0.0, length_px)
