@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from skelgrasp import detect
+from skelgrasp import DetectorConfig, detect
 from skelgrasp.bench.stability import _warp, same_grasp, view_homography
 from skelgrasp.camera import Intrinsics
 
@@ -28,25 +28,40 @@ def test_view_homography_rotates_about_the_principal_point_then_shifts():
     assert p[:2] / p[2] == pytest.approx([320.0 + 2, 250.0 - 1])
 
 
-def _world_grasp(det, cam_to_world):
-    g = det.grasps[0]
+def _world_grasp(det, cam_to_world, k=0):
+    g = det.grasps[k]
     return (*g.position_base_m, g.yaw_base_rad)
 
 
 def test_shifted_and_rotated_views_map_back_to_the_same_world_grasp(demo):
-    """Exact depth, no noise: the moved views must give the unmoved grasp in the world."""
+    """Exact depth, no noise, planned in the image: the moved views must give the
+    unmoved grasp in the world."""
     intr, pose = demo.intrinsics, demo.cam_to_world
-    base = _world_grasp(detect(demo.depth, intr, cam_to_base=pose), pose)
+    camera = DetectorConfig(plan_in="camera")
+    base = _world_grasp(detect(demo.depth, intr, config=camera, cam_to_base=pose), pose)
     moved = _warp(demo.depth, view_homography(intr, shift_px=(2, 0)))
     shifted = Intrinsics(intr.fx, intr.fy, intr.cx + 2, intr.cy, intr.width, intr.height)
-    g = _world_grasp(detect(moved, shifted, cam_to_base=pose), pose)
+    g = _world_grasp(detect(moved, shifted, config=camera, cam_to_base=pose), pose)
     assert same_grasp(base, g, 1e-6, 1e-6)  # an integer shift is exact
     a = math.radians(1)
     turned = _warp(demo.depth, view_homography(intr, rotate_rad=a))
     rz_t = np.eye(4)
     rz_t[:2, :2] = [[math.cos(a), math.sin(a)], [-math.sin(a), math.cos(a)]]
-    g = _world_grasp(detect(turned, intr, cam_to_base=pose @ rz_t), pose)
+    g = _world_grasp(detect(turned, intr, config=camera, cam_to_base=pose @ rz_t), pose)
     assert same_grasp(base, g, 0.01, math.radians(10))
+
+
+def test_shifted_view_keeps_the_support_plans_grasps_in_the_world(demo):
+    """Planned on the support, the height map is re-gridded from the moved view, so the
+    grasps move by up to a cell; objects of equal height may swap their order. The
+    shifted view's first grasp is one of the unmoved view's grasps."""
+    intr, pose = demo.intrinsics, demo.cam_to_world
+    det = detect(demo.depth, intr, cam_to_base=pose)
+    base = [_world_grasp(det, pose, k) for k in range(len(det.grasps))]
+    moved = _warp(demo.depth, view_homography(intr, shift_px=(2, 0)))
+    shifted = Intrinsics(intr.fx, intr.fy, intr.cx + 2, intr.cy, intr.width, intr.height)
+    g = _world_grasp(detect(moved, shifted, cam_to_base=pose), pose)
+    assert any(same_grasp(b, g, 0.01, math.radians(10)) for b in base)
 
 
 def test_stability_command_writes_rates(tmp_path, capsys):

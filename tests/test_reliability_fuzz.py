@@ -92,20 +92,33 @@ def test_window_sizes_are_capped_at_the_image():
 
 
 def test_near_depth_with_a_long_focal_length_gives_a_result():
-    """Windows of 1e7 * 0.02 / 0.001 px: capped, no OpenCV ksize overflow."""
+    """Windows of 1e7 * 0.02 / 0.001 px: capped, no OpenCV ksize overflow. The view is
+    a needle (40 px at 1e7 px per unit depth): no support plane to plan on, which the
+    support path says in one line."""
     depth, _ = _scene()
     intr = Intrinsics(1e7, 1e7, 19.5, 19.5, 40, 40)
-    for config in (DetectorConfig(), DetectorConfig.paper()):
+    for config in (DetectorConfig(plan_in="camera"), DetectorConfig.paper()):
         det = detect(depth * np.float32(0.002), intr, config=config)
         assert det.depth.shape == (40, 40)
+    with pytest.raises(InputError, match="no support plane"):
+        detect(depth * np.float32(0.002), intr)
 
 
 @pytest.mark.parametrize("shape", [(1, 1), (2, 2), (3, 1), (1, 7)])
 def test_tiny_images_give_no_grasp_not_a_crash(shape):
+    """In the image: no grasp. On the support: no grasp, or (fewer than three points,
+    or all in a line) no support plane, as one clean error."""
     intr = Intrinsics(50.0, 50.0, 0.0, 0.0, shape[1], shape[0])
+    depth = np.full(shape, 0.7, np.float32)
     for strategy in ("skeleton", "centroid", "pca"):
-        det = detect(np.full(shape, 0.7, np.float32), intr, config=DetectorConfig(strategy))
+        det = detect(depth, intr, config=DetectorConfig(strategy, plan_in="camera"))
         assert det.grasps == ()
+        try:
+            det = detect(depth, intr, config=DetectorConfig(strategy))
+        except InputError as exc:
+            assert "no support plane" in str(exc)
+        else:
+            assert det.grasps == ()
 
 
 @pytest.mark.parametrize("dtype", [np.complex64, object, bool, "<U3"])
