@@ -402,6 +402,10 @@ def test_settings_reach_the_detector_and_bad_ones_are_errors(tmp_path, capsys):
 
     cfg = detector_config("skeleton", (("selection__opening_weight", 0.5),))
     assert cfg.selection.opening_weight == 0.5
+    assert detector_config("pca", (("plan_in", "camera"),)).plan_in == "camera"
+    rc = main(["bench", "sim", "--rounds", "1", "--plan-in", "image", "--out", str(tmp_path / "y")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "--plan-in" in err[0]
     rc = main(["bench", "sim", "--rounds", "1", "--set", "selection.no_such=1",
                "--out", str(tmp_path / "x")])  # fmt: skip
     err = capsys.readouterr().err.strip().splitlines()

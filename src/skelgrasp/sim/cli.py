@@ -37,6 +37,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--seed", default="0", metavar="S", help="seed of the scenes (0)")
     parser.add_argument(
+        "--plan-in",
+        choices=("support", "camera"),
+        help="plan on the support's height map (the default) or in the camera image",
+    )
+    parser.add_argument(
         "--set",
         dest="settings",
         action="append",
@@ -105,6 +110,8 @@ def run(args: argparse.Namespace) -> int:
     from .runner import BenchSpec, run_benchmark
 
     settings = tuple(parse_setting(text) for text in args.settings)
+    if args.plan_in is not None:
+        settings = (("plan_in", args.plan_in), *settings)
     spec = BenchSpec(
         args.scenario, args.objects, rounds, k, strategies, seed, _urdfs(args.objects),
         noise=not args.no_noise, settings=settings,
