@@ -415,6 +415,13 @@ class PlanConfig:
         The support plane is fitted on the points seen in the middle of the image, this
         fraction of its width and height: the view pose looks at the workspace, so a
         bin's floor wins over the table around the bin.
+    view_region : float
+        The automatic workspace is the support seen in the middle of the image, this
+        fraction of its width and height (plus ``margin_m``): the table's far edges, the
+        floor beyond them and the robot at the image's border stay out. Chosen on the
+        development frames (Primesense, PhoXi, Cornell 100-119): 0.6 / 0.7 / 0.8 / 0.9
+        gave Cornell 100-119 accuracy 10 / 40 / 10 / 15 %, the real frames' centres on
+        objects 19 / 20 / 20 / 20 of 20.
     min_plane_fraction : float
         Least share of those points on the RANSAC support plane; below it no support is
         found (an error that suggests ``--cam-to-base``).
@@ -445,6 +452,7 @@ class PlanConfig:
     cell_m: float = 0.0025
     margin_m: float = 0.05
     fit_region: float = 0.6
+    view_region: float = 0.7
     min_plane_fraction: float = 0.08
     extent_band_m: float = 0.05
     max_deviation_m: float = 0.005
@@ -458,7 +466,7 @@ class PlanConfig:
         _check_positive(
             self, "margin_m", "smooth_window_m", "extent_band_m", "max_deviation_m", most=10.0
         )
-        _check_positive(self, "min_plane_fraction", "fit_region", most=1.0)
+        _check_positive(self, "min_plane_fraction", "fit_region", "view_region", most=1.0)
         if not (math.isfinite(self.wall_margin_m) and 0 <= self.wall_margin_m <= 1.0):
             raise InputError(f"wall_margin_m must lie in [0, 1], got {self.wall_margin_m!r}")
         if self.table_z_m is not None and not (

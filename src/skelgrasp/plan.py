@@ -246,14 +246,19 @@ def find_support(
             fraction = float(np.mean(on_plane))
         walled = floor is not None or _walls_around(view, normal, offset, support.inlier_m)
         model, cam_to_support = "plane", _frame_from_plane(normal, offset)
-    # The grid covers the whole view's points near the support (or in the mask).
-    near = np.abs(view @ normal + offset) <= plan.extent_band_m
-    chosen = near if workspace_mask_px is None else workspace_mask_px.reshape(-1)[view_px]
-    if not chosen.any():
-        if workspace_mask_px is not None:
+    # The grid covers the support seen in the middle of the view (the view pose looks
+    # at the workspace; the table's far edges and the room beyond are not in it), or
+    # the workspace mask's points anywhere in the view.
+    if workspace_mask_px is None:
+        seen, _ = _valid_sample(depth, intrinsics, support.sample_points, plan.view_region)
+        pts = seen[np.abs(seen @ normal + offset) <= plan.extent_band_m]
+    else:
+        pts = view[workspace_mask_px.reshape(-1)[view_px]]
+        if len(pts) == 0:
             raise InputError("the workspace mask holds no valid depth pixel")
-        chosen = np.ones(len(view), dtype=bool)  # nothing near the plane: all points
-    xy = view[chosen] @ cam_to_support[:2, :3].T + cam_to_support[:2, 3]
+    if len(pts) == 0:
+        pts = view  # nothing near the plane: every point
+    xy = pts @ cam_to_support[:2, :3].T + cam_to_support[:2, 3]
     extent = np.stack([xy.min(axis=0), xy.max(axis=0)])
     return Support(
         model, cam_to_support, normal, offset, fraction, 0.0, len(sample), extent, walled
