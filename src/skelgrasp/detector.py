@@ -230,11 +230,9 @@ def _detect_from_score(
         for i, (loop, region, win) in enumerate(accepted)
     ]
 
-    grasps = []
-    for obj in objects:
-        order = obj.candidates.ranking(config.selection.opening_weight)
-        if len(order):
-            grasps.append(_make_grasp(obj, int(order[0]), intrinsics, cam_to_base))
+    grasps = _best_grasps(
+        objects, config, lambda obj, i: _make_grasp(obj, i, intrinsics, cam_to_base)
+    )
     timer.ms["total"] = (time.perf_counter() - start) * 1e3
     return Detection(
         grasps=tuple(grasps),
@@ -249,6 +247,18 @@ def _detect_from_score(
         timings_ms=dict(timer.ms),
         reason=None if grasps else _no_grasp_reason(boundary, loops, objects),
     )
+
+
+def _best_grasps(
+    objects: list[ObjectRegion], config: DetectorConfig, make: Callable[[ObjectRegion, int], Grasp]
+) -> list[Grasp]:
+    """The first-ranked valid candidate of every object that has one, as a grasp."""
+    grasps = []
+    for obj in objects:
+        order = obj.candidates.ranking(config.selection.opening_weight)
+        if len(order):
+            grasps.append(make(obj, int(order[0])))
+    return grasps
 
 
 def _check_workspace_mask(mask: object, shape: tuple[int, ...]) -> np.ndarray | None:
@@ -340,15 +350,10 @@ def _detect_on_support(
         _object(i, loop, region, win, depth_g, intrinsics, config, level, timer, 1.0 / cell)
         for i, (loop, region, win) in enumerate(accepted)
     ]
-    grasps = []
-    for obj in objects:
-        order = obj.candidates.ranking(config.selection.opening_weight)
-        if len(order):
-            grasps.append(
-                _make_grasp_on_support(
-                    obj, int(order[0]), hm, support, intrinsics, cam_to_base, config
-                )
-            )
+    grasps = _best_grasps(
+        objects, config,
+        lambda obj, i: _make_grasp_on_support(obj, i, hm, support, intrinsics, cam_to_base, config),
+    )  # fmt: skip
     timer.ms["total"] = (time.perf_counter() - start) * 1e3
     if grasps:
         reason = None

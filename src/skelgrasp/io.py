@@ -447,9 +447,7 @@ def load_mask(path: str | Path, shape: tuple[int, int]) -> np.ndarray:
     """Load a mask PNG (non-zero = inside) of image size ``shape`` as ``(H, W)`` bool."""
     path = Path(path)
     _exists(path, "mask")
-    img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
-    if img is None:
-        raise InputError(f"cannot read {str(path)!r} as a mask image")
+    img = _imread(path, cv2.IMREAD_GRAYSCALE, "a mask image")
     if img.shape != tuple(shape):
         raise InputError(
             f"mask {str(path)!r} is {img.shape[1]}x{img.shape[0]} but depth is "

@@ -214,15 +214,9 @@ class FrameResult:
 
 def load_segmask(path: Path, shape: tuple[int, int]) -> np.ndarray:
     """Object mask ``(H, W)`` bool (non-zero pixels) from a grey or colour PNG."""
-    img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
-    if img is None:
-        raise InputError(f"cannot read {str(path)!r} as a mask image")
-    if img.shape != tuple(shape):
-        raise InputError(
-            f"mask {str(path)!r} is {img.shape[1]}x{img.shape[0]} but depth is "
-            f"{shape[1]}x{shape[0]}"
-        )
-    return img > 0
+    from ..io import load_mask
+
+    return load_mask(path, shape)
 
 
 def evaluate_frame(
