@@ -146,6 +146,21 @@ def _valid_sample(
     return np.stack([x, y, z], axis=1), idx
 
 
+@nb.njit(cache=True)
+def _msac_costs(points, normals, offsets, t2):  # pragma: no cover
+    """Sum over ``points`` of min(distance², t2) to each plane ``normals . p = offsets``,
+    in a fixed order (the same on every run)."""
+    cost = np.zeros(normals.shape[0])
+    for h in range(normals.shape[0]):
+        a, b, c, d = normals[h, 0], normals[h, 1], normals[h, 2], offsets[h]
+        total = 0.0
+        for i in range(points.shape[0]):
+            e = a * points[i, 0] + b * points[i, 1] + c * points[i, 2] - d
+            total += min(e * e, t2)
+        cost[h] = total
+    return cost
+
+
 def ransac_plane(
     sample: np.ndarray, config: SupportConfig
 ) -> tuple[np.ndarray, float, np.ndarray] | None:
@@ -166,13 +181,13 @@ def ransac_plane(
         return None
     normals = normals[good] / norms[good, None]
     origins = tri[good, 0]
-    dist = np.abs(sample @ normals.T - np.sum(normals * origins, axis=1))
     # MSAC: the truncated squared distance, so a plane that fits its inliers tightly
     # beats one that bridges two surfaces a centimetre apart within the inlier band.
-    t2 = config.inlier_m**2
-    cost = np.minimum(dist * dist, t2).sum(axis=0)
+    pts = np.ascontiguousarray(sample, dtype=np.float64)
+    cost = _msac_costs(pts, np.ascontiguousarray(normals), np.sum(normals * origins, axis=1),
+                       float(config.inlier_m**2))  # fmt: skip
     best = int(np.argmin(cost))  # first best: deterministic
-    inliers = dist[:, best] <= config.inlier_m
+    inliers = np.abs(pts @ normals[best] - normals[best] @ origins[best]) <= config.inlier_m
     centre = sample[inliers].mean(axis=0)
     _, _, vt = np.linalg.svd(sample[inliers] - centre, full_matrices=False)
     normal = vt[2] if vt[2][2] <= 0 else -vt[2]
