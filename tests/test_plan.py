@@ -15,7 +15,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from skelgrasp import DetectorConfig, Intrinsics, detect
-from skelgrasp.boundary import boundary_score_heightmap, boundary_score_kdtree
+from skelgrasp.boundary import boundary_score_heightmap, boundary_score_kdtree, flat_bound
 from skelgrasp.camera import project_points
 from skelgrasp.cli import main
 from skelgrasp.config import PlanConfig, SupportConfig, parse_workspace
@@ -347,3 +347,22 @@ def test_a_wide_box_top_is_not_taken_for_a_bin_floor():
         (0.155, 0.17, -0.13, 0.13, 0.0, 0.14), (-0.17, 0.17, -0.13, -0.115, 0.0, 0.14),
         (-0.17, 0.17, 0.115, 0.13, 0.0, 0.14)], pose), INTR, cam_to_base=pose)  # fmt: skip
     assert walled.support.walled and walled.support.model == "plane"
+
+
+@given(st.integers(0, 10_000), st.floats(0.0005, 0.0035))
+def test_flat_bound_holds_and_skipping_flat_cells_keeps_every_label(seed, spread):
+    """Patches whose heights stay within the spread score below the bound; with the
+    threshold given, the skipped cells change no label."""
+    rng = np.random.default_rng(seed)
+    cell = 0.0025
+    h = rng.uniform(-spread / 2, spread / 2, (34, 34)).astype(np.float32)
+    known = np.ones(h.shape, dtype=bool)
+    score, _ = boundary_score_heightmap(h, known, cell_m=cell)
+    assert score[8:-8, 8:-8].max() <= flat_bound(cell, 0.02, spread) + 1e-5
+    h[12:22, 10:30] += 0.03  # a box, and some unseen cells
+    known[5, 5:9] = False
+    full, _ = boundary_score_heightmap(h, known, cell_m=cell)
+    fast, _ = boundary_score_heightmap(h, known, cell_m=cell, threshold=0.35)
+    np.testing.assert_array_equal(fast > 0.35, full > 0.35)
+    computed = fast > 0
+    np.testing.assert_array_equal(fast[computed], full[computed])

@@ -33,6 +33,7 @@ from the float64 reference.
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numba as nb
@@ -635,6 +636,36 @@ def heightmap_offsets(cell_m: float, radius_m: float) -> tuple[np.ndarray, np.nd
     return r[keep].astype(np.int64), c[keep].astype(np.int64)
 
 
+def flat_bound(cell_m: float, radius_m: float, spread_m: float) -> float:
+    """An upper bound of the score of a height-map point whose every neighbour cell
+    within ``radius_m`` holds a point, none higher or lower than it by ``spread_m``.
+
+    The in-plane unit directions of the full disc of offsets cancel. A height
+    difference of at most ``spread_m`` tilts each by at most that much (the z part is at
+    most ``spread_m`` / distance, and the in-plane part shrinks by at most
+    1 - d / sqrt(d² + spread²)), and may push the offsets nearer than ``radius_m`` by
+    less than ``spread_m`` out of the sphere; the bound adds those worst cases.
+    """
+    off_r, off_c = heightmap_offsets(cell_m, radius_m)
+    flat2 = (off_r * cell_m) ** 2 + (off_c * cell_m) ** 2
+    rim = flat2 > radius_m**2 - spread_m**2
+    d = np.sqrt(flat2)
+    z = spread_m * np.sum(1.0 / d)
+    planar = np.sum((1.0 - d / np.sqrt(flat2 + spread_m**2))[~rim]) + rim.sum()
+    kept = len(flat2) - rim.sum()
+    return math.inf if kept <= 0 else float(math.hypot(z, planar) / kept)
+
+
+@functools.lru_cache(maxsize=16)
+def _flat_spread(cell_m: float, radius_m: float, threshold: float) -> float:
+    """The largest spread (to 0.1 mm) whose :func:`flat_bound` stays below
+    ``threshold``; 0 when none does."""
+    spread = 0.0
+    while flat_bound(cell_m, radius_m, spread + 1e-4) < threshold and spread < radius_m:
+        spread += 1e-4
+    return spread
+
+
 def boundary_score_heightmap(
     height_m: np.ndarray,
     known: np.ndarray,
@@ -642,13 +673,17 @@ def boundary_score_heightmap(
     cell_m: float,
     radius_m: float = 0.02,
     wanted: np.ndarray | None = None,
+    threshold: float | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Exact boundary score of the points of an orthographic height map.
 
     Cell ``(row, col)`` holds the point ``(col * cell_m, row * cell_m, height_m)``; cells
     that are not ``known`` hold no point. Only ``wanted`` cells (default: the known
-    ones) are scored; the others score 0. Returns ``(score, count)``, both ``(R, C)``,
-    like :func:`boundary_score`.
+    ones) are scored; the others score 0. With ``threshold``, a cell whose whole disc
+    of neighbours is seen and within the spread of :func:`flat_bound` below
+    ``threshold`` of its height is left at 0 too: its score is provably below the
+    threshold, so the labels ``score > threshold`` are those of the full computation.
+    Returns ``(score, count)``, both ``(R, C)``, like :func:`boundary_score`.
     """
     radius_m = _check_radius(radius_m)
     off_r, off_c = heightmap_offsets(cell_m, radius_m)
@@ -657,6 +692,28 @@ def boundary_score_heightmap(
     padded = np.full((rows + 2 * pad, cols + 2 * pad + _LANES), _UNKNOWN_HEIGHT, np.float32)
     padded[pad : pad + rows, pad : pad + cols] = np.where(known, height_m, _UNKNOWN_HEIGHT)
     want = known if wanted is None else known & wanted
+    if threshold is not None:
+        want = want & ~_provably_flat(height_m, known, off_r, off_c, pad, cell_m, radius_m,
+                                      threshold)  # fmt: skip
     return _score_heightmap(
         padded, np.ascontiguousarray(want), off_r, off_c, pad, float(cell_m), radius_m
     )
+
+
+def _provably_flat(height_m, known, off_r, off_c, pad, cell_m, radius_m, threshold):
+    """Cells whose score :func:`flat_bound` keeps below ``threshold``."""
+    import cv2
+
+    spread = _flat_spread(cell_m, radius_m, threshold)
+    if spread <= 0:
+        return np.zeros(known.shape, dtype=bool)
+    disc = np.zeros((2 * pad + 1, 2 * pad + 1), dtype=np.uint8)
+    disc[off_r + pad, off_c + pad] = 1
+    disc[pad, pad] = 1
+    h = height_m.astype(np.float32)
+    # Outside the grid counts as unseen: the border's discs are never flat.
+    border = dict(borderType=cv2.BORDER_CONSTANT, borderValue=1)
+    unseen = cv2.dilate((~known).astype(np.uint8), disc, **border) > 0
+    hi = cv2.dilate(np.where(known, h, -np.inf).astype(np.float32), disc)
+    lo = cv2.erode(np.where(known, h, np.inf).astype(np.float32), disc)
+    return known & ~unseen & (hi - h <= spread) & (h - lo <= spread)

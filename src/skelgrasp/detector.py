@@ -300,8 +300,9 @@ def _detect_on_support(
         kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (2 * reach + 1, 2 * reach + 1))
         near = cv2.dilate(hm.workspace.astype(np.uint8), kernel).astype(bool)
         score, _ = boundary_score_heightmap(
-            hm.height_m, hm.known, cell_m=cell, radius_m=config.boundary.radius_m, wanted=near
-        )
+            hm.height_m, hm.known, cell_m=cell, radius_m=config.boundary.radius_m,
+            wanted=near, threshold=config.boundary.threshold,
+        )  # fmt: skip
     depth_g = np.where(hm.known, _TOP_M - hm.height_m, 0).astype(np.float32)
     with timer.stage("cleanup"):
         raw = score > config.boundary.threshold
