@@ -92,7 +92,7 @@ class Intrinsics:
             if (
                 isinstance(value, bool)
                 or not isinstance(value, numbers.Integral)
-                or not 0 < value <= MAX_SIDE_PX
+                or not 0 < int(value) <= MAX_SIDE_PX
             ):
                 raise InputError(
                     f"intrinsics {name} must be an integer from 1 to {MAX_SIDE_PX}, got {value!r}"

@@ -158,9 +158,10 @@ def _build_parser() -> _Parser:
             _plugin_arguments(gp, group, None)
             continue
         gsub = gp.add_subparsers(dest="bench_command", required=True, parser_class=_Parser)
-        for g, name in _PLUGINS:
-            if g == group and name is not None:
-                _plugin_arguments(gsub.add_parser(name, help=f"{name} benchmark"), group, name)
+        for g, sub_name in _PLUGINS:
+            if g == group and sub_name is not None:
+                benchmark = gsub.add_parser(sub_name, help=f"{sub_name} benchmark")
+                _plugin_arguments(benchmark, group, sub_name)
     return parser
 
 

@@ -44,6 +44,7 @@ import warnings
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -194,7 +195,7 @@ def _odd_shape(rng: np.random.Generator, arr: np.ndarray) -> object:
     return arr.tolist() if arr.size < 400 else arr
 
 
-def _hostile_array(rng: np.random.Generator) -> object:
+def _hostile_array(rng: np.random.Generator) -> Any:
     arr: object = _scene_depth(rng)
     if rng.random() < 0.4:
         arr = _corrupt_values(rng, arr)  # type: ignore[arg-type]
@@ -490,7 +491,7 @@ def _detect_case(rng: np.random.Generator) -> tuple[str, Callable[[Path], str | 
 
         r = np.random.default_rng(seed)
         intr = _intrinsics(r, shape)
-        det = detect(depth, intr, config=_config(r), cam_to_base=cam_to_base)  # type: ignore[arg-type]
+        det = detect(depth, intr, config=_config(r), cam_to_base=cam_to_base)
         json.dumps(det.to_dict(version="fuzz"), allow_nan=False)
         return None
 
@@ -511,7 +512,7 @@ def _detect_cloud_case(rng: np.random.Generator) -> tuple[str, Callable[[Path], 
         json.dumps(det.to_dict(version="fuzz"), allow_nan=False)
         return None
 
-    return f"cloud shape {np.shape(pts)}", run
+    return f"cloud shape {getattr(pts, 'shape', '?')}", run
 
 
 def _loader_case(rng: np.random.Generator, kind: str) -> tuple[str, Callable[[Path], str | None]]:

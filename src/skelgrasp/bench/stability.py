@@ -135,7 +135,7 @@ def stability(
     cam = cfg.camera
     intr, cam_to_world = cam.intrinsics, cam.cam_to_world
     tol = math.radians(angle_tol_deg)
-    per_scene = []
+    per_scene: list[dict[str, Any]] = []
     for index in range(scenes):
         scene = build_round_scene(scenario, ObjectSource("builtin"), seed, index, objects, cfg)
         try:
