@@ -499,7 +499,7 @@ def _fill_pinholes(height, known):  # pragma: no cover
 
 
 @nb.njit(cache=True)
-def _hidden_heights(height, known, cam_u, cam_v, cam_h, top):  # pragma: no cover
+def _hidden_heights(height, known, cam_u, cam_v, cam_h, top, max_steps):  # pragma: no cover
     rows, cols = height.shape
     out = height.copy()
     for i in range(rows):
@@ -511,7 +511,7 @@ def _hidden_heights(height, known, cam_u, cam_v, cam_h, top):  # pragma: no cove
             dist = np.sqrt(du * du + dv * dv)
             best = -np.inf
             s = 1
-            while s < dist:
+            while s < min(dist, max_steps):
                 t = s / dist
                 if (top - t * cam_h) / (1.0 - t) <= best:
                     break  # nothing higher along the ray can hide more
@@ -529,7 +529,10 @@ def _hidden_heights(height, known, cam_u, cam_v, cam_h, top):  # pragma: no cove
 
 
 def hidden_heights(
-    height_m: np.ndarray, known: np.ndarray, camera_cell: tuple[float, float, float]
+    height_m: np.ndarray,
+    known: np.ndarray,
+    camera_cell: tuple[float, float, float],
+    max_steps: int | None = None,
 ) -> np.ndarray:
     """Highest height each unknown cell may hold unseen, from the camera's line of sight.
 
@@ -540,12 +543,15 @@ def hidden_heights(
     ``(h - t H) / (1 - t)``. The maximum over the ray is the cell's hidden height. A cell
     that nothing along its ray explains (a sensor dropout under the camera) gets the
     scene's highest height. ``camera_cell = (u, v, height_m)`` of the camera centre.
+    ``max_steps`` cells bound each walk: a cell that no seen cell within them hides gets
+    the highest height too (occupied: conservative).
     """
     if known.all():
         return height_m.copy()
     top = float(height_m[known].max()) if known.any() else 0.0
     u, v, cam_h = camera_cell
-    return _hidden_heights(height_m, known, float(u), float(v), float(cam_h), top)
+    steps = float(max_steps) if max_steps is not None else np.inf
+    return _hidden_heights(height_m, known, float(u), float(v), float(cam_h), top, steps)
 
 
 def _grid_extent(
@@ -558,12 +564,18 @@ def _grid_extent(
     if rows * cols > max_cells:
         raise InputError(
             f"the workspace needs a {cols}x{rows} height map of {cell_m * 1000:.1f} mm cells "
-            f"(at most {max_cells} cells): give a smaller --workspace or a larger --cell-m"
+            f"(at most {max_cells} cells here): give a smaller --workspace, a larger "
+            "--cell-m, or --cam-to-base with --table-z-m"
         )
     return float(lo[0]), float(hi[1]), max(rows, 1), max(cols, 1)
 
 
 _MAX_CELLS = 4_000_000
+# A grid far larger than the view's pixels is a view the plane does not describe (a few
+# points spread wide): it would hold almost nothing but unknown cells.
+_CELLS_PER_PIXEL = 16
+_HIDDEN_REACH_M = 0.3  # a line of sight is followed this far towards the camera
+_MIN_CELLS = 40_000
 
 
 def build_heightmap(
@@ -588,7 +600,9 @@ def build_heightmap(
         lo, hi = _box_extent(box, support, cam_to_base)
     else:
         lo, hi = support.extent_m
-    x0, y1, rows, cols = _grid_extent(lo, hi, plan.margin_m, plan.cell_m, _MAX_CELLS)
+    pixels = int(np.count_nonzero(depth))
+    limit = min(_MAX_CELLS, max(_MIN_CELLS, _CELLS_PER_PIXEL * pixels))
+    x0, y1, rows, cols = _grid_extent(lo, hi, plan.margin_m, plan.cell_m, limit)
     # A camera finer than the grid is sampled: every stride-th pixel still leaves about
     # 1.5 pixels per cell on the support, and the pinhole fill closes the rest.
     pixel_m = abs(support.offset_m) / max(intrinsics.fx, intrinsics.fy)
@@ -605,7 +619,8 @@ def build_heightmap(
     camera_cell = ((cam[0] - x0) / plan.cell_m - 0.5, (y1 - cam[1]) / plan.cell_m - 0.5, cam[2])
     # Lines of sight are straight in the support frame: hidden heights before any
     # smooth support is taken off.
-    hidden = hidden_heights(height, known, camera_cell)
+    reach = int(np.ceil(_HIDDEN_REACH_M / plan.cell_m))
+    hidden = hidden_heights(height, known, camera_cell, reach)
     surface = _smooth_support(height, known, plan)
     # A bin's floor is its support: the walls prove it, and the table around the bin
     # would pull the opening down near them.
