@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from skelgrasp import detect
+from skelgrasp import DetectorConfig, detect
 from skelgrasp.bench.stability import _warp, same_grasp, view_homography
 from skelgrasp.camera import Intrinsics
 
@@ -34,18 +34,23 @@ def _world_grasp(det, cam_to_world):
 
 
 def test_shifted_and_rotated_views_map_back_to_the_same_world_grasp(demo):
-    """Exact depth, no noise: the moved views must give the unmoved grasp in the world."""
+    """Exact depth, no noise: the moved views must give the unmoved grasp in the world.
+
+    On the image-plane path, which is translation-equivariant away from the border, so
+    a whole-pixel shift mapped back must give the very same grasp.
+    """
+    config = DetectorConfig(plan_in="camera")
     intr, pose = demo.intrinsics, demo.cam_to_world
-    base = _world_grasp(detect(demo.depth, intr, cam_to_base=pose), pose)
+    base = _world_grasp(detect(demo.depth, intr, config=config, cam_to_base=pose), pose)
     moved = _warp(demo.depth, view_homography(intr, shift_px=(2, 0)))
     shifted = Intrinsics(intr.fx, intr.fy, intr.cx + 2, intr.cy, intr.width, intr.height)
-    g = _world_grasp(detect(moved, shifted, cam_to_base=pose), pose)
+    g = _world_grasp(detect(moved, shifted, config=config, cam_to_base=pose), pose)
     assert same_grasp(base, g, 1e-6, 1e-6)  # an integer shift is exact
     a = math.radians(1)
     turned = _warp(demo.depth, view_homography(intr, rotate_rad=a))
     rz_t = np.eye(4)
     rz_t[:2, :2] = [[math.cos(a), math.sin(a)], [-math.sin(a), math.cos(a)]]
-    g = _world_grasp(detect(turned, intr, cam_to_base=pose @ rz_t), pose)
+    g = _world_grasp(detect(turned, intr, config=config, cam_to_base=pose @ rz_t), pose)
     assert same_grasp(base, g, 0.01, math.radians(10))
 
 

@@ -14,14 +14,8 @@ INTR = {"fx": 525.0, "fy": 525.0, "cx": 319.5, "cy": 239.5, "width": 640, "heigh
 
 
 @pytest.fixture(scope="module")
-def files(tmp_path_factory, demo):
-    d = tmp_path_factory.mktemp("inputs")
-    np.save(d / "depth.npy", demo.depth)
-    cv2.imwrite(str(d / "depth.png"), np.round(demo.depth * 1000).astype(np.uint16))
-    cv2.imwrite(str(d / "color.png"), demo.color)
-    (d / "cam.json").write_text(json.dumps(INTR))
-    (d / "tf.json").write_text(json.dumps(demo.cam_to_world.tolist()))
-    return d
+def files(demo_files):
+    return demo_files
 
 
 def _error_line(capsys) -> str:
@@ -47,7 +41,8 @@ def test_detect_writes_json_and_picture(files, tmp_path, capsys):
         assert key in g
     assert -np.pi / 2 <= g["angle_rad"] < np.pi / 2
     assert set(doc["timing_ms"]) >= {"boundary", "loops", "total"}
-    assert cv2.imread(str(viz)).shape == (480, 4 * 640, 3)
+    picture = cv2.imread(str(viz))  # three height-map panels and the 640 x 480 image
+    assert picture.shape[0] == 480 and picture.shape[1] > 640 + 3 * 300
     assert "grasp on object" in capsys.readouterr().out
 
 

@@ -20,7 +20,10 @@ Paths:
   computes is exact; the screen is an approximation (see its docstring and
   ``docs/speed.md`` for the measured agreement);
 * unorganized (:func:`boundary_score_cloud`): a uniform grid of cells of size
-  ``radius_m``, exact.
+  ``radius_m``, exact;
+* height map (:func:`boundary_score_heightmap`): the points of an orthographic height
+  map, one per cell, exact. A neighbour's cell offset is fixed, so the kernel sweeps
+  the disc of offsets and scores a whole row of centres per offset (SIMD over columns).
 
 The paper's k-d tree version (:func:`boundary_score_kdtree`) is the reference for the
 tests and the speed benchmark. Departures: float32 arithmetic, so a neighbour at
@@ -41,6 +44,7 @@ from .errors import InputError
 __all__ = [
     "boundary_score",
     "boundary_score_cloud",
+    "boundary_score_heightmap",
     "boundary_score_kdtree",
     "boundary_score_pruned",
     "check_cloud",
@@ -554,3 +558,105 @@ def boundary_score_kdtree(
         r_hat = resultant / np.linalg.norm(resultant) if np.any(resultant) else resultant
         score[i] = float(np.sum(d @ r_hat) / k)  # eq. (4)
     return score, count
+
+
+_UNKNOWN_HEIGHT = np.float32(-1e4)  # farther than any radius from every known height
+
+
+@nb.njit(cache=True, parallel=True, fastmath=_FASTMATH, error_model="numpy")
+def _score_heightmap(
+    padded: np.ndarray,
+    wanted: np.ndarray,
+    off_r: np.ndarray,
+    off_c: np.ndarray,
+    pad: int,
+    cell: float,
+    radius: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Score of the wanted cells of a height map padded by ``pad`` unknown cells
+    (float32, unknown = ``_UNKNOWN_HEIGHT``; ``_LANES`` extra columns on the right).
+
+    ``_LANES`` neighbouring cells of a row are scored together, one per SIMD lane:
+    for each offset their neighbours are contiguous. Blocks are independent (one
+    thread each), and within a block the offsets are summed in a fixed order, so the
+    result does not depend on the thread count.
+    """
+    lanes = _LANES
+    rows, cols = wanted.shape
+    score = np.zeros((rows, cols), dtype=np.float32)
+    count = np.zeros((rows, cols), dtype=np.int32)
+    r2 = np.float32(radius * radius)
+    cell32 = np.float32(cell)
+    n_blocks = (cols + lanes - 1) // lanes
+    for t in nb.prange(rows * n_blocks):
+        i = t // n_blocks
+        j0 = (t % n_blocks) * lanes
+        m = min(lanes, cols - j0)
+        any_wanted = False
+        for lane in range(m):
+            any_wanted |= wanted[i, j0 + lane]
+        if not any_wanted:
+            continue
+        acc = np.zeros((4, lanes), dtype=np.float32)
+        centre = padded[i + pad, j0 + pad : j0 + pad + lanes]
+        for o in range(off_r.shape[0]):
+            dx = np.float32(off_c[o]) * cell32
+            dy = np.float32(off_r[o]) * cell32
+            flat2 = dx * dx + dy * dy
+            ii = i + pad + off_r[o]
+            jj = j0 + pad + off_c[o]
+            for lane in range(lanes):
+                dz = padded[ii, jj + lane] - centre[lane]
+                d2 = flat2 + dz * dz
+                inside = np.float32(d2 <= r2)
+                w = inside / np.sqrt(d2)
+                acc[0, lane] += dx * w
+                acc[1, lane] += dy * w
+                acc[2, lane] += dz * w
+                acc[3, lane] += inside
+        for lane in range(m):
+            k = acc[3, lane]
+            if wanted[i, j0 + lane] and k > 0:
+                score[i, j0 + lane] = (
+                    math.sqrt(acc[0, lane] ** 2 + acc[1, lane] ** 2 + acc[2, lane] ** 2) / k
+                )
+                count[i, j0 + lane] = np.int32(k)
+    return score, count
+
+
+def heightmap_offsets(cell_m: float, radius_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Cell offsets ``(rows, cols)`` whose in-plane distance is within ``radius_m``
+    (the centre left out), in raster order."""
+    reach = int(math.floor(radius_m / cell_m))
+    r, c = np.mgrid[-reach : reach + 1, -reach : reach + 1]
+    keep = ((r * cell_m) ** 2 + (c * cell_m) ** 2 <= radius_m**2 * _RADIUS_SLACK) & (
+        (r != 0) | (c != 0)
+    )
+    return r[keep].astype(np.int64), c[keep].astype(np.int64)
+
+
+def boundary_score_heightmap(
+    height_m: np.ndarray,
+    known: np.ndarray,
+    *,
+    cell_m: float,
+    radius_m: float = 0.02,
+    wanted: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Exact boundary score of the points of an orthographic height map.
+
+    Cell ``(row, col)`` holds the point ``(col * cell_m, row * cell_m, height_m)``; cells
+    that are not ``known`` hold no point. Only ``wanted`` cells (default: the known
+    ones) are scored; the others score 0. Returns ``(score, count)``, both ``(R, C)``,
+    like :func:`boundary_score`.
+    """
+    radius_m = _check_radius(radius_m)
+    off_r, off_c = heightmap_offsets(cell_m, radius_m)
+    pad = int(max(np.abs(off_r).max(initial=0), np.abs(off_c).max(initial=0)))
+    rows, cols = height_m.shape
+    padded = np.full((rows + 2 * pad, cols + 2 * pad + _LANES), _UNKNOWN_HEIGHT, np.float32)
+    padded[pad : pad + rows, pad : pad + cols] = np.where(known, height_m, _UNKNOWN_HEIGHT)
+    want = known if wanted is None else known & wanted
+    return _score_heightmap(
+        padded, np.ascontiguousarray(want), off_r, off_c, pad, float(cell_m), radius_m
+    )

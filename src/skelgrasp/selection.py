@@ -124,6 +124,7 @@ def evaluate_candidates(
     gripper: GripperConfig = GripperConfig(),
     config: SelectionConfig = SelectionConfig(),
     level: np.ndarray | None = None,
+    px_per_m: float | None = None,
     reference: bool = False,
 ) -> CandidateSet:
     """Test every candidate of one object and measure what it needs.
@@ -149,6 +150,10 @@ def evaluate_candidates(
         support surface, so that clearance means height, also for a camera that looks
         at the table obliquely (where the table in front of an object is nearer the
         camera than the object's top).
+    px_per_m : float, optional
+        Pixels per metre of an orthographic image (a height map); the rectangle sizes
+        are then the same everywhere. Defaults to the perspective scale ``f / z`` of
+        ``intrinsics`` at each candidate's depth.
     reference : bool
         Use the vectorized numpy implementation instead of the numba kernel (tests).
     """
@@ -170,13 +175,16 @@ def evaluate_candidates(
         fallback_z = float(np.median(region_depth)) if len(region_depth) else np.nan
         z0 = np.where(z0 > 0, z0, fallback_z)
 
-    f_along = focal_along(intrinsics, angles)
-    f_across = focal_along(intrinsics, angles + np.pi / 2)
     with np.errstate(invalid="ignore", over="ignore"):
-        length_px = gripper.max_opening_m * f_along / z0
-        breadth_px = gripper.finger_width_m * f_across / z0
-        thick_px = gripper.finger_thickness_m * f_along / z0
-        margin_px = config.finger_margin_m * f_along / z0
+        if px_per_m is None:
+            along = focal_along(intrinsics, angles) / z0  # px per metre at each candidate
+            across = focal_along(intrinsics, angles + np.pi / 2) / z0
+        else:
+            along = across = np.where(np.isfinite(z0), px_per_m, np.nan)
+        length_px = gripper.max_opening_m * along
+        breadth_px = gripper.finger_width_m * across
+        thick_px = gripper.finger_thickness_m * along
+        margin_px = config.finger_margin_m * along
     # A tiny depth makes these overflow. A rectangle longer than the image's perimeter
     # reaches outside it from any centre: the cap makes no invalid candidate valid.
     cap = 2.0 * (h + w)
@@ -198,7 +206,10 @@ def evaluate_candidates(
         centroid_z = zc if zc > 0 else float(np.median(level_region)) if len(level_region) else 0.0
     else:
         centroid_z = np.nan  # measure from each candidate's own surface
-    test = _test_rectangles_reference if reference else _test_rectangles
+    if reference:
+        test = _test_rectangles_reference
+    else:  # a few candidates cost less than starting the threads
+        test = _test_rectangles if n >= _PARALLEL_MIN else _test_rectangles_serial
     clearance = np.array(
         [config.min_finger_clearance_m, config.finger_clearance_m, config.floor_margin_m]
     )
@@ -213,8 +224,16 @@ def evaluate_candidates(
     if config.finger_placement == "adaptive":
         shift = (run_lo + run_hi) / 2
         centres = centres + shift[:, None] * np.stack([np.cos(angles), np.sin(angles)], axis=1)
+        # Re-centred across a gap (the two arms of a U): the fingers would close on
+        # nothing in the middle. The centre must stay on the object.
+        ri = np.clip(np.rint(centres[:, 1]).astype(np.int64), 0, h - 1)
+        rj = np.clip(np.rint(centres[:, 0]).astype(np.int64), 0, w - 1)
+        reason[(reason == 0) & ~region[ri, rj]] = REASONS.index("center_off_object")
     with np.errstate(invalid="ignore"):
-        opening_m = needed_px * surface_z / f_along
+        if px_per_m is None:
+            opening_m = needed_px * surface_z / focal_along(intrinsics, angles)
+        else:
+            opening_m = needed_px / px_per_m
     dist = np.hypot(centres[:, 0] - centroid_uv[0], centres[:, 1] - centroid_uv[1])
     return CandidateSet(
         centres_uv=centres,
@@ -332,6 +351,9 @@ def _occupied(region, cu, cv, ca, sa, t, half_s, half_b):
         if 0 <= uu < w and 0 <= vv < h and region[vv, uu]:
             return True
     return False
+
+
+_PARALLEL_MIN = 256  # candidates from which the rectangle test runs on every thread
 
 
 @nb.njit(cache=True, parallel=True)
@@ -464,3 +486,7 @@ def _test_rectangles(
         if hit:
             reason[i] = collision
     return reason, run_lo, run_hi, surface_z, used
+
+
+# The same kernel on one thread (``prange`` runs as ``range``).
+_test_rectangles_serial = nb.njit(cache=True)(_test_rectangles.py_func)
