@@ -146,13 +146,29 @@ def _valid_sample(
     return np.stack([x, y, z], axis=1), idx
 
 
+@nb.njit(cache=True)
+def _msac_costs(points, normals, offsets, t2):  # pragma: no cover
+    """Sum over ``points`` of min(distance², t2) to each plane ``normals . p = offsets``,
+    in a fixed order (the same on every run)."""
+    cost = np.zeros(normals.shape[0])
+    for h in range(normals.shape[0]):
+        a, b, c, d = normals[h, 0], normals[h, 1], normals[h, 2], offsets[h]
+        total = 0.0
+        for i in range(points.shape[0]):
+            e = a * points[i, 0] + b * points[i, 1] + c * points[i, 2] - d
+            total += min(e * e, t2)
+        cost[h] = total
+    return cost
+
+
 def ransac_plane(
     sample: np.ndarray, config: SupportConfig
 ) -> tuple[np.ndarray, float, np.ndarray] | None:
     """Dominant plane of ``sample (N, 3)``: ``(normal, offset, inlier mask)``, normal
     towards the camera (negative z), refined by least squares on the inliers.
 
-    All ``config.iterations`` hypotheses are scored at once; the seed fixes them.
+    All ``config.iterations`` hypotheses are scored at once (MSAC: the sum of squared
+    distances truncated at ``inlier_m``); the seed fixes them.
     """
     if len(sample) < 3:
         return None
@@ -165,10 +181,13 @@ def ransac_plane(
         return None
     normals = normals[good] / norms[good, None]
     origins = tri[good, 0]
-    dist = np.abs(sample @ normals.T - np.sum(normals * origins, axis=1))
-    counts = np.sum(dist <= config.inlier_m, axis=0)
-    best = int(np.argmax(counts))  # first best: deterministic
-    inliers = dist[:, best] <= config.inlier_m
+    # MSAC: the truncated squared distance, so a plane that fits its inliers tightly
+    # beats one that bridges two surfaces a centimetre apart within the inlier band.
+    pts = np.ascontiguousarray(sample, dtype=np.float64)
+    cost = _msac_costs(pts, np.ascontiguousarray(normals), np.sum(normals * origins, axis=1),
+                       float(config.inlier_m**2))  # fmt: skip
+    best = int(np.argmin(cost))  # first best: deterministic
+    inliers = np.abs(pts @ normals[best] - normals[best] @ origins[best]) <= config.inlier_m
     centre = sample[inliers].mean(axis=0)
     _, _, vt = np.linalg.svd(sample[inliers] - centre, full_matrices=False)
     normal = vt[2] if vt[2][2] <= 0 else -vt[2]
@@ -214,6 +233,8 @@ def find_support(
         workspace mask holds no valid point.
     """
     sample, sample_px = _valid_sample(depth, intrinsics, support.sample_points, plan.fit_region)
+    # The whole view: where the grid goes, and where a bin's walls may stand.
+    view, view_px = _valid_sample(depth, intrinsics, support.sample_points)
     if cam_to_base is not None and plan.table_z_m is not None:
         base_to_support = np.eye(4)
         base_to_support[2, 3] = -plan.table_z_m
@@ -234,21 +255,25 @@ def find_support(
                 "(--plan-in camera)"
             )
         normal, offset, on_plane = fit
-        floor = _bin_floor(sample, normal, offset, support, plan)
+        floor = _bin_floor(sample, view, normal, offset, support, plan)
         if floor is not None:  # a bin stands on the table: its floor is the support
             normal, offset, on_plane = floor
             fraction = float(np.mean(on_plane))
-        walled = floor is not None or _walls_around(sample, normal, offset, on_plane)
+        walled = floor is not None or _walls_around(view, normal, offset, support.inlier_m)
         model, cam_to_support = "plane", _frame_from_plane(normal, offset)
-    # The grid covers the whole view's points near the support (or in the mask).
-    view, view_px = _valid_sample(depth, intrinsics, support.sample_points)
-    near = np.abs(view @ normal + offset) <= plan.extent_band_m
-    chosen = near if workspace_mask_px is None else workspace_mask_px.reshape(-1)[view_px]
-    if not chosen.any():
-        if workspace_mask_px is not None:
+    # The grid covers the support seen in the middle of the view (the view pose looks
+    # at the workspace; the table's far edges and the room beyond are not in it), or
+    # the workspace mask's points anywhere in the view.
+    if workspace_mask_px is None:
+        seen, _ = _valid_sample(depth, intrinsics, support.sample_points, plan.view_region)
+        pts = seen[np.abs(seen @ normal + offset) <= plan.extent_band_m]
+    else:
+        pts = view[workspace_mask_px.reshape(-1)[view_px]]
+        if len(pts) == 0:
             raise InputError("the workspace mask holds no valid depth pixel")
-        chosen = np.ones(len(view), dtype=bool)  # nothing near the plane: all points
-    xy = view[chosen] @ cam_to_support[:2, :3].T + cam_to_support[:2, 3]
+    if len(pts) == 0:
+        pts = view  # nothing near the plane: every point
+    xy = pts @ cam_to_support[:2, :3].T + cam_to_support[:2, 3]
     extent = np.stack([xy.min(axis=0), xy.max(axis=0)])
     return Support(
         model, cam_to_support, normal, offset, fraction, 0.0, len(sample), extent, walled
@@ -263,11 +288,16 @@ _PATCH_GAP_M = 0.05  # pieces of the support closer than this are one
 
 
 def _bin_floor(
-    sample: np.ndarray, normal: np.ndarray, offset: float, support: SupportConfig, plan: PlanConfig
+    sample: np.ndarray,
+    view: np.ndarray,
+    normal: np.ndarray,
+    offset: float,
+    support: SupportConfig,
+    plan: PlanConfig,
 ) -> tuple[np.ndarray, float, np.ndarray] | None:
     """A bin's floor standing on the fitted table: the second plane among the sampled
     points above the table (parallel to it, at most ``extent_band_m`` above) with walls
-    around it (:func:`_walls_around`), or None."""
+    around it in the whole ``view``'s sample (:func:`_walls_around`), or None."""
     above = sample @ normal + offset
     cand = (above > support.inlier_m) & (above < plan.extent_band_m)
     if cand.sum() < plan.min_plane_fraction * len(sample):
@@ -280,15 +310,18 @@ def _bin_floor(
     parallel = float(n2 @ normal) > np.cos(np.radians(5.0))
     if not parallel or on2.sum() < plan.min_plane_fraction * len(sample):
         return None
-    return (n2, d2, on2) if _walls_around(sample, n2, d2, on2) else None
+    return (n2, d2, on2) if _walls_around(view, n2, d2, support.inlier_m) else None
 
 
-def _walls_around(sample: np.ndarray, normal: np.ndarray, offset: float, on: np.ndarray) -> bool:
-    """Whether walls surround a plane's inliers: most sampled points within
+def _walls_around(sample: np.ndarray, normal: np.ndarray, offset: float, inlier_m: float) -> bool:
+    """Whether walls surround a plane's inliers: on most sides, sampled points within
     ``_WALL_RING_M`` outside their convex hull stand ``_WALL_MIN_M`` above the plane. A
-    large box's top has the lower table around it instead."""
+    large box's top has the lower table all around it instead."""
     frame = _frame_from_plane(normal, offset)
     local = sample @ frame[:3, :3].T + frame[:3, 3]
+    on = np.abs(local[:, 2]) <= inlier_m
+    if on.sum() < 3:
+        return False
     lo = local[on, :2].min(axis=0) - 2 * _WALL_RING_M
     if np.any(local[on, :2].max(axis=0) - lo > _BIN_MAX_M):
         return False  # no bin is this large
@@ -305,7 +338,15 @@ def _walls_around(sample: np.ndarray, normal: np.ndarray, offset: float, on: np.
     inside = (cells[:, 0] >= 0) & (cells[:, 1] >= 0) & (cells[:, 0] < cols) & (cells[:, 1] < rows)
     c = np.where(inside[:, None], cells, 0)
     ring = inside & (grown[c[:, 1], c[:, 0]] > 0) & (hull[c[:, 1], c[:, 0]] == 0)
-    return bool(ring.sum() >= 10 and np.mean(local[ring, 2] > _WALL_MIN_M) > 0.5)
+    # Walls on most sides: of eight sectors around the floor's centre, six hold a point
+    # of the ring that stands high (a wall may be thin, with the table beyond it).
+    centre = local[on, :2].mean(axis=0)
+    offsets = local[ring, :2] - centre
+    sector = ((np.arctan2(offsets[:, 1], offsets[:, 0]) + np.pi) / (2 * np.pi) * 8).astype(int)
+    high = local[ring, 2] > _WALL_MIN_M
+    walled = np.zeros(8, dtype=bool)
+    walled[np.clip(sector[high], 0, 7)] = True
+    return int(walled.sum()) >= 6
 
 
 @dataclass(frozen=True, eq=False)
@@ -566,12 +607,13 @@ def build_heightmap(
     # smooth support is taken off.
     hidden = hidden_heights(height, known, camera_cell)
     surface = _smooth_support(height, known, plan)
-    if support.model == "plane":
+    # A bin's floor is its support: the walls prove it, and the table around the bin
+    # would pull the opening down near them.
+    if support.model == "plane" and not support.walled:
         # The cells that lie on the smooth surface near the plane: the seen support.
         on = known & (np.abs(height - surface) <= support_config.inlier_m)
         on &= np.abs(height) <= plan.extent_band_m
-        if support.walled:  # the table around a bin is not its floor
-            on &= _support_hull(height, known, support_config.inlier_m, plan.cell_m)
+
         deviation = float(np.median(np.abs(surface[on]))) if on.any() else 0.0
         model = "smooth" if deviation > plan.max_deviation_m else "plane"
         if model == "smooth":
@@ -579,7 +621,12 @@ def build_heightmap(
             hidden = (hidden - surface).astype(np.float32)
             surface = np.zeros_like(surface)
         support = replace(support, model=model, deviation_m=deviation)
-    hull = _support_hull(height, known, support_config.inlier_m, plan.cell_m)
+    seen = known
+    if support.walled:  # the floor inside the walls, not the table around the bin
+        inside = _inside_walls(height, known)
+        if inside is not None:
+            seen = known & inside
+    hull = _support_hull(height, seen, support_config.inlier_m, plan.cell_m)
     z_limits = (-np.inf, np.inf)
     if workspace_mask_px is not None:
         flat_mask = workspace_mask_px.reshape(-1)
@@ -658,6 +705,16 @@ def _view_edge(
         runs = [np.round(pts).astype(np.int32)]
     cv2.polylines(edge, runs, bool(ok.all()), 1, 2 * width_cells + 1)
     return edge.astype(bool)
+
+
+def _inside_walls(height: np.ndarray, known: np.ndarray) -> np.ndarray | None:
+    """What a closed ring of walls (cells ``_WALL_MIN_M`` above the floor) encloses, or
+    None when the walls do not close (a bin cut by the view)."""
+    from scipy import ndimage
+
+    walls = known & (height > _WALL_MIN_M)
+    inside = ndimage.binary_fill_holes(walls) & ~walls
+    return inside if inside.sum() > 0.05 * known.sum() else None
 
 
 def _support_hull(
