@@ -110,7 +110,7 @@ def _subprocess(tmp_path: Path, threads: int, cache: Path) -> dict:
 @pytest.mark.slow
 def test_results_identical_across_runs_processes_threads_and_caches(tmp_path):
     first = _in_process()
-    assert len(first) >= 11  # 2 synthetic frames x 4 configs + the cloud, at least
+    assert len(first) >= 9  # 2 synthetic frames x 4 configs + the cloud, at least
     runs = {
         "same process, again": _in_process(),
         "process, 1 thread, empty cache": _subprocess(tmp_path, 1, tmp_path / "cache_a"),
