@@ -575,7 +575,7 @@ _MAX_CELLS = 4_000_000
 # points spread wide): it would hold almost nothing but unknown cells.
 _CELLS_PER_PIXEL = 16
 _HIDDEN_REACH_M = 0.3  # a line of sight is followed this far towards the camera
-_MIN_CELLS = 40_000
+_MIN_CELLS = 250_000
 
 
 def build_heightmap(
