@@ -329,20 +329,30 @@ def core_loops(
     network of boundary curves. Where an object lies against a higher one, its cells
     next to the step have a neighbour (within two cells) higher by more than ``jump_m``;
     without them the footprint falls apart into one core per object. An object on its
-    own keeps its whole top; objects that touch at the same height stay one. Returns
-    ``(loop, region)`` pairs: the outer contour of each core, and the core.
+    own keeps its whole top; objects that touch at the same height stay one. Each core
+    then takes back the cut cells within three cells that lie nearer to it than to any
+    other core. Returns ``(loop, region)`` pairs: the outer contour of each grown core,
+    and its cells.
     """
     top = np.where(known, height, np.float32(-1e3)).astype(np.float32)
     higher = cv2.dilate(top, np.ones((5, 5), np.uint8)) > top + jump_m
     cores = (footprint & ~higher).astype(np.uint8)
     n, labels, stats, _ = cv2.connectedComponentsWithStats(cores, connectivity=4)
+    keep = stats[:, cv2.CC_STAT_AREA] >= min_core_px
+    keep[0] = False
+    if not keep.any():
+        return []
+    labels = np.where(keep[labels], labels, 0)
+    # The cut band (an object's own side walls seen obliquely, the low side of a step)
+    # goes back to the nearest core, so that a region reaches its object's edge.
+    dist, (ir, ic) = ndimage.distance_transform_edt(labels == 0, return_indices=True)
+    grown = np.where(footprint & (dist <= 3), labels[ir, ic], 0)
     out = []
-    for label in range(1, n):
-        if stats[label, cv2.CC_STAT_AREA] < min_core_px:
+    for label, window in enumerate(ndimage.find_objects(grown), start=1):
+        if window is None or not keep[label]:
             continue
-        x, y, w, h = stats[label, :4]
         region = np.zeros(footprint.shape, dtype=bool)
-        region[y : y + h, x : x + w] = labels[y : y + h, x : x + w] == label
+        region[window] = grown[window] == label
         loops = footprint_loops(region, depth, LoopConfig(min_loop_points=1))
         if loops:
             out.append((loops[0], region))

@@ -344,6 +344,7 @@ def _detect_on_support(
             accepted = _accept_regions(
                 loops, depth_g, config, footprint, cut, [r for _, r in given]
             )
+            accepted = _reach_the_edges(accepted, footprint, _EDGE_BAND_CELLS)
     else:
         loops, curves, accepted = [], np.zeros(hm.shape, dtype=bool), []
     level = (_TOP_M - hm.hidden_m).astype(np.float32)  # unknown cells: their hidden height
@@ -382,6 +383,28 @@ def _detect_on_support(
         support=support,
         heightmap=hm,
     )
+
+
+_EDGE_BAND_CELLS = 3  # a rim loop runs this far inside its object's edge, at most
+
+
+def _reach_the_edges(
+    accepted: list[tuple[Loop, np.ndarray, _Window]], footprint: np.ndarray, band: int
+) -> list[tuple[Loop, np.ndarray, _Window]]:
+    """Grow each region over the footprint cells within ``band`` cells that no other
+    region holds: a loop walked on the boundary band's rim runs inside the object's
+    edge, and the grasp's object run (so its opening) must reach the edge."""
+    if not accepted:
+        return accepted
+    kernel = np.ones((2 * band + 1, 2 * band + 1), np.uint8)
+    held = np.zeros(footprint.shape, dtype=bool)
+    for _, region, _ in accepted:
+        held |= region
+    out = []
+    for loop, region, _ in accepted:
+        grown = region | (cv2.dilate(region.astype(np.uint8), kernel) > 0) & footprint & ~held
+        out.append((loop, grown, loop_window(np.argwhere(grown), grown.shape)))
+    return out
 
 
 def _inside_grid(shape: tuple[int, int], reach: int) -> np.ndarray:

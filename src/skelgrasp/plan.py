@@ -557,10 +557,12 @@ def hidden_heights(
 def _grid_extent(
     lo: np.ndarray, hi: np.ndarray, margin_m: float, cell_m: float, max_cells: int
 ) -> tuple[float, float, int, int]:
-    lo = lo - margin_m
-    hi = hi + margin_m
-    cols = int(np.ceil((hi[0] - lo[0]) / cell_m))
-    rows = int(np.ceil((hi[1] - lo[1]) / cell_m))
+    # Cell edges on multiples of the cell in the support frame: the same support gives
+    # the same cells, whatever part of it the view's sample saw.
+    lo = np.floor((lo - margin_m) / cell_m) * cell_m
+    hi = np.ceil((hi + margin_m) / cell_m) * cell_m
+    cols = int(round((hi[0] - lo[0]) / cell_m))
+    rows = int(round((hi[1] - lo[1]) / cell_m))
     if rows * cols > max_cells:
         raise InputError(
             f"the workspace needs a {cols}x{rows} height map of {cell_m * 1000:.1f} mm cells "
