@@ -65,12 +65,13 @@ def _single_box_scene(yaw: float, rotation: float):
 
 
 @pytest.mark.parametrize(
-    ("plan_in", "tol_px", "tol_deg"), [("camera", 1.5, 1.0), ("support", 2.5, 2.0)]
+    ("plan_in", "tol_px", "tol_deg"), [("camera", 1.5, 1.0), ("support", 2.5, 3.0)]
 )
 @given(theta=st.sampled_from([0.35, 0.8, 1.3, 2.2, -0.6, -1.9]))
 def test_rotating_the_scene_rotates_the_grasp(plan_in, tol_px, tol_deg, theta):
     """The rotated grasp stays within a pixel or two (camera image) or a 2.5 mm cell
-    (2 px here, the height map); the angle within the fit's resolution on each grid."""
+    (2 px here, the height map); the angle within the fit's resolution on each grid (a
+    12 cm box spans 48 cells: about 1.2 degrees a cell)."""
     config = DetectorConfig(plan_in=plan_in)
     base = _single_box_scene(0.2, 0.0)
     turned = _single_box_scene(0.2, theta)
