@@ -128,19 +128,25 @@ def _invert(pose: np.ndarray) -> np.ndarray:
 
 
 def _valid_sample(
-    depth: np.ndarray, intrinsics: Intrinsics, n: int, region: float = 1.0
+    valid_px: np.ndarray,
+    depth: np.ndarray,
+    intrinsics: Intrinsics,
+    n: int,
+    region: float = 1.0,
 ) -> tuple[np.ndarray, np.ndarray]:
     """An evenly spaced sample of about ``n`` valid points ``(N, 3)`` of a depth image
     (camera frame, float64; deterministic) and their flat pixel indices, from the
-    centred ``region`` fraction of the image's width and height."""
+    centred ``region`` fraction of the image's width and height. ``valid_px`` holds the
+    flat indices of the valid pixels, in raster order (found once per frame)."""
     h, w = depth.shape
-    r0, c0 = int(h * (1 - region) / 2), int(w * (1 - region) / 2)
-    inside = np.zeros(depth.shape, dtype=bool)
-    inside[r0 : h - r0, c0 : w - c0] = True
-    idx = np.flatnonzero(((depth > 0) & inside).reshape(-1))
-    idx = idx[:: max(1, len(idx) // n)]
+    rows, cols = np.divmod(valid_px, w)
+    if region < 1.0:
+        r0, c0 = int(h * (1 - region) / 2), int(w * (1 - region) / 2)
+        inside = (rows >= r0) & (rows < h - r0) & (cols >= c0) & (cols < w - c0)
+        valid_px, rows, cols = valid_px[inside], rows[inside], cols[inside]
+    step = max(1, len(valid_px) // n)
+    idx, rows, cols = valid_px[::step], rows[::step], cols[::step]
     z = depth.reshape(-1)[idx].astype(np.float64)
-    rows, cols = np.divmod(idx, depth.shape[1])
     x = (cols - intrinsics.cx) / intrinsics.fx * z
     y = (rows - intrinsics.cy) / intrinsics.fy * z
     return np.stack([x, y, z], axis=1), idx
@@ -232,9 +238,11 @@ def find_support(
         When no plane holds ``plan.min_plane_fraction`` of the sampled points, or the
         workspace mask holds no valid point.
     """
-    sample, sample_px = _valid_sample(depth, intrinsics, support.sample_points, plan.fit_region)
+    valid_px = np.flatnonzero(depth.reshape(-1) > 0)
+    n = support.sample_points
+    sample, sample_px = _valid_sample(valid_px, depth, intrinsics, n, plan.fit_region)
     # The whole view: where the grid goes, and where a bin's walls may stand.
-    view, view_px = _valid_sample(depth, intrinsics, support.sample_points)
+    view, view_px = _valid_sample(valid_px, depth, intrinsics, n)
     if cam_to_base is not None and plan.table_z_m is not None:
         base_to_support = np.eye(4)
         base_to_support[2, 3] = -plan.table_z_m
@@ -265,7 +273,7 @@ def find_support(
     # at the workspace; the table's far edges and the room beyond are not in it), or
     # the workspace mask's points anywhere in the view.
     if workspace_mask_px is None:
-        seen, _ = _valid_sample(depth, intrinsics, support.sample_points, plan.view_region)
+        seen, _ = _valid_sample(valid_px, depth, intrinsics, n, plan.view_region)
         pts = seen[np.abs(seen @ normal + offset) <= plan.extent_band_m]
     else:
         pts = view[workspace_mask_px.reshape(-1)[view_px]]
