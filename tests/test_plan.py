@@ -15,12 +15,20 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from skelgrasp import DetectorConfig, Intrinsics, detect
-from skelgrasp.boundary import boundary_score_heightmap, boundary_score_kdtree, flat_bound
+from skelgrasp.boundary import (
+    _disc_sum_sq,
+    _provably_flat,
+    boundary_score_heightmap,
+    boundary_score_kdtree,
+    flat_bound,
+    heightmap_offsets,
+    noise_bound,
+)
 from skelgrasp.camera import project_points
 from skelgrasp.cli import main
 from skelgrasp.config import PlanConfig, SupportConfig, parse_workspace
 from skelgrasp.errors import InputError
-from skelgrasp.plan import build_heightmap, find_support, hidden_heights
+from skelgrasp.plan import _fill_holes, build_heightmap, find_support, hidden_heights
 
 INTR = Intrinsics(220.0, 220.0, 99.5, 74.5, 200, 150)
 TABLE = (-0.6, 0.6, -0.6, 0.6, -0.05, 0.0)  # a box: xmin, xmax, ymin, ymax, zmin, zmax
@@ -366,3 +374,91 @@ def test_flat_bound_holds_and_skipping_flat_cells_keeps_every_label(seed, spread
     np.testing.assert_array_equal(fast > 0.35, full > 0.35)
     computed = fast > 0
     np.testing.assert_array_equal(fast[computed], full[computed])
+
+
+@given(st.integers(0, 10_000), st.floats(0.0003, 0.003), st.integers(0, 6))
+def test_noise_bound_holds_and_skipping_noisy_flat_cells_keeps_every_label(seed, sigma, spikes):
+    """Gaussian height noise with a few spikes (dropout-like outliers): every fully seen
+    cell scores below the noise bound of its own largest step and sum of squared steps,
+    and skipping the cells the bound clears changes no label."""
+    rng = np.random.default_rng(seed)
+    cell = 0.0025
+    h = rng.normal(0.0, sigma, (36, 36)).astype(np.float32)
+    h[rng.integers(0, 36, spikes), rng.integers(0, 36, spikes)] += np.float32(0.008)
+    known = np.ones(h.shape, dtype=bool)
+    score, _ = boundary_score_heightmap(h, known, cell_m=cell)
+    off_r, off_c = heightmap_offsets(cell, 0.02)
+    for i, j in [(8, 8), (17, 20), (27, 27), (12, 25)]:
+        dz = h[i + off_r, j + off_c].astype(np.float64) - h[i, j]
+        bound = noise_bound(cell, 0.02, np.abs(dz).max(), np.sum(dz**2))
+        assert score[i, j] <= bound + 1e-6
+    h[12:22, 10:30] += 0.03  # a box, and some unseen cells
+    known[5, 5:9] = False
+    full, _ = boundary_score_heightmap(h, known, cell_m=cell)
+    fast, _ = boundary_score_heightmap(h, known, cell_m=cell, threshold=0.35)
+    np.testing.assert_array_equal(fast > 0.35, full > 0.35)
+    computed = fast > 0
+    np.testing.assert_array_equal(fast[computed], full[computed])
+
+
+def test_noise_bound_clears_a_noisy_table_that_the_flat_bound_cannot():
+    """2 mm noise: steps beyond the flat bound's spread everywhere, yet the noise bound
+    proves most cells below the threshold."""
+    rng = np.random.default_rng(0)
+    h = rng.normal(0.0, 0.001, (60, 60)).astype(np.float32)
+    known = np.ones(h.shape, dtype=bool)
+    off_r, off_c = heightmap_offsets(0.0025, 0.02)
+    clear = _provably_flat(h, known, off_r, off_c, 8, 0.0025, 0.02, 0.35)
+    inner = clear[8:-8, 8:-8]
+    assert inner.mean() > 0.9
+    spread = np.ptp(h[0:17, 0:17])
+    assert flat_bound(0.0025, 0.02, float(spread)) > 0.35  # the flat bound fails here
+
+
+@given(st.integers(0, 10_000), st.integers(1, 30), st.integers(1, 30))
+def test_disc_sum_of_squares_matches_the_direct_sum(seed, rows, cols):
+    rng = np.random.default_rng(seed)
+    h = rng.uniform(-0.1, 0.3, (rows, cols))
+    off_r, off_c = heightmap_offsets(0.0025, 0.02)
+    disc = np.zeros((17, 17), dtype=np.int64)
+    disc[off_r + 8, off_c + 8] = 1
+    disc[8, 8] = 1
+    ii, jj = np.nonzero(rng.random((rows, cols)) < 0.5)
+    got = _disc_sum_sq(h, disc.sum(axis=1) // 2, ii, jj)
+    padded = np.pad(h, 8)  # beyond the grid: 0
+    want = [np.sum((padded[i + 8 + off_r, j + 8 + off_c] - h[i, j]) ** 2) for i, j in zip(ii, jj)]
+    np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12)
+
+
+@given(st.integers(0, 10_000), st.floats(0.05, 0.95))
+def test_fill_holes_matches_scipy(seed, density):
+    from scipy import ndimage
+
+    rng = np.random.default_rng(seed)
+    mask = rng.random((int(rng.integers(1, 40)), int(rng.integers(1, 40)))) < density
+    np.testing.assert_array_equal(_fill_holes(mask), ndimage.binary_fill_holes(mask))
+
+
+@given(st.integers(0, 10_000))
+def test_growing_cores_takes_the_nearest_core_within_reach(seed):
+    """Every footprint cell within 3 cells of a core takes a core at the least distance
+    (the Euclidean distance transform's), the others stay 0, cores keep their labels."""
+    from scipy import ndimage
+
+    from skelgrasp.contour import _grow_to_nearest
+
+    rng = np.random.default_rng(seed)
+    shape = (int(rng.integers(5, 30)), int(rng.integers(5, 30)))
+    labels = np.zeros(shape, dtype=np.int32)
+    for k in range(1, int(rng.integers(1, 5)) + 1):
+        r, c = rng.integers(0, shape[0]), rng.integers(0, shape[1])
+        labels[max(r - 1, 0) : r + 2, max(c - 1, 0) : c + 2] = k
+    footprint = (rng.random(shape) < 0.8) | (labels > 0)
+    grown = _grow_to_nearest(labels, footprint, 3)
+    dist = ndimage.distance_transform_edt(labels == 0)
+    np.testing.assert_array_equal(grown[labels > 0], labels[labels > 0])
+    assert not grown[~footprint].any()
+    assert not grown[footprint & (dist > 3)].any()
+    for i, j in zip(*np.nonzero(footprint & (labels == 0) & (dist <= 3))):
+        rr, cc = np.nonzero(labels == grown[i, j])
+        assert np.min(np.hypot(rr - i, cc - j)) == pytest.approx(dist[i, j])

@@ -565,49 +565,50 @@ _UNKNOWN_HEIGHT = np.float32(-1e4)  # farther than any radius from every known h
 
 
 @nb.njit(cache=True, parallel=True, fastmath=_FASTMATH, error_model="numpy")
-def _score_heightmap(
-    padded: np.ndarray,
-    wanted: np.ndarray,
+def _score_cells(
+    flat: np.ndarray,
+    cells: np.ndarray,
+    centres: np.ndarray,
+    off_flat: np.ndarray,
     off_r: np.ndarray,
     off_c: np.ndarray,
-    pad: int,
     cell: float,
     radius: float,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Score of the wanted cells of a height map padded by ``pad`` unknown cells
-    (float32, unknown = ``_UNKNOWN_HEIGHT``; ``_LANES`` extra columns on the right).
+    """Score of a list of height-map cells: ``flat`` is the height map padded by unknown
+    cells (float32, unknown = ``_UNKNOWN_HEIGHT``) and flattened, ``cells`` the flat
+    indices of the cells to score there and ``centres`` their heights, ``off_flat`` the
+    offsets' flat steps.
 
-    ``_LANES`` neighbouring cells of a row are scored together, one per SIMD lane:
-    for each offset their neighbours are contiguous. Blocks are independent (one
-    thread each), and within a block the offsets are summed in a fixed order, so the
-    result does not depend on the thread count.
+    ``_LANES`` cells are scored together, one per SIMD lane, each lane gathering its own
+    neighbours: only the listed cells cost, however they are scattered. Each cell sums
+    its offsets in a fixed order, so the result does not depend on the thread count or
+    on which other cells are listed.
     """
     lanes = _LANES
-    rows, cols = wanted.shape
-    score = np.zeros((rows, cols), dtype=np.float32)
-    count = np.zeros((rows, cols), dtype=np.int32)
+    n = cells.shape[0]
+    score = np.zeros(n, dtype=np.float32)
+    count = np.zeros(n, dtype=np.int32)
     r2 = np.float32(radius * radius)
     cell32 = np.float32(cell)
-    n_blocks = (cols + lanes - 1) // lanes
-    for t in nb.prange(rows * n_blocks):
-        i = t // n_blocks
-        j0 = (t % n_blocks) * lanes
-        m = min(lanes, cols - j0)
-        any_wanted = False
-        for lane in range(m):
-            any_wanted |= wanted[i, j0 + lane]
-        if not any_wanted:
-            continue
+    n_blocks = (n + lanes - 1) // lanes
+    for b in nb.prange(n_blocks):
+        k0 = b * lanes
+        m = min(lanes, n - k0)
+        idx = np.empty(lanes, dtype=np.int64)
+        centre = np.empty(lanes, dtype=np.float32)
+        for lane in range(lanes):
+            k = k0 + min(lane, m - 1)  # a short last block repeats its last cell
+            idx[lane] = cells[k]
+            centre[lane] = centres[k]
         acc = np.zeros((4, lanes), dtype=np.float32)
-        centre = padded[i + pad, j0 + pad : j0 + pad + lanes]
-        for o in range(off_r.shape[0]):
+        for o in range(off_flat.shape[0]):
             dx = np.float32(off_c[o]) * cell32
             dy = np.float32(off_r[o]) * cell32
             flat2 = dx * dx + dy * dy
-            ii = i + pad + off_r[o]
-            jj = j0 + pad + off_c[o]
+            step = off_flat[o]
             for lane in range(lanes):
-                dz = padded[ii, jj + lane] - centre[lane]
+                dz = flat[idx[lane] + step] - centre[lane]
                 d2 = flat2 + dz * dz
                 inside = np.float32(d2 <= r2)
                 w = inside / np.sqrt(d2)
@@ -617,11 +618,11 @@ def _score_heightmap(
                 acc[3, lane] += inside
         for lane in range(m):
             k = acc[3, lane]
-            if wanted[i, j0 + lane] and k > 0:
-                score[i, j0 + lane] = (
+            if k > 0:
+                score[k0 + lane] = (
                     math.sqrt(acc[0, lane] ** 2 + acc[1, lane] ** 2 + acc[2, lane] ** 2) / k
                 )
-                count[i, j0 + lane] = np.int32(k)
+                count[k0 + lane] = np.int32(k)
     return score, count
 
 
@@ -680,33 +681,109 @@ def boundary_score_heightmap(
     Cell ``(row, col)`` holds the point ``(col * cell_m, row * cell_m, height_m)``; cells
     that are not ``known`` hold no point. Only ``wanted`` cells (default: the known
     ones) are scored; the others score 0. With ``threshold``, a cell whose whole disc
-    of neighbours is seen and within the spread of :func:`flat_bound` below
-    ``threshold`` of its height is left at 0 too: its score is provably below the
-    threshold, so the labels ``score > threshold`` are those of the full computation.
+    of neighbours is seen and whose :func:`flat_bound` or :func:`noise_bound` is below
+    ``threshold`` is left at 0 too: its score is provably below the threshold, so the
+    labels ``score > threshold`` are those of the full computation.
     Returns ``(score, count)``, both ``(R, C)``, like :func:`boundary_score`.
     """
     radius_m = _check_radius(radius_m)
     off_r, off_c = heightmap_offsets(cell_m, radius_m)
     pad = int(max(np.abs(off_r).max(initial=0), np.abs(off_c).max(initial=0)))
     rows, cols = height_m.shape
-    padded = np.full((rows + 2 * pad, cols + 2 * pad + _LANES), _UNKNOWN_HEIGHT, np.float32)
+    padded = np.full((rows + 2 * pad, cols + 2 * pad), _UNKNOWN_HEIGHT, np.float32)
     padded[pad : pad + rows, pad : pad + cols] = np.where(known, height_m, _UNKNOWN_HEIGHT)
     want = known if wanted is None else known & wanted
     if threshold is not None:
         want = want & ~_provably_flat(height_m, known, off_r, off_c, pad, cell_m, radius_m,
                                       threshold)  # fmt: skip
-    return _score_heightmap(
-        padded, np.ascontiguousarray(want), off_r, off_c, pad, float(cell_m), radius_m
+    stride = padded.shape[1]
+    ii, jj = np.nonzero(want)
+    cells = (ii + pad) * stride + (jj + pad)
+    flat = padded.reshape(-1)
+    values, counts = _score_cells(
+        flat, cells, flat[cells], off_r * stride + off_c, off_r, off_c, float(cell_m), radius_m
     )
+    score = np.zeros((rows, cols), dtype=np.float32)
+    count = np.zeros((rows, cols), dtype=np.int32)
+    score[ii, jj] = values
+    count[ii, jj] = counts
+    return score, count
+
+
+def noise_bound(
+    cell_m: float, radius_m: float, max_step_m: np.ndarray, sum_sq_m2: np.ndarray
+) -> np.ndarray:
+    """An upper bound of the score of height-map points whose every neighbour cell
+    within ``radius_m`` holds a point, from two statistics of their height differences
+    ``dz_j`` to those neighbours: the largest ``max_step_m = max |dz_j|`` and the sum
+    ``sum_sq_m2 = sum dz_j²``. Arrays broadcast.
+
+    The offsets nearer than ``sqrt(r² - max_step²)`` are all inside the sphere, and
+    their in-plane unit directions cancel in pairs; the ``m`` others (the rim, in or
+    out) add at most 1 each. Each inner unit vector tilts from its in-plane direction by
+    at most ``|dz_j| / d_j``, and ``sum |dz_j| / d_j <= sqrt(sum 1/d_j²) sqrt(sum dz_j²)``
+    (Cauchy-Schwarz). So ``score <= (m + sqrt(sum 1/d²) sqrt(sum_sq)) / (K - m)`` for
+    ``K`` offsets. Unlike :func:`flat_bound` it tolerates a few large steps, as depth
+    noise makes them.
+    """
+    off_r, off_c = heightmap_offsets(cell_m, radius_m)
+    flat2 = np.sort((off_r * cell_m) ** 2 + (off_c * cell_m) ** 2)
+    total = len(flat2)
+    # Margins for rounding: the exact kernel works in float32.
+    step = np.asarray(max_step_m, dtype=np.float64) + 1e-6
+    inner2 = radius_m**2 - step**2 - 1e-9
+    rim = total - np.searchsorted(flat2, inner2, side="left")  # offsets with d² >= inner²
+    tilt = math.sqrt(float(np.sum(1.0 / flat2))) * np.sqrt(np.maximum(sum_sq_m2, 0.0))
+    with np.errstate(divide="ignore"):
+        bound = (rim + tilt) / (total - rim)
+    return np.where(rim < total, bound, np.inf)
+
+
+@nb.njit(cache=True, parallel=True)
+def _disc_sum_sq(h, half_widths, rows_at, cols_at):  # pragma: no cover
+    """``sum_j (h_j - h_i)²`` over the disc around each listed cell ``i = (rows_at[k],
+    cols_at[k])``, the disc's row ``dr`` spanning ``|dc| <= half_widths[dr + pad]``
+    (cells beyond the grid hold 0; the centre left out): ``sum h_j² - 2 h_i sum h_j +
+    K h_i²``, from row prefix sums of ``h`` and ``h²``."""
+    rows, cols = h.shape
+    pad = (half_widths.shape[0] - 1) // 2
+    p1 = np.zeros((rows, cols + 1))
+    p2 = np.zeros((rows, cols + 1))
+    for i in nb.prange(rows):
+        for j in range(cols):
+            p1[i, j + 1] = p1[i, j] + h[i, j]
+            p2[i, j + 1] = p2[i, j] + h[i, j] * h[i, j]
+    k = 2 * half_widths.sum() + half_widths.shape[0] - 1
+    out = np.zeros(rows_at.shape[0])
+    for n in nb.prange(rows_at.shape[0]):
+        i = rows_at[n]
+        j = cols_at[n]
+        s1 = 0.0
+        s2 = 0.0
+        for dr in range(-pad, pad + 1):
+            a = i + dr
+            if a < 0 or a >= rows:
+                continue
+            w = half_widths[dr + pad]
+            lo = max(j - w, 0)
+            hi = min(j + w + 1, cols)
+            s1 += p1[a, hi] - p1[a, lo]
+            s2 += p2[a, hi] - p2[a, lo]
+        c = h[i, j]
+        s1 -= c
+        s2 -= c * c
+        out[n] = s2 - 2.0 * c * s1 + k * c * c
+    return out
+
+
+_SCORE_MARGIN = 1e-3  # the float32 kernel's rounding stays far below this
 
 
 def _provably_flat(height_m, known, off_r, off_c, pad, cell_m, radius_m, threshold):
-    """Cells whose score :func:`flat_bound` keeps below ``threshold``."""
+    """Cells whose score :func:`flat_bound` or :func:`noise_bound` keeps below
+    ``threshold``."""
     import cv2
 
-    spread = _flat_spread(cell_m, radius_m, threshold)
-    if spread <= 0:
-        return np.zeros(known.shape, dtype=bool)
     disc = np.zeros((2 * pad + 1, 2 * pad + 1), dtype=np.uint8)
     disc[off_r + pad, off_c + pad] = 1
     disc[pad, pad] = 1
@@ -716,4 +793,14 @@ def _provably_flat(height_m, known, off_r, off_c, pad, cell_m, radius_m, thresho
     unseen = cv2.dilate((~known).astype(np.uint8), disc, **border) > 0
     hi = cv2.dilate(np.where(known, h, -np.inf).astype(np.float32), disc)
     lo = cv2.erode(np.where(known, h, np.inf).astype(np.float32), disc)
-    return known & ~unseen & (hi - h <= spread) & (h - lo <= spread)
+    spread = _flat_spread(cell_m, radius_m, threshold)
+    seen = known & ~unseen
+    flat = seen & (hi - h <= spread) & (h - lo <= spread) if spread > 0 else seen & False
+    # The noise bound for the seen cells that the flat bound leaves.
+    rows_at, cols_at = np.nonzero(seen & ~flat)
+    half_widths = disc.sum(axis=1).astype(np.int64) // 2  # the disc's rows
+    sum_sq = _disc_sum_sq(np.where(known, h, 0).astype(np.float64), half_widths, rows_at, cols_at)
+    step = np.maximum(hi - h, h - lo)[rows_at, cols_at]
+    quiet = noise_bound(cell_m, radius_m, step, sum_sq) < threshold - _SCORE_MARGIN
+    flat[rows_at[quiet], cols_at[quiet]] = True
+    return flat

@@ -342,18 +342,48 @@ def core_loops(
     keep[0] = False
     if not keep.any():
         return []
-    labels = np.where(keep[labels], labels, 0)
+    labels = np.where(keep[labels], labels, 0).astype(np.int32)
     # The cut band (an object's own side walls seen obliquely, the low side of a step)
     # goes back to the nearest core, so that a region reaches its object's edge.
-    dist, (ir, ic) = ndimage.distance_transform_edt(labels == 0, return_indices=True)
-    grown = np.where(footprint & (dist <= 3), labels[ir, ic], 0)
+    grown = _grow_to_nearest(labels, footprint, _CORE_GROWTH_CELLS)
     out = []
     for label, window in enumerate(ndimage.find_objects(grown), start=1):
         if window is None or not keep[label]:
             continue
-        region = np.zeros(footprint.shape, dtype=bool)
-        region[window] = grown[window] == label
-        loops = footprint_loops(region, depth, LoopConfig(min_loop_points=1))
+        part = grown[window] == label
+        loops = footprint_loops(part, depth[window], LoopConfig(min_loop_points=1))
         if loops:
-            out.append((loops[0], region))
+            region = np.zeros(footprint.shape, dtype=bool)
+            region[window] = part
+            corner = np.array([window[0].start, window[1].start], dtype=np.int64)
+            loop = max(loops, key=lambda lp: len(lp.pixels_rc))  # its main piece's outline
+            out.append((loop._replace(pixels_rc=loop.pixels_rc + corner), region))
+    return out
+
+
+_CORE_GROWTH_CELLS = 3  # a core takes back the cut cells this near to it
+
+
+@nb.njit(cache=True)
+def _grow_to_nearest(labels, mask, reach):  # pragma: no cover
+    """Each ``mask`` cell without a label takes the label of the nearest labelled cell
+    within Euclidean distance ``reach`` (ties: the first in raster order of the
+    offsets); labelled cells keep theirs; cells off the mask get 0."""
+    rows, cols = labels.shape
+    out = np.zeros_like(labels)
+    r2 = reach * reach
+    for i in range(rows):
+        for j in range(cols):
+            if not mask[i, j]:
+                continue
+            if labels[i, j] != 0:
+                out[i, j] = labels[i, j]
+                continue
+            best = r2 + 1
+            for a in range(max(i - reach, 0), min(i + reach + 1, rows)):
+                for b in range(max(j - reach, 0), min(j + reach + 1, cols)):
+                    d2 = (a - i) * (a - i) + (b - j) * (b - j)
+                    if labels[a, b] != 0 and d2 < best:
+                        best = d2
+                        out[i, j] = labels[a, b]
     return out

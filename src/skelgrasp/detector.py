@@ -400,10 +400,18 @@ def _reach_the_edges(
     held = np.zeros(footprint.shape, dtype=bool)
     for _, region, _ in accepted:
         held |= region
+    free = footprint & ~held
+    rows, cols = footprint.shape
     out = []
     for loop, region, _ in accepted:
-        grown = region | (cv2.dilate(region.astype(np.uint8), kernel) > 0) & footprint & ~held
-        out.append((loop, grown, loop_window(np.argwhere(grown), grown.shape)))
+        # Grow the region in its bounding box, ``band`` cells larger.
+        c, r, w, h = cv2.boundingRect(region.astype(np.uint8))
+        near = (slice(max(r - band, 0), min(r + h + band, rows)),
+                slice(max(c - band, 0), min(c + w + band, cols)))  # fmt: skip
+        grown = region.copy()
+        grown[near] |= (cv2.dilate(region[near].astype(np.uint8), kernel) > 0) & free[near]
+        corner = np.array([near[0].start, near[1].start])
+        out.append((loop, grown, loop_window(np.argwhere(grown[near]) + corner, grown.shape)))
     return out
 
 

@@ -127,29 +127,48 @@ def _invert(pose: np.ndarray) -> np.ndarray:
     return out
 
 
-def _valid_sample(
-    valid_px: np.ndarray,
-    depth: np.ndarray,
-    intrinsics: Intrinsics,
-    n: int,
-    region: float = 1.0,
-) -> tuple[np.ndarray, np.ndarray]:
-    """An evenly spaced sample of about ``n`` valid points ``(N, 3)`` of a depth image
-    (camera frame, float64; deterministic) and their flat pixel indices, from the
-    centred ``region`` fraction of the image's width and height. ``valid_px`` holds the
-    flat indices of the valid pixels, in raster order (found once per frame)."""
+@nb.njit(cache=True)
+def _every_valid(valid, r0, r1, c0, c1, step, count):  # pragma: no cover
+    """Flat indices of every ``step``-th of the ``count`` valid pixels of
+    ``valid[r0:r1, c0:c1]``, in raster order."""
+    w = valid.shape[1]
+    out = np.empty((count + step - 1) // step, dtype=np.int64)
+    seen = 0
+    pick = 0
+    m = 0
+    for r in range(r0, r1):
+        for c in range(c0, c1):
+            if valid[r, c]:
+                if seen == pick:
+                    out[m] = r * w + c
+                    m += 1
+                    pick += step
+                seen += 1
+    return out
+
+
+def _valid_samples(
+    depth: np.ndarray, intrinsics: Intrinsics, n: int, regions: tuple[float, ...]
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Evenly spaced samples of about ``n`` valid points ``(N, 3)`` of a depth image
+    (camera frame, float64; deterministic), one per fraction of ``regions``: every
+    ``count // n``-th of the ``count`` valid pixels, in raster order, of the centred
+    ``region`` fraction of the image's width and height. Returns ``(points, flat pixel
+    indices)`` per region."""
     h, w = depth.shape
-    rows, cols = np.divmod(valid_px, w)
-    if region < 1.0:
+    valid = depth > 0
+    samples = []
+    for region in regions:
         r0, c0 = int(h * (1 - region) / 2), int(w * (1 - region) / 2)
-        inside = (rows >= r0) & (rows < h - r0) & (cols >= c0) & (cols < w - c0)
-        valid_px, rows, cols = valid_px[inside], rows[inside], cols[inside]
-    step = max(1, len(valid_px) // n)
-    idx, rows, cols = valid_px[::step], rows[::step], cols[::step]
-    z = depth.reshape(-1)[idx].astype(np.float64)
-    x = (cols - intrinsics.cx) / intrinsics.fx * z
-    y = (rows - intrinsics.cy) / intrinsics.fy * z
-    return np.stack([x, y, z], axis=1), idx
+        count = int(np.count_nonzero(valid[r0 : h - r0, c0 : w - c0]))
+        step = max(1, count // max(n, 1))
+        idx = _every_valid(valid, r0, h - r0, c0, w - c0, step, count)
+        rows, cols = np.divmod(idx, w)
+        z = depth.reshape(-1)[idx].astype(np.float64)
+        x = (cols - intrinsics.cx) / intrinsics.fx * z
+        y = (rows - intrinsics.cy) / intrinsics.fy * z
+        samples.append((np.stack([x, y, z], axis=1), idx))
+    return samples
 
 
 @nb.njit(cache=True)
@@ -238,11 +257,11 @@ def find_support(
         When no plane holds ``plan.min_plane_fraction`` of the sampled points, or the
         workspace mask holds no valid point.
     """
-    valid_px = np.flatnonzero(depth.reshape(-1) > 0)
-    n = support.sample_points
-    sample, sample_px = _valid_sample(valid_px, depth, intrinsics, n, plan.fit_region)
-    # The whole view: where the grid goes, and where a bin's walls may stand.
-    view, view_px = _valid_sample(valid_px, depth, intrinsics, n)
+    # The middle of the view for the fit; the whole view, where a bin's walls may
+    # stand; the middle part the grid spans.
+    (sample, _), (view, view_px), (seen, _) = _valid_samples(
+        depth, intrinsics, support.sample_points, (plan.fit_region, 1.0, plan.view_region)
+    )
     if cam_to_base is not None and plan.table_z_m is not None:
         base_to_support = np.eye(4)
         base_to_support[2, 3] = -plan.table_z_m
@@ -273,7 +292,6 @@ def find_support(
     # at the workspace; the table's far edges and the room beyond are not in it), or
     # the workspace mask's points anywhere in the view.
     if workspace_mask_px is None:
-        seen, _ = _valid_sample(valid_px, depth, intrinsics, n, plan.view_region)
         pts = seen[np.abs(seen @ normal + offset) <= plan.extent_band_m]
     else:
         pts = view[workspace_mask_px.reshape(-1)[view_px]]
@@ -506,11 +524,11 @@ def _fill_pinholes(height, known):  # pragma: no cover
     return out_h, out_k
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, parallel=True)
 def _hidden_heights(height, known, cam_u, cam_v, cam_h, top, max_steps):  # pragma: no cover
     rows, cols = height.shape
     out = height.copy()
-    for i in range(rows):
+    for i in nb.prange(rows):
         for j in range(cols):
             if known[i, j]:
                 continue
@@ -735,10 +753,8 @@ def _view_edge(
 def _inside_walls(height: np.ndarray, known: np.ndarray) -> np.ndarray | None:
     """What a closed ring of walls (cells ``_WALL_MIN_M`` above the floor) encloses, or
     None when the walls do not close (a bin cut by the view)."""
-    from scipy import ndimage
-
     walls = known & (height > _WALL_MIN_M)
-    inside = ndimage.binary_fill_holes(walls) & ~walls
+    inside = _fill_holes(walls) & ~walls
     return inside if inside.sum() > 0.05 * known.sum() else None
 
 
@@ -780,9 +796,14 @@ def _shrink(mask: np.ndarray, cells: float) -> np.ndarray:
 
 
 def _fill_holes(mask: np.ndarray) -> np.ndarray:
-    from scipy import ndimage
-
-    return np.asarray(ndimage.binary_fill_holes(mask), dtype=bool)
+    """``mask`` with every hole filled: the cells that the outside cannot reach through
+    4-connected cells off the mask (as ``scipy.ndimage.binary_fill_holes``)."""
+    rows, cols = mask.shape
+    outside = np.zeros((rows + 2, cols + 2), dtype=np.uint8)
+    outside[1:-1, 1:-1] = mask
+    flood = np.zeros((rows + 4, cols + 4), dtype=np.uint8)
+    cv2.floodFill(outside, flood, (0, 0), 2, flags=4)
+    return outside[1:-1, 1:-1] != 2
 
 
 def _smooth_support(height: np.ndarray, known: np.ndarray, plan: PlanConfig) -> np.ndarray:

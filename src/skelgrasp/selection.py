@@ -369,7 +369,8 @@ def _test_rectangles(
 
     Returns ``(reason, run_lo, run_hi, surface_z, clearance_used)``: the first rejection
     reason, the object run along the closing line (first and last t, px), the top's
-    z-depth, and the clearance each candidate was tested with.
+    z-depth, and the clearance each candidate was tested with. A candidate rejected
+    before its fingers are tested keeps its centre's depth as its top.
     """
     n = centres.shape[0]
     h, w = depth.shape
@@ -417,6 +418,8 @@ def _test_rectangles(
             wide = lo < inner_lo or hi > inner_hi
         if reason[i] == 0 and wide:
             reason[i] = too_wide
+        if reason[i] != 0:
+            continue  # rejected already: its top stays the centre's depth
         top = np.inf
         top_level = np.inf
         left_in = False
@@ -483,6 +486,9 @@ def _test_rectangles(
                     z = level[vv, uu]
                     if z > 0 and z <= ref + clear:
                         hit = True
+                        break
+            if hit:
+                break  # one occupied sample rejects the candidate
         if hit:
             reason[i] = collision
     return reason, run_lo, run_hi, surface_z, used
