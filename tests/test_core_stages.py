@@ -7,6 +7,8 @@ import math
 import cv2
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from skelgrasp import Intrinsics
 from skelgrasp.boundary import boundary_score
@@ -321,3 +323,17 @@ def test_selection_kernel_matches_reference_with_shadows_and_levels(use_level):
     assert ok.sum() > 5
     for name in ("centres_uv", "opening_m", "surface_depth_m", "grasp_depth_m"):
         np.testing.assert_allclose(getattr(fast, name)[ok], getattr(slow, name)[ok], atol=1e-6)
+
+
+@given(st.integers(0, 10_000), st.integers(0, 12))
+def test_spur_pruning_matches_its_array_reference(seed, length_px):
+    from skelgrasp.skeleton import _prune_spurs_reference, prune_spurs
+
+    rng = np.random.default_rng(seed)
+    mask = np.zeros((40, 50), dtype=bool)
+    for _ in range(int(rng.integers(1, 4))):
+        r, c = rng.integers(5, 35), rng.integers(5, 45)
+        mask[r - 4 : r + 4, c - int(rng.integers(2, 5)) : c + 4] = True
+    skel = thin(mask)
+    fast = prune_spurs(skel, length_px)
+    np.testing.assert_array_equal(fast, _prune_spurs_reference(skel, length_px))

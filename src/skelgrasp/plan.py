@@ -171,12 +171,12 @@ def _valid_samples(
     return samples
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, parallel=True)
 def _msac_costs(points, normals, offsets, t2):  # pragma: no cover
     """Sum over ``points`` of min(distance², t2) to each plane ``normals . p = offsets``,
-    in a fixed order (the same on every run)."""
+    in a fixed order (the same on every run and thread count)."""
     cost = np.zeros(normals.shape[0])
-    for h in range(normals.shape[0]):
+    for h in nb.prange(normals.shape[0]):
         a, b, c, d = normals[h, 0], normals[h, 1], normals[h, 2], offsets[h]
         total = 0.0
         for i in range(points.shape[0]):
@@ -456,39 +456,57 @@ class HeightMap:
         }
 
 
-@nb.njit(cache=True)
+_GRID_PARTS = 2  # bands of image rows gridded in parallel, then merged in order
+
+
+@nb.njit(cache=True, parallel=True)
 def _grid_points(
     depth, rx, ry, rot, trans, x0, y1, cell, rows, cols, border_px, stride
 ):  # pragma: no cover
     """Bin the points of every ``stride``-th pixel of ``depth`` into the grid; each cell
-    keeps its highest point."""
+    keeps its highest point (on a tie, the first in raster order).
+
+    The image's rows are cut into ``_GRID_PARTS`` bands gridded in parallel; merging
+    them in band order keeps the raster order's result, whatever the thread count.
+    """
     h, w = depth.shape
-    height = np.full((rows, cols), -np.inf, dtype=np.float32)
-    source = np.full((rows, cols), -1, dtype=np.int64)
-    border = np.zeros((rows, cols), dtype=np.bool_)
+    parts = _GRID_PARTS
+    height = np.full((parts, rows, cols), -np.inf, dtype=np.float32)
+    source = np.full((parts, rows, cols), -1, dtype=np.int64)
+    border = np.zeros((parts, rows, cols), dtype=np.bool_)
     inv = 1.0 / cell
-    for r in range(0, h, stride):
-        for c in range(0, w, stride):
-            z = np.float64(depth[r, c])
-            if z <= 0:
-                continue
-            px = rx[c] * z
-            py = ry[r] * z
-            qx = rot[0, 0] * px + rot[0, 1] * py + rot[0, 2] * z + trans[0]
-            qy = rot[1, 0] * px + rot[1, 1] * py + rot[1, 2] * z + trans[1]
-            qz = rot[2, 0] * px + rot[2, 1] * py + rot[2, 2] * z + trans[2]
-            fj = (qx - x0) * inv
-            fi = (y1 - qy) * inv
-            if fj < 0 or fi < 0 or fj >= cols or fi >= rows:
-                continue
-            i = int(fi)
-            j = int(fj)
-            if qz > height[i, j]:
-                height[i, j] = qz
-                source[i, j] = r * w + c
-            if r < border_px or c < border_px or r >= h - border_px or c >= w - border_px:
-                border[i, j] = True
-    return height, source, border
+    n_lines = (h + stride - 1) // stride
+    for part in nb.prange(parts):
+        for line in range(part * n_lines // parts, (part + 1) * n_lines // parts):
+            r = line * stride
+            for c in range(0, w, stride):
+                z = np.float64(depth[r, c])
+                if z <= 0:
+                    continue
+                px = rx[c] * z
+                py = ry[r] * z
+                qx = rot[0, 0] * px + rot[0, 1] * py + rot[0, 2] * z + trans[0]
+                qy = rot[1, 0] * px + rot[1, 1] * py + rot[1, 2] * z + trans[1]
+                qz = rot[2, 0] * px + rot[2, 1] * py + rot[2, 2] * z + trans[2]
+                fj = (qx - x0) * inv
+                fi = (y1 - qy) * inv
+                if fj < 0 or fi < 0 or fj >= cols or fi >= rows:
+                    continue
+                i = int(fi)
+                j = int(fj)
+                if qz > height[part, i, j]:
+                    height[part, i, j] = qz
+                    source[part, i, j] = r * w + c
+                if r < border_px or c < border_px or r >= h - border_px or c >= w - border_px:
+                    border[part, i, j] = True
+    for part in range(1, parts):
+        for i in range(rows):
+            for j in range(cols):
+                if height[part, i, j] > height[0, i, j]:
+                    height[0, i, j] = height[part, i, j]
+                    source[0, i, j] = source[part, i, j]
+                border[0, i, j] |= border[part, i, j]
+    return height[0].copy(), source[0].copy(), border[0].copy()
 
 
 @nb.njit(cache=True)

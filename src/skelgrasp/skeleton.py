@@ -107,13 +107,47 @@ def prune_spurs(skeleton: np.ndarray, length_px: int) -> np.ndarray:
     their local direction says nothing about the object, and they end at its rim, where
     a grasp pinches an edge. Endpoints (pixels with one 8-neighbour) are removed
     ``length_px`` times; closed loops are kept whole. A skeleton that would vanish keeps
-    its last pixels.
+    its last pixels. :func:`_prune_spurs_reference` is the plain array version.
     """
+    skel = np.ascontiguousarray(skeleton, dtype=np.uint8)
+    return _prune_spurs(skel, int(length_px)).astype(bool)
+
+
+@nb.njit(cache=True)
+def _prune_spurs(skeleton, length_px):  # pragma: no cover
+    h, w = skeleton.shape
+    skel = skeleton.copy()
+    ends = np.empty((h * w, 2), dtype=np.int64)
+    for _ in range(length_px):
+        n_ends = 0
+        n_on = 0
+        for r in range(h):
+            for c in range(w):
+                if skel[r, c] == 0:
+                    continue
+                n_on += 1
+                count = 0
+                for rr in range(max(r - 1, 0), min(r + 2, h)):
+                    for cc in range(max(c - 1, 0), min(c + 2, w)):
+                        count += skel[rr, cc]
+                if count <= 2:  # itself plus at most one neighbour
+                    ends[n_ends, 0] = r
+                    ends[n_ends, 1] = c
+                    n_ends += 1
+        if n_ends == 0 or n_ends == n_on:
+            break
+        for k in range(n_ends):
+            skel[ends[k, 0], ends[k, 1]] = 0
+    return skel
+
+
+def _prune_spurs_reference(skeleton: np.ndarray, length_px: int) -> np.ndarray:
+    """:func:`prune_spurs` with whole-array operations, for tests."""
     skel = np.asarray(skeleton, dtype=np.uint8).copy()
     kernel = np.ones((3, 3), dtype=np.float32)
     for _ in range(length_px):
         neighbours = cv2.filter2D(skel, cv2.CV_16S, kernel, borderType=cv2.BORDER_CONSTANT)
-        ends = (skel == 1) & (neighbours <= 2)  # itself plus at most one neighbour
+        ends = (skel == 1) & (neighbours <= 2)
         if not ends.any() or ends.sum() == skel.sum():
             break
         skel[ends] = 0
