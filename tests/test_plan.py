@@ -16,8 +16,8 @@ from hypothesis import strategies as st
 
 from skelgrasp import DetectorConfig, Intrinsics, detect
 from skelgrasp.boundary import (
-    _disc_sum_sq,
     _provably_flat,
+    _quiet_cells,
     boundary_score_heightmap,
     boundary_score_kdtree,
     flat_bound,
@@ -415,19 +415,28 @@ def test_noise_bound_clears_a_noisy_table_that_the_flat_bound_cannot():
     assert flat_bound(0.0025, 0.02, float(spread)) > 0.35  # the flat bound fails here
 
 
-@given(st.integers(0, 10_000), st.integers(1, 30), st.integers(1, 30))
-def test_disc_sum_of_squares_matches_the_direct_sum(seed, rows, cols):
+@given(st.integers(0, 10_000), st.integers(1, 30), st.integers(1, 30), st.floats(0.2, 0.5))
+def test_quiet_cells_kernel_matches_the_noise_bound_of_direct_sums(seed, rows, cols, limit):
+    """The kernel's prefix-sum disc statistics and bound against :func:`noise_bound` of
+    the plainly summed squared steps, on every candidate cell."""
     rng = np.random.default_rng(seed)
-    h = rng.uniform(-0.1, 0.3, (rows, cols))
-    off_r, off_c = heightmap_offsets(0.0025, 0.02)
+    cell, radius = 0.0025, 0.02
+    h = rng.normal(0.0, rng.uniform(0.0002, 0.004), (rows, cols))
+    off_r, off_c = heightmap_offsets(cell, radius)
     disc = np.zeros((17, 17), dtype=np.int64)
     disc[off_r + 8, off_c + 8] = 1
     disc[8, 8] = 1
-    ii, jj = np.nonzero(rng.random((rows, cols)) < 0.5)
-    got = _disc_sum_sq(h, disc.sum(axis=1) // 2, ii, jj)
+    step = rng.uniform(0.0, 0.01, (rows, cols))
+    candidate = rng.random((rows, cols)) < 0.7
+    flat2 = np.sort((off_r * cell) ** 2 + (off_c * cell) ** 2)
+    got = _quiet_cells(h, candidate, step, disc.sum(axis=1) // 2, flat2, radius,
+                       float(np.sum(1.0 / flat2)), limit)  # fmt: skip
     padded = np.pad(h, 8)  # beyond the grid: 0
-    want = [np.sum((padded[i + 8 + off_r, j + 8 + off_c] - h[i, j]) ** 2) for i, j in zip(ii, jj)]
-    np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12)
+    sum_sq = np.array([[np.sum((padded[i + 8 + off_r, j + 8 + off_c] - h[i, j]) ** 2)
+                        for j in range(cols)] for i in range(rows)])  # fmt: skip
+    bound = noise_bound(cell, radius, step, sum_sq)
+    clear = np.abs(bound - limit) > 1e-9  # not on the edge of rounding
+    np.testing.assert_array_equal(got[clear], (candidate & (bound < limit))[clear])
 
 
 @given(st.integers(0, 10_000), st.floats(0.05, 0.95))

@@ -740,11 +740,13 @@ def noise_bound(
 
 
 @nb.njit(cache=True, parallel=True)
-def _disc_sum_sq(h, half_widths, rows_at, cols_at):  # pragma: no cover
-    """``sum_j (h_j - h_i)²`` over the disc around each listed cell ``i = (rows_at[k],
-    cols_at[k])``, the disc's row ``dr`` spanning ``|dc| <= half_widths[dr + pad]``
-    (cells beyond the grid hold 0; the centre left out): ``sum h_j² - 2 h_i sum h_j +
-    K h_i²``, from row prefix sums of ``h`` and ``h²``."""
+def _quiet_cells(h, candidate, step, half_widths, flat2_sorted, radius, sum_inv, limit):  # pragma: no cover
+    """:func:`noise_bound` below ``limit`` for each ``candidate`` cell (False elsewhere),
+    ``sum_j (h_j - h_i)²`` over the disc taken from row prefix sums of ``h`` and ``h²``
+    (``sum h_j² - 2 h_i sum h_j + K h_i²``; cells beyond the grid hold 0, the centre is
+    left out). The disc's row ``dr`` spans ``|dc| <= half_widths[dr + pad]``;
+    ``flat2_sorted`` holds the offsets' squared in-plane distances, ``sum_inv`` the sum
+    of their inverses."""
     rows, cols = h.shape
     pad = (half_widths.shape[0] - 1) // 2
     p1 = np.zeros((rows, cols + 1))
@@ -753,27 +755,39 @@ def _disc_sum_sq(h, half_widths, rows_at, cols_at):  # pragma: no cover
         for j in range(cols):
             p1[i, j + 1] = p1[i, j] + h[i, j]
             p2[i, j + 1] = p2[i, j] + h[i, j] * h[i, j]
-    k = 2 * half_widths.sum() + half_widths.shape[0] - 1
-    out = np.zeros(rows_at.shape[0])
-    for n in nb.prange(rows_at.shape[0]):
-        i = rows_at[n]
-        j = cols_at[n]
-        s1 = 0.0
-        s2 = 0.0
-        for dr in range(-pad, pad + 1):
-            a = i + dr
-            if a < 0 or a >= rows:
+    total = flat2_sorted.shape[0]
+    root = math.sqrt(sum_inv)
+    out = np.zeros((rows, cols), dtype=np.bool_)
+    for i in nb.prange(rows):
+        for j in range(cols):
+            if not candidate[i, j]:
                 continue
-            w = half_widths[dr + pad]
-            lo = max(j - w, 0)
-            hi = min(j + w + 1, cols)
-            s1 += p1[a, hi] - p1[a, lo]
-            s2 += p2[a, hi] - p2[a, lo]
-        c = h[i, j]
-        s1 -= c
-        s2 -= c * c
-        out[n] = s2 - 2.0 * c * s1 + k * c * c
+            s1 = 0.0
+            s2 = 0.0
+            for dr in range(-pad, pad + 1):
+                a = i + dr
+                if a < 0 or a >= rows:
+                    continue
+                w = half_widths[dr + pad]
+                lo = max(j - w, 0)
+                hi = min(j + w + 1, cols)
+                s1 += p1[a, hi] - p1[a, lo]
+                s2 += p2[a, hi] - p2[a, lo]
+            c = h[i, j]
+            sum_sq = (s2 - c * c) - 2.0 * c * (s1 - c) + total * c * c
+            rim = total - np.searchsorted(flat2_sorted, _inner2(radius, step[i, j]))
+            if rim < total:
+                bound = (rim + root * math.sqrt(max(sum_sq, 0.0))) / (total - rim)
+                out[i, j] = bound < limit
     return out
+
+
+@nb.njit(cache=True, inline="always")
+def _inner2(radius, step):  # pragma: no cover
+    """Squared in-plane distance below which an offset is inside the sphere for any
+    height step up to ``step`` (with margins for the float32 kernel's rounding)."""
+    s = step + 1e-6
+    return radius * radius - s * s - 1e-9
 
 
 _SCORE_MARGIN = 1e-3  # the float32 kernel's rounding stays far below this
@@ -791,16 +805,51 @@ def _provably_flat(height_m, known, off_r, off_c, pad, cell_m, radius_m, thresho
     # Outside the grid counts as unseen: the border's discs are never flat.
     border = dict(borderType=cv2.BORDER_CONSTANT, borderValue=1)
     unseen = cv2.dilate((~known).astype(np.uint8), disc, **border) > 0
-    hi = cv2.dilate(np.where(known, h, -np.inf).astype(np.float32), disc)
-    lo = cv2.erode(np.where(known, h, np.inf).astype(np.float32), disc)
+    hi, lo = _disc_max_min(h, known, disc)
     spread = _flat_spread(cell_m, radius_m, threshold)
     seen = known & ~unseen
     flat = seen & (hi - h <= spread) & (h - lo <= spread) if spread > 0 else seen & False
-    # The noise bound for the seen cells that the flat bound leaves.
-    rows_at, cols_at = np.nonzero(seen & ~flat)
+    # The noise bound for the seen cells that the flat bound leaves: first on every
+    # ``_PROBE_ROWS``-th row; the rest only where it clears enough of them to pay.
     half_widths = disc.sum(axis=1).astype(np.int64) // 2  # the disc's rows
-    sum_sq = _disc_sum_sq(np.where(known, h, 0).astype(np.float64), half_widths, rows_at, cols_at)
-    step = np.maximum(hi - h, h - lo)[rows_at, cols_at]
-    quiet = noise_bound(cell_m, radius_m, step, sum_sq) < threshold - _SCORE_MARGIN
-    flat[rows_at[quiet], cols_at[quiet]] = True
-    return flat
+    flat2 = np.sort((off_r * cell_m) ** 2 + (off_c * cell_m) ** 2)
+    h64 = np.where(known, h, 0).astype(np.float64)
+    step = np.maximum(hi - h, h - lo).astype(np.float64)
+    args = (half_widths, flat2, float(radius_m), float(np.sum(1.0 / flat2)),
+            float(threshold - _SCORE_MARGIN))  # fmt: skip
+    left = seen & ~flat
+    probe = np.zeros_like(left)
+    probe[::_PROBE_ROWS] = left[::_PROBE_ROWS]
+    quiet = _quiet_cells(h64, probe, step, *args)
+    if quiet.sum() >= _PROBE_MIN_CLEARED * max(int(probe.sum()), 1):
+        quiet |= _quiet_cells(h64, left & ~probe, step, *args)
+    return flat | quiet
+
+
+_HEIGHT_STEP_M = 1e-4  # quantum of the disc's highest and lowest heights
+
+
+def _disc_max_min(h: np.ndarray, known: np.ndarray, disc: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Highest and lowest known height over the ``disc`` around every cell (float32),
+    rounded outwards to ``_HEIGHT_STEP_M``: 16-bit morphology is twice as fast as on
+    floats, and the rounding only widens the spread the bounds see (no known cell
+    within the disc: -inf and inf become the grid's extreme heights, never tested)."""
+    import cv2
+
+    if not known.any():
+        return np.zeros_like(h), np.zeros_like(h)
+    base = float(h[known].min())
+    top = min(float(h[known].max()) - base, 6.5)  # 16 bits of 0.1 mm
+    q = (np.clip(h - base, 0.0, top) / _HEIGHT_STEP_M).astype(np.float64)
+    up = np.where(known, np.ceil(q), 0).astype(np.uint16)
+    down = np.where(known, np.floor(q), 65535).astype(np.uint16)
+    hi = cv2.dilate(up, disc).astype(np.float32) * np.float32(_HEIGHT_STEP_M) + np.float32(base)
+    lo = cv2.erode(down, disc).astype(np.float32) * np.float32(_HEIGHT_STEP_M) + np.float32(base)
+    # float32 rounding of the rescaled values: widen by one more quantum
+    return hi + np.float32(_HEIGHT_STEP_M), lo - np.float32(_HEIGHT_STEP_M)
+
+
+# The noise bound costs about as much per cell as a third of the score; it is worth
+# computing everywhere where it clears at least this share of the probed cells.
+_PROBE_ROWS = 4
+_PROBE_MIN_CLEARED = 0.3
