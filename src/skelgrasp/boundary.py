@@ -740,7 +740,9 @@ def noise_bound(
 
 
 @nb.njit(cache=True, parallel=True)
-def _quiet_cells(h, candidate, step, half_widths, flat2_sorted, radius, sum_inv, limit):  # pragma: no cover
+def _quiet_cells(
+    h, candidate, step, half_widths, flat2_sorted, radius, sum_inv, limit
+):  # pragma: no cover
     """:func:`noise_bound` below ``limit`` for each ``candidate`` cell (False elsewhere),
     ``sum_j (h_j - h_i)²`` over the disc taken from row prefix sums of ``h`` and ``h²``
     (``sum h_j² - 2 h_i sum h_j + K h_i²``; cells beyond the grid hold 0, the centre is
