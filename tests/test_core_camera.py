@@ -2,6 +2,8 @@ import json
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from skelgrasp import InputError, Intrinsics, load_intrinsics
 from skelgrasp.camera import check_depth, depth_from_range, points_from_depth, project_points
@@ -78,3 +80,19 @@ def test_intrinsics_accept_numpy_scalars_and_store_python_numbers():
     assert intr == Intrinsics(525.0, 525.0, 319.5, 239.5, 640, 480)
     assert type(intr.fx) is float and type(intr.width) is int
     json.dumps(intr.to_dict())
+
+
+@given(st.integers(0, 10_000))
+def test_check_depth_zeroes_exactly_the_pixels_valid_mask_rejects(seed):
+    from skelgrasp.camera import DEPTH_RANGE_M, valid_mask
+
+    rng = np.random.default_rng(seed)
+    lo, hi = DEPTH_RANGE_M
+    values = np.array([0.0, -1.0, np.nan, np.inf, -np.inf, lo, hi, np.nextafter(lo, 0), 1.0,
+                       np.nextafter(np.float32(hi), np.float32(np.inf))], dtype=np.float32)  # fmt: skip
+    depth = rng.choice(values, size=(7, 9)).astype(np.float32)
+    depth[0, 0] = 1.0  # at least one valid pixel
+    expected = np.where(valid_mask(depth), depth, np.float32(0.0))
+    out = check_depth(depth)
+    np.testing.assert_array_equal(out, expected)
+    assert out is not depth

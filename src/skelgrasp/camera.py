@@ -19,6 +19,7 @@ import numbers
 from dataclasses import dataclass
 from pathlib import Path
 
+import numba as nb
 import numpy as np
 
 from .errors import InputError
@@ -210,16 +211,32 @@ def check_depth(depth: object, intrinsics: Intrinsics | None = None) -> np.ndarr
         )
     with np.errstate(over="ignore", invalid="ignore"):  # inf or NaN: invalid pixels
         out = np.ascontiguousarray(arr, dtype=np.float32)
-    ok = valid_mask(out)
-    if not ok.any():
-        lo, hi = DEPTH_RANGE_M
+    lo, hi = DEPTH_RANGE_M
+    out, n_valid = _valid_depth(out, np.float32(lo), np.float32(hi))
+    if n_valid == 0:
         raise InputError(
             f"depth has no valid pixel (all are 0, NaN, inf or outside {lo:g} to {hi:g} m; "
             "is the depth scale right?)"
         )
-    if not ok.all():
-        out = np.where(ok, out, np.float32(0.0))
     return out
+
+
+@nb.njit(cache=True)
+def _valid_depth(depth, lo, hi):  # pragma: no cover
+    """A copy of ``depth`` with 0 where :func:`valid_mask` is False (NaN and inf fail
+    both comparisons), and the number of valid pixels; one pass."""
+    h, w = depth.shape
+    out = np.empty((h, w), dtype=np.float32)
+    n_valid = 0
+    for r in range(h):
+        for c in range(w):
+            v = depth[r, c]
+            if v >= lo and v <= hi:
+                out[r, c] = v
+                n_valid += 1
+            else:
+                out[r, c] = 0.0
+    return out, n_valid
 
 
 def pixels_for(length_m: float, focal_px: float, depth_m: float, *, most_px: float) -> float:
