@@ -88,8 +88,11 @@ def test_check_depth_zeroes_exactly_the_pixels_valid_mask_rejects(seed):
 
     rng = np.random.default_rng(seed)
     lo, hi = DEPTH_RANGE_M
-    values = np.array([0.0, -1.0, np.nan, np.inf, -np.inf, lo, hi, np.nextafter(lo, 0), 1.0,
-                       np.nextafter(np.float32(hi), np.float32(np.inf))], dtype=np.float32)  # fmt: skip
+    above = np.nextafter(np.float32(hi), np.float32(np.inf))
+    values = np.array(
+        [0.0, -1.0, np.nan, np.inf, -np.inf, lo, hi, np.nextafter(lo, 0), 1.0, above],
+        dtype=np.float32,
+    )
     depth = rng.choice(values, size=(7, 9)).astype(np.float32)
     depth[0, 0] = 1.0  # at least one valid pixel
     expected = np.where(valid_mask(depth), depth, np.float32(0.0))
