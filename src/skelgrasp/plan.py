@@ -310,7 +310,7 @@ _WALL_MIN_M = 0.03  # a bin's wall rises at least this far above its floor
 _WALL_RING_M = 0.04  # and stands within this of the floor's edge
 _BIN_CELL_M = 0.01  # grid of the wall test
 _BIN_MAX_M = 3.0  # larger floors are not a bin's
-_PATCH_GAP_M = 0.05  # pieces of the support closer than this are one
+_PATCH_GAP_M = 0.05  # pieces of the support closer than this (along x or y) are one
 
 
 def _bin_floor(
@@ -792,7 +792,8 @@ def _support_hull(
     if not on.any():
         return hull.astype(bool)
     k = max(1, int(round(_PATCH_GAP_M / cell_m / 2)))
-    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * k + 1, 2 * k + 1))
+    # A square (separable, fast): pieces within the gap along either axis join.
+    kernel = np.ones((2 * k + 1, 2 * k + 1), np.uint8)
     joined = cv2.morphologyEx(on, cv2.MORPH_CLOSE, kernel)
     n, labels, stats, _ = cv2.connectedComponentsWithStats(joined, connectivity=8)
     area = stats[:, cv2.CC_STAT_AREA].astype(np.float64)
