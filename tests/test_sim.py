@@ -348,6 +348,16 @@ def _smoke(out: Path, scenario: str, strategy: str, seed: int) -> tuple[dict, li
 def test_smoke_clutter(tmp_path):
     s, rows = _smoke(tmp_path / "clutter", "clutter", "pca", 1)
     assert s["wall_grasps"] == 0 and s["wall_grasp_rate"] == 0.0  # no bin, no wall
+    # Every attempt's frame is scored against the true labels; the totals are the rows'.
+    seg = s["segmentation"]
+    assert seg["frames"] == s["attempts"]
+    for key in ("true_objects", "detected", "matched", "merges", "splits"):
+        assert seg[key] == sum(int(r[f"seg_{key}"]) for r in rows)
+    assert seg["true_objects"] >= 1 and 0 <= seg["matched"] <= seg["detected"]
+    assert (
+        "## Segmentation of the attempts' frames"
+        in (tmp_path / "clutter" / "report.md").read_text()
+    )
 
 
 @pytest.mark.parametrize(

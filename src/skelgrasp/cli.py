@@ -31,6 +31,7 @@ __all__ = [
 _PLUGINS = {
     ("bench", "speed"): "skelgrasp.bench.speed",
     ("bench", "sim"): "skelgrasp.sim.cli",
+    ("bench", "segment"): "skelgrasp.sim.segment_cli",
     ("bench", "serve"): "skelgrasp.service.bench",
     ("bench", "stability"): "skelgrasp.bench.stability",
     ("eval", None): "skelgrasp.eval.cli",

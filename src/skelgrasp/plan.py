@@ -425,6 +425,41 @@ class HeightMap:
             -1,
         )
 
+    def cells_of_pixels(
+        self, depth: np.ndarray, intrinsics: Intrinsics, cam_to_support: np.ndarray
+    ) -> np.ndarray:
+        """The grid cell of every camera pixel's 3-D point.
+
+        Parameters
+        ----------
+        depth : (H, W) float
+            z-depth in metres, 0 where invalid (the frame the map was built from).
+        intrinsics : Intrinsics
+        cam_to_support : (4, 4) float64
+            The support frame of the map (``Support.cam_to_support``).
+
+        Returns
+        -------
+        (H, W) int64
+            Flat cell index ``row * C + col`` of the cell each valid pixel's point falls
+            in, -1 for invalid pixels and points outside the grid. Binned like the map
+            itself: a pixel lands in the cell :attr:`source_px` names for it.
+        """
+        rx = (np.arange(intrinsics.width) - intrinsics.cx) / intrinsics.fx
+        ry = (np.arange(intrinsics.height) - intrinsics.cy) / intrinsics.fy
+        z = np.asarray(depth, dtype=np.float64)
+        px, py = rx[None, :] * z, ry[:, None] * z
+        rot, trans = cam_to_support[:3, :3], cam_to_support[:3, 3]
+        qx = rot[0, 0] * px + rot[0, 1] * py + rot[0, 2] * z + trans[0]
+        qy = rot[1, 0] * px + rot[1, 1] * py + rot[1, 2] * z + trans[1]
+        fj = (qx - self.x0_m) * (1.0 / self.cell_m)
+        fi = (self.y1_m - qy) * (1.0 / self.cell_m)
+        rows, cols = self.shape
+        inside = (z > 0) & (fj >= 0) & (fi >= 0) & (fj < cols) & (fi < rows)
+        cells = np.full(z.shape, -1, dtype=np.int64)
+        cells[inside] = fi[inside].astype(np.int64) * cols + fj[inside].astype(np.int64)
+        return cells
+
     def to_dict(self) -> dict[str, object]:
         rows, cols = self.shape
         return {

@@ -214,6 +214,32 @@ class Detection:
         """The first-ranked grasp, or None."""
         return self.grasps[0] if self.grasps else None
 
+    def region_masks(self) -> np.ndarray:
+        """Every object's region as a camera-image mask.
+
+        Returns
+        -------
+        (N, H, W) bool
+            One mask per entry of :attr:`objects`, on the grid of :attr:`depth`. In the
+            camera image (``plan_in="camera"``) that is the region itself. With support
+            planning, a pixel belongs to an object when its 3-D point (valid depth only)
+            falls in one of the region's height-map cells
+            (:meth:`~skelgrasp.plan.HeightMap.cells_of_pixels`); masks may then overlap
+            where the regions' cells do.
+        """
+        out = np.zeros((len(self.objects), *self.depth.shape[:2]), dtype=bool)
+        if self.heightmap is None:
+            for k, obj in enumerate(self.objects):
+                out[k] = obj.region
+            return out
+        cells = self.heightmap.cells_of_pixels(
+            self.depth, self.intrinsics, self.support.cam_to_support
+        )
+        inside, flat = cells >= 0, np.maximum(cells, 0)
+        for k, obj in enumerate(self.objects):
+            out[k] = inside & obj.region.reshape(-1)[flat]
+        return out
+
     def to_dict(self, *, version: str) -> dict[str, Any]:
         """The JSON document of ``skelgrasp detect --json`` (see the README)."""
         out: dict[str, Any] = {

@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .. import DetectorConfig, detect
+from ..eval.segmentation import score_segmentation
 from .config import SimConfig
 from .cycle import execute_grasp, sweep
 from .noise import kinect_noise
@@ -29,6 +30,9 @@ __all__ = [
     "AttemptRecord",
     "ObjectSource",
     "RoundResult",
+    "build_round_scene",
+    "detector_config",
+    "noise_seed",
     "round_bin",
     "round_objects",
     "run_round",
@@ -74,6 +78,18 @@ class AttemptRecord:
     detect_ms: float
     picture: str = ""
     grasp_on: str = ""
+    # The segmentation score of the attempt's frame (skelgrasp.eval.segmentation).
+    seg_true_objects: int = 0
+    seg_detected: int = 0
+    seg_matched: int = 0
+    seg_merges: int = 0
+    seg_splits: int = 0
+    seg_ignored: int = 0
+    seg_mean_iou: float = 0.0
+
+    def segmentation(self) -> dict:
+        """The frame's :meth:`SegmentationScore.to_dict` row."""
+        return {k[4:]: v for k, v in self.__dict__.items() if k.startswith("seg_")}
 
 
 @dataclass(frozen=True)
@@ -107,6 +123,11 @@ class RoundResult:
             tuple(AttemptRecord(**a) for a in d["attempts"]), tuple(d["objects"]),
             d.get("wall_s", 0.0), bin_wall_height_m=d.get("bin_wall_height_m"),
         )  # fmt: skip
+
+
+def noise_seed(seed: int, round_index: int, attempt: int) -> int:
+    """The depth noise's seed of one attempt's frame."""
+    return int(np.random.SeedSequence([seed, round_index, attempt, 7]).generate_state(1)[0])
 
 
 def _round_rng(seed: int, round_index: int) -> np.random.Generator:
@@ -234,11 +255,10 @@ def run_round(
             end = "attempt limit"
             break
         exact = scene.render_depth()
-        noise_seed = int(
-            np.random.SeedSequence([seed, round_index, len(attempts), 7]).generate_state(1)[0]
-        )  # noqa: E501
-        depth = kinect_noise(exact, cam, noise_seed)
+        labels = scene.render_labels()
+        depth = kinect_noise(exact, cam, noise_seed(seed, round_index, len(attempts)))
         det = detect(depth, intr, config=detector, cam_to_base=cam.cam_to_world)
+        seg = score_segmentation(labels, det.region_masks(), valid=det.depth > 0)
         if not det.grasps:
             end = f"no grasp: {det.reason}"
             break
@@ -281,6 +301,13 @@ def run_round(
                 detect_ms=round(det.timings_ms.get("total", 0.0), 1),
                 picture=picture,
                 grasp_on=grasp_on,
+                seg_true_objects=seg.true_objects,
+                seg_detected=seg.detected,
+                seg_matched=seg.matched,
+                seg_merges=seg.merges,
+                seg_splits=seg.splits,
+                seg_ignored=seg.ignored,
+                seg_mean_iou=round(seg.mean_iou, 4),
             )
         )
         consecutive = 0 if outcome.success else consecutive + 1

@@ -10,12 +10,12 @@ from pathlib import Path
 
 from .protocol import RoundResult
 
-__all__ = ["CSV_FIELDS", "write_outputs"]
+__all__ = ["CSV_FIELDS", "segmentation_table", "write_outputs"]
 
 CSV_FIELDS = (
     "round", "attempt", "strategy", "object", "success", "reason", "hit",
     "u_px", "v_px", "angle_rad", "opening_m", "x_m", "y_m", "z_m", "yaw_rad", "grasp_on",
-    "picture",
+    "seg_true_objects", "seg_detected", "seg_matched", "seg_merges", "seg_splits", "picture",
 )  # fmt: skip
 
 
@@ -97,6 +97,23 @@ def _plots(out: Path, strategies: dict) -> list[str]:
     return made
 
 
+def segmentation_table(summaries: dict[str, dict], first: str) -> list[str]:
+    """Markdown table rows of :func:`~skelgrasp.eval.segmentation.summarize` totals, one
+    per name, the names in the column ``first``."""
+    lines = [
+        f"| {first} | frames | true objects | detected | matched | precision | recall "
+        "| merges | splits | mean IoU |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for name, g in summaries.items():
+        lines.append(
+            f"| {name} | {g['frames']} | {g['true_objects']} | {g['detected']} | {g['matched']} "
+            f"| {100 * g['precision']:.1f} % | {100 * g['recall']:.1f} % | {g['merges']} "
+            f"| {g['splits']} | {g['mean_iou']:.3f} |"
+        )
+    return lines
+
+
 def _markdown(spec, strategies: dict, results: list[RoundResult], plots: list[str]) -> str:
     lines = [
         f"# Simulated pick-and-place: {spec.scenario}, objects {spec.objects}",
@@ -123,6 +140,11 @@ def _markdown(spec, strategies: dict, results: list[RoundResult], plots: list[st
                   "straight below the centre is a wall, or the centre is on no object and "
                   f"within {100 * spec.sim_config.scene.wall_grasp_tolerance_m:.1f} cm of a "
                   "wall."]  # fmt: skip
+    lines += ["", "## Segmentation of the attempts' frames", "",
+              "Object regions against the simulator's true labels (docs/segment.md): a region "
+              "matches an object at mask IoU > 0.5.", "",
+              ]  # fmt: skip
+    lines += segmentation_table({s: v["segmentation"] for s, v in strategies.items()}, "strategy")
     lines += ["", "## What the grasp centre lay on", ""]
     for s, v in strategies.items():
         on = ", ".join(f"{k}: {n}" for k, n in v["grasp_on"].items()) or "no attempts"

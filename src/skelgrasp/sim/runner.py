@@ -24,10 +24,20 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import InputError
+from ..eval.segmentation import summarize
 from .config import SCENARIOS, SimConfig
 from .protocol import ObjectSource, RoundResult
 
-__all__ = ["BenchSpec", "aggregate", "pending_tasks", "run_benchmark", "run_task"]
+__all__ = [
+    "BenchSpec",
+    "aggregate",
+    "pending_tasks",
+    "prepare_folder",
+    "progress_bar",
+    "run_benchmark",
+    "run_task",
+    "write_atomic",
+]
 
 STRATEGY_CHOICES = ("skeleton", "centroid", "pca", "paper")
 
@@ -112,7 +122,7 @@ def _star(args: tuple) -> dict:
     return run_task(*args)
 
 
-def _write_atomic(path: Path, text: str | bytes) -> None:
+def write_atomic(path: Path, text: str | bytes) -> None:
     tmp = path.with_name(f".{path.name}.tmp")
     if isinstance(text, bytes):
         tmp.write_bytes(text)
@@ -130,8 +140,15 @@ def pending_tasks(spec: BenchSpec, out: Path) -> list[tuple[int, str]]:
 
 
 def _prepare(spec: BenchSpec, out: Path, resume: bool) -> None:
+    prepare_folder(out, spec.to_dict(), resume, ("rounds", "failures"))
+
+
+def prepare_folder(out: Path, config: dict, resume: bool, folders: tuple[str, ...]) -> None:
+    """Start or resume a run in ``out``: ``config.json`` holds ``config``, and ``--resume``
+    refuses a folder started with another; makes ``folders`` and removes the temporary
+    files a killed run left."""
     config_path = out / "config.json"
-    wanted = json.loads(json.dumps(spec.to_dict()))
+    wanted = json.loads(json.dumps(config))
     if config_path.exists():
         if not resume:
             raise InputError(f"{str(out)!r} already holds a run; pass --resume or another --out")
@@ -141,13 +158,13 @@ def _prepare(spec: BenchSpec, out: Path, resume: bool) -> None:
             raise InputError(
                 f"--resume: {str(out)!r} was started with other settings ({', '.join(diff)})"
             )  # noqa: E501
-    (out / "rounds").mkdir(parents=True, exist_ok=True)
-    (out / "failures").mkdir(exist_ok=True)
-    for folder in (out, out / "rounds", out / "failures"):
+    for name in folders:
+        (out / name).mkdir(parents=True, exist_ok=True)
+    for folder in (out, *(out / name for name in folders)):
         for stale in folder.glob(".*.tmp"):  # a write a kill interrupted: never renamed
             stale.unlink()
     if not config_path.exists():
-        _write_atomic(config_path, json.dumps(wanted, indent=1, sort_keys=True))
+        write_atomic(config_path, json.dumps(wanted, indent=1, sort_keys=True))
 
 
 def _execute(
@@ -180,12 +197,13 @@ def _execute_ray(spec: BenchSpec, tasks: list[tuple[int, str]], address: str) ->
         yield ray.get(done[0])
 
 
-def _progress(total: int, initial: int) -> object:
+def progress_bar(total: int, initial: int, unit: str = "round") -> object:
+    """A tqdm bar on stderr, or None without tqdm."""
     try:
         from tqdm import tqdm
     except ImportError:  # pragma: no cover - tqdm is part of the [sim] extra
         return None
-    return tqdm(total=total, initial=initial, unit="round", file=sys.stderr, dynamic_ncols=True)
+    return tqdm(total=total, initial=initial, unit=unit, file=sys.stderr, dynamic_ncols=True)
 
 
 def run_benchmark(
@@ -204,14 +222,14 @@ def run_benchmark(
     _prepare(spec, out, resume)
     tasks = pending_tasks(spec, out)
     total = spec.rounds * len(spec.strategies)
-    bar = _progress(total, total - len(tasks)) if progress else None
+    bar = progress_bar(total, total - len(tasks)) if progress else None
     start = time.perf_counter()
     attempts = 0
     for result in _execute(spec, tasks, workers, ray_address):
         for name, png in result.pop("pictures", {}).items():
-            _write_atomic(out / "failures" / name, bytes.fromhex(png))
+            write_atomic(out / "failures" / name, bytes.fromhex(png))
         name = task_name(result["round"], result["strategy"])
-        _write_atomic(out / "rounds" / f"{name}.json", json.dumps(result, sort_keys=True))
+        write_atomic(out / "rounds" / f"{name}.json", json.dumps(result, sort_keys=True))
         attempts += len(result["attempts"])
         if bar is not None:
             bar.update(1)  # type: ignore[attr-defined]
@@ -282,5 +300,6 @@ def aggregate(results: Iterable[RoundResult], strategies: Iterable[str]) -> dict
             "failure_reasons": dict(sorted(reasons.items(), key=lambda kv: -kv[1])),
             "round_ends": dict(sorted(ends.items(), key=lambda kv: -kv[1])),
             "per_object": dict(sorted(per_object.items())),
+            "segmentation": summarize(a.segmentation() for a in atts),
         }
     return out

@@ -589,6 +589,22 @@ class SimScene:
         depth[depth >= 4.9] = 0.0
         return depth
 
+    def render_labels(self) -> np.ndarray:
+        """True object labels ``(H, W)`` int16 of the view camera, pixel for pixel with
+        :meth:`render_depth`: the index of the object whose geom the pixel sees, -1 for
+        everything else (table, bin, tote, hand, nothing)."""
+        mj, m = self.mj, self.model
+        r = self._get_renderer()
+        r.enable_segmentation_rendering()
+        r.update_scene(self.data, "view")
+        seg = r.render()
+        r.disable_segmentation_rendering()
+        geom_object = np.full(m.ngeom + 1, -1, dtype=np.int16)  # last entry: not a geom
+        for i, body in enumerate(self.obj_body):
+            geom_object[:-1][m.geom_bodyid == body] = i
+        is_geom = (seg[:, :, 1] == int(mj.mjtObj.mjOBJ_GEOM)) & (seg[:, :, 0] >= 0)
+        return geom_object[np.where(is_geom, seg[:, :, 0], m.ngeom)]
+
     def render_rgb(self) -> np.ndarray:
         """Colour image ``(H, W, 3)`` uint8 RGB of the view camera."""
         r = self._get_renderer()

@@ -1,0 +1,260 @@
+"""``skelgrasp bench segment``: how well the detector's object regions match the
+simulator's true objects, with no grasping.
+
+Scene ``i`` is the settled pile of round ``i`` of ``bench sim`` (same seed, scenario,
+objects and ``K``) seen through the noise of that round's first attempt. Each scene is
+rendered once (depth, true labels, colour) and every detector *variant* runs on the
+same frame, so variants differ by their settings only.
+
+Layout of an output folder::
+
+    OUT/config.json              what was asked (checked again by --resume)
+    OUT/scenes/sNNNN.json        one scene's scores per variant, written atomically
+    OUT/scenes/sNNNN.npz         its labels, valid pixels, colour and regions, for pictures
+    OUT/results.json, scenes.csv, report.md, worst/*.png   rebuilt at the end
+"""
+
+from __future__ import annotations
+
+import inspect
+import json
+import time
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .. import DetectorConfig, detect
+from ..config import parse_setting
+from ..errors import InputError
+from ..eval.segmentation import SegmentationConfig, score_segmentation
+from .config import SCENARIOS, SimConfig
+from .protocol import ObjectSource, build_round_scene, detector_config, noise_seed
+from .runner import STRATEGY_CHOICES, prepare_folder, progress_bar, write_atomic
+
+__all__ = [
+    "SegmentSpec",
+    "Variant",
+    "check_variant",
+    "parse_variant",
+    "run_scene",
+    "run_segment_bench",
+]
+
+BASE_VARIANT = "base"
+
+
+@dataclass(frozen=True)
+class Variant:
+    """One detector to score: a benchmark strategy (``paper`` = the literal method) and
+    ``with_options`` settings (``(GROUP__FIELD, value)`` pairs, applied in order)."""
+
+    name: str
+    strategy: str = "skeleton"
+    settings: tuple[tuple[str, Any], ...] = ()
+
+    def detector(self) -> DetectorConfig:
+        return detector_config(self.strategy, self.settings)
+
+
+def parse_variant(text: str, base: Variant) -> Variant:
+    """``NAME:GROUP.FIELD=VALUE,...`` (``strategy=paper`` picks the literal method) on top
+    of ``base``; raises InputError on a bad name, setting or strategy."""
+    name, sep, body = text.partition(":")
+    if not sep or not name or not name.replace("_", "").replace("-", "").isalnum():
+        raise InputError(f"--variant must be NAME:GROUP.FIELD=VALUE,..., got {text!r}")
+    if name == BASE_VARIANT:
+        raise InputError(f"--variant name {BASE_VARIANT!r} is taken by the base detector")
+    strategy, settings = base.strategy, list(base.settings)
+    for item in filter(None, body.split(",")):
+        key, value = parse_setting(item)
+        if key == "strategy":
+            strategy = str(value)
+        else:
+            settings.append((key, value))
+    return check_variant(Variant(name, strategy, tuple(settings)))
+
+
+def check_variant(variant: Variant) -> Variant:
+    """``variant``, if its strategy is known and its settings make a detector (an unknown
+    field fails here, before any work); else InputError."""
+    if variant.strategy not in STRATEGY_CHOICES:
+        raise InputError(
+            f"unknown strategy {variant.strategy!r}; choose from {', '.join(STRATEGY_CHOICES)}"
+        )
+    variant.detector()
+    return variant
+
+
+@dataclass(frozen=True)
+class SegmentSpec:
+    """What a segmentation benchmark computes: scenes ``0 .. scenes - 1`` of ``bench sim``'s
+    ``(scenario, objects, objects_per_round, seed)``, scored for every variant."""
+
+    scenario: str
+    objects: str
+    scenes: int
+    objects_per_round: int
+    seed: int
+    variants: tuple[Variant, ...] = (Variant(BASE_VARIANT),)
+    urdfs: tuple[str, ...] = ()
+    noise: bool = True
+    scoring: SegmentationConfig = field(default_factory=SegmentationConfig)
+
+    def __post_init__(self) -> None:
+        if self.scenario not in SCENARIOS:
+            raise InputError(
+                f"--scenario must be one of {', '.join(SCENARIOS)}; got {self.scenario!r}"
+            )
+        if self.scenes < 1:
+            raise InputError(f"--scenes must be at least 1, got {self.scenes}")
+        if self.objects_per_round < 1:
+            raise InputError(
+                f"--objects-per-round must be at least 1, got {self.objects_per_round}"
+            )
+        names = [v.name for v in self.variants]
+        if len(set(names)) != len(names):
+            raise InputError(f"--variant names must differ, got {', '.join(names)}")
+        for v in self.variants:
+            check_variant(v)
+
+    @property
+    def sim_config(self) -> SimConfig:
+        cfg = SimConfig()
+        return replace(cfg, camera=replace(cfg.camera, noise=self.noise))
+
+    def to_dict(self) -> dict:
+        from .. import __version__
+
+        return {
+            "scenario": self.scenario,
+            "objects": self.objects,
+            "scenes": self.scenes,
+            "objects_per_round": self.objects_per_round,
+            "seed": self.seed,
+            "urdfs": len(self.urdfs),
+            "noise": self.noise,
+            "scoring": asdict(self.scoring),
+            "variants": {
+                v.name: {
+                    "strategy": v.strategy,
+                    "settings": [list(kv) for kv in v.settings],
+                    "detector": v.detector().to_dict(),
+                }
+                for v in self.variants
+            },  # fmt: skip
+            "sim": self.sim_config.to_dict(),
+            "skelgrasp_version": __version__,
+        }
+
+
+# The single place that hands the rendered colour to the detector, once detect() takes it.
+_DETECT_TAKES_COLOR = "color" in inspect.signature(detect).parameters
+
+
+def _detect(depth: np.ndarray, bgr: np.ndarray, config: DetectorConfig, cfg: SimConfig):
+    cam = cfg.camera
+    extra = {"color": bgr} if _DETECT_TAKES_COLOR else {}
+    return detect(depth, cam.intrinsics, config=config, cam_to_base=cam.cam_to_world, **extra)
+
+
+def region_labels(masks: np.ndarray) -> np.ndarray:
+    """``(H, W)`` int16: the index of the first region holding each pixel, -1 for none."""
+    out = np.full(masks.shape[1:], -1, dtype=np.int16)
+    for k in range(len(masks) - 1, -1, -1):
+        out[masks[k]] = k
+    return out
+
+
+def run_scene(spec: SegmentSpec, index: int) -> tuple[dict, dict[str, np.ndarray]]:
+    """Render scene ``index`` once and score every variant on it.
+
+    Returns the scene's JSON row (``scene``, ``objects``, ``variants``: name ->
+    score dict, ``timings_s``) and its arrays for pictures (``labels``, ``valid``,
+    ``bgr`` and ``regions_<variant>``, each :func:`region_labels`).
+    """
+    cfg = spec.sim_config
+    start = time.perf_counter()
+    scene = build_round_scene(
+        spec.scenario, ObjectSource(spec.objects, spec.urdfs), spec.seed, index,
+        spec.objects_per_round, cfg,
+    )  # fmt: skip
+    built = time.perf_counter()
+    try:
+        exact = scene.render_depth()
+        labels = scene.render_labels()
+        bgr = np.ascontiguousarray(scene.render_rgb()[:, :, ::-1])
+        kinds = [scene.objects[i].kind for i in scene.active()]
+    finally:
+        scene.close()
+    depth = kinect_noise_of(exact, cfg, spec.seed, index)
+    valid = depth > 0
+    rendered = time.perf_counter()
+    row: dict[str, Any] = {"scene": index, "objects": kinds, "variants": {}}
+    arrays = {"labels": labels, "valid": valid, "bgr": bgr}
+    detect_s: dict[str, float] = {}
+    for v in spec.variants:
+        t0 = time.perf_counter()
+        det = _detect(depth, bgr, v.detector(), cfg)
+        masks = det.region_masks()
+        detect_s[v.name] = round(time.perf_counter() - t0, 3)
+        score = score_segmentation(labels, masks, valid=valid, config=spec.scoring)
+        row["variants"][v.name] = score.to_dict()
+        arrays[f"regions_{v.name}"] = region_labels(masks)
+    row["timings_s"] = {
+        "build": round(built - start, 3), "render": round(rendered - built, 3),
+        "detect": detect_s, "total": round(time.perf_counter() - start, 3),
+    }  # fmt: skip
+    return row, arrays
+
+
+def kinect_noise_of(exact: np.ndarray, cfg: SimConfig, seed: int, index: int) -> np.ndarray:
+    """The noisy frame of round ``index``'s first attempt in ``bench sim``."""
+    from .noise import kinect_noise
+
+    return kinect_noise(exact, cfg.camera, noise_seed(seed, index, 0))
+
+
+def scene_name(index: int) -> str:
+    return f"s{index:04d}"
+
+
+def run_segment_bench(
+    spec: SegmentSpec, out: str | Path, *, resume: bool = False, progress: bool = True
+) -> dict:
+    """Score every scene not yet in ``out`` and write the outputs; return results.json's
+    document plus ``"run"`` (scenes computed now, wall seconds, seconds per scene)."""
+    from .segment_report import load_scenes, write_outputs
+
+    out = Path(out)
+    prepare_folder(out, spec.to_dict(), resume, ("scenes", "worst"))
+    done = {p.stem for p in (out / "scenes").glob("s*.json")}
+    todo = [i for i in range(spec.scenes) if scene_name(i) not in done]
+    bar = progress_bar(spec.scenes, spec.scenes - len(todo), "scene") if progress else None
+    start = time.perf_counter()
+    for i in todo:
+        row, arrays = run_scene(spec, i)
+        write_npz(out / "scenes" / f"{scene_name(i)}.npz", arrays)
+        write_atomic(out / "scenes" / f"{scene_name(i)}.json", json.dumps(row, sort_keys=True))
+        if bar is not None:
+            bar.update(1)  # type: ignore[attr-defined]
+    if bar is not None:
+        bar.close()  # type: ignore[attr-defined]
+    wall = time.perf_counter() - start
+    doc = write_outputs(spec, out, load_scenes(out, spec))
+    doc["run"] = {
+        "scenes": len(todo),
+        "wall_s": round(wall, 2),
+        "s_per_scene": round(wall / len(todo), 3) if todo else 0.0,
+    }
+    return doc
+
+
+def write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    """Write compressed arrays atomically (the .json beside it is written after it)."""
+    import io
+
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **arrays)  # type: ignore[arg-type]  # numpy's stub: bool
+    write_atomic(path, buf.getvalue())
