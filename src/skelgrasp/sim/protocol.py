@@ -5,7 +5,9 @@ dropped as the same pile into a bin with seeded 10-15 cm walls in ``bin``) and r
 view -> detect -> pick-and-place until the table (or bin) is empty, the detector finds
 no grasp, or ``max_consecutive_failures`` attempts in a row failed. Each attempt also
 records, from the simulator's geometry, what the chosen grasp's centre lies on
-(``AttemptRecord.grasp_on``: an object, a bin wall, the bin's floor, the table).
+(``AttemptRecord.grasp_on``: an object, a bin wall, the bin's floor, the table) and how
+well the detector's regions on its frame match the true objects (``AttemptRecord.seg_*``,
+:mod:`skelgrasp.eval.segmentation`).
 Everything is a pure function of ``(seed, round)``: the scene never depends on the
 strategy, so every strategy meets the same scenes, and a round gives the same result in
 any process.

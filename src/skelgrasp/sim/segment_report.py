@@ -69,10 +69,12 @@ _PALETTE = np.array(
 
 
 def _overlay(bgr: np.ndarray, labels: np.ndarray, valid: np.ndarray, title: str) -> np.ndarray:
-    """Colour every label over a dimmed copy of the frame; invalid depth in black."""
+    """Colour every label over a dimmed grey copy of the frame (so that colour means a
+    label only); invalid depth in black."""
     import cv2
 
-    img = (bgr.astype(np.float32) * 0.45).astype(np.uint8)
+    grey = cv2.cvtColor(np.ascontiguousarray(bgr), cv2.COLOR_BGR2GRAY)
+    img = cv2.cvtColor((grey * 0.5).astype(np.uint8), cv2.COLOR_GRAY2BGR)
     img[~valid] = 0
     on = labels >= 0
     colours = _PALETTE[labels[on] % len(_PALETTE)]
