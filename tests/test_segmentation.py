@@ -41,6 +41,21 @@ def test_one_region_over_both_is_a_merge_and_matches_the_bigger_one():
     assert s.recall == 0.5
 
 
+def test_per_object_scores_say_what_became_of_each_object():
+    merged = _masks(["##.###", "##.###", "......"])
+    s = score_segmentation(LABELS, merged, config=ONE)
+    assert [(o.label, o.visible_px, o.iou, o.split, o.merged) for o in s.objects] == [
+        (0, 4, 0.0, False, True),
+        (1, 6, 0.6, False, True),
+    ]
+    halves = _masks(["...#..", "...#..", "......"], ["....##", "....##", "......"])
+    s = score_segmentation(LABELS, halves, config=ONE)
+    assert [(o.label, o.split, o.merged) for o in s.objects] == [
+        (0, False, False),
+        (1, True, False),
+    ]
+
+
 def test_two_halves_are_a_split_and_neither_matches():
     halves = _masks(["...#..", "...#..", "......"], ["....##", "....##", "......"])
     s = score_segmentation(LABELS, halves, config=ONE)

@@ -77,6 +77,11 @@ def test_segment_run_writes_its_files(segment_run, capsys):
     for name, total in doc["variants"].items():
         rows = [r["variants"][name] for r in doc["scenes"]]
         assert total["frames"] == 2
+        kinds = total["per_kind"]
+        assert sum(k["objects"] for k in kinds.values()) == total["true_objects"]
+        assert sum(k["matched"] for k in kinds.values()) == total["matched"]
+        assert sum(k["split"] for k in kinds.values()) == total["splits"]
+        assert set(kinds) <= {kind for r in doc["scenes"] for kind in r["objects"]}
         assert total["matched"] == sum(r["matched"] for r in rows) <= total["detected"]
         assert 1 <= total["true_objects"] <= 6
     lines = (segment_run / "scenes.csv").read_text().splitlines()

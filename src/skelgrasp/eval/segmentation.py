@@ -27,7 +27,13 @@ import numpy as np
 
 from ..errors import InputError
 
-__all__ = ["SegmentationConfig", "SegmentationScore", "score_segmentation", "summarize"]
+__all__ = [
+    "ObjectScore",
+    "SegmentationConfig",
+    "SegmentationScore",
+    "score_segmentation",
+    "summarize",
+]
 
 
 @dataclass(frozen=True)
@@ -63,6 +69,19 @@ class SegmentationConfig:
 
 
 @dataclass(frozen=True)
+class ObjectScore:
+    """What became of one counted true object: its ``label``, ``visible_px``, the IoU of
+    its match (0 when unmatched), whether it is ``split`` and whether a merged region
+    holds it (``merged``)."""
+
+    label: int
+    visible_px: int
+    iou: float
+    split: bool
+    merged: bool
+
+
+@dataclass(frozen=True)
 class SegmentationScore:
     """The score of one frame.
 
@@ -80,6 +99,8 @@ class SegmentationScore:
         Regions matched to ignored objects.
     matches : tuple of (region, label, iou)
         The matches to counted objects, in matching order.
+    objects : tuple of ObjectScore
+        Every counted true object, by label.
     """
 
     true_objects: int
@@ -89,6 +110,7 @@ class SegmentationScore:
     splits: int
     ignored: int
     matches: tuple[tuple[int, int, float], ...]
+    objects: tuple[ObjectScore, ...] = ()
 
     @property
     def precision(self) -> float:
@@ -171,11 +193,19 @@ def score_segmentation(
     kept = tuple((k, t, round(v, 6)) for k, t, v in matches if counted[t])
     ignored = len(matches) - len(kept)
     cover = inter[:, counted] / np.maximum(visible[counted], 1)[None, :]
-    merges = int(((cover >= config.merge_cover_fraction).sum(axis=1) >= 2).sum())
-    splits = int(((cover >= config.split_cover_fraction).sum(axis=0) >= 2).sum())
+    holds = cover >= config.merge_cover_fraction
+    merged_regions = holds.sum(axis=1) >= 2
+    split = (cover >= config.split_cover_fraction).sum(axis=0) >= 2
+    merged = holds[merged_regions].any(axis=0)
+    iou_of = {t: v for _, t, v in kept}
+    objects = tuple(
+        ObjectScore(int(t), int(visible[t]), iou_of.get(int(t), 0.0), bool(sp), bool(mg))
+        for t, sp, mg in zip(np.nonzero(counted)[0], split, merged)
+    )
     return SegmentationScore(
         true_objects=int(counted.sum()), detected=len(masks) - ignored, matched=len(kept),
-        merges=merges, splits=splits, ignored=ignored, matches=kept,
+        merges=int(merged_regions.sum()), splits=int(split.sum()), ignored=ignored,
+        matches=kept, objects=objects,
     )  # fmt: skip
 
 

@@ -170,9 +170,10 @@ def region_labels(masks: np.ndarray) -> np.ndarray:
 def run_scene(spec: SegmentSpec, index: int) -> tuple[dict, dict[str, np.ndarray]]:
     """Render scene ``index`` once and score every variant on it.
 
-    Returns the scene's JSON row (``scene``, ``objects``, ``variants``: name ->
-    score dict, ``timings_s``) and its arrays for pictures (``labels``, ``valid``,
-    ``bgr`` and ``regions_<variant>``, each :func:`region_labels`).
+    Returns the scene's JSON row (``scene``, ``objects``: the kinds in the scene,
+    ``variants``: name -> score dict with ``per_object``, ``timings_s``) and its arrays
+    for pictures (``labels``, ``valid``, ``bgr`` and ``regions_<variant>``, each
+    :func:`region_labels`).
     """
     cfg = spec.sim_config
     start = time.perf_counter()
@@ -185,7 +186,8 @@ def run_scene(spec: SegmentSpec, index: int) -> tuple[dict, dict[str, np.ndarray
         exact = scene.render_depth()
         labels = scene.render_labels()
         bgr = np.ascontiguousarray(scene.render_rgb()[:, :, ::-1])
-        kinds = [scene.objects[i].kind for i in scene.active()]
+        names = [o.kind for o in scene.objects]  # true label i is object i
+        kinds = [names[i] for i in scene.active()]
     finally:
         scene.close()
     depth = kinect_noise_of(exact, cfg, spec.seed, index)
@@ -200,7 +202,11 @@ def run_scene(spec: SegmentSpec, index: int) -> tuple[dict, dict[str, np.ndarray
         masks = det.region_masks()
         detect_s[v.name] = round(time.perf_counter() - t0, 3)
         score = score_segmentation(labels, masks, valid=valid, config=spec.scoring)
-        row["variants"][v.name] = score.to_dict()
+        row["variants"][v.name] = {**score.to_dict(), "per_object": [
+            {"label": o.label, "kind": names[o.label], "visible_px": o.visible_px,
+             "iou": round(o.iou, 4), "split": o.split, "merged": o.merged}
+            for o in score.objects
+        ]}  # fmt: skip
         arrays[f"regions_{v.name}"] = region_labels(masks)
     row["timings_s"] = {
         "build": round(built - start, 3), "render": round(rendered - built, 3),

@@ -17,7 +17,7 @@ from ..eval.segmentation import summarize
 from .report import segmentation_table
 from .runner import write_atomic
 
-__all__ = ["SCENE_FIELDS", "load_scenes", "worst_scenes", "write_outputs"]
+__all__ = ["SCENE_FIELDS", "load_scenes", "per_kind", "worst_scenes", "write_outputs"]
 
 SCENE_FIELDS = (
     "scene", "variant", "objects", "true_objects", "detected", "matched", "merges", "splits",
@@ -48,6 +48,35 @@ def worst_scenes(rows: list[dict], variant: str, n: int = _WORST) -> list[dict]:
     """The ``n`` scenes with the most errors of ``variant`` (ties: lower index), none clean."""
     bad = [r for r in rows if _errors(r["variants"][variant])]
     return sorted(bad, key=lambda r: (-_errors(r["variants"][variant]), r["scene"]))[:n]
+
+
+def per_kind(rows: list[dict], variant: str) -> dict[str, dict[str, int]]:
+    """Counted true objects of each kind and how many of them ``variant`` matched, split
+    and merged, over all scenes, kinds sorted."""
+    out: dict[str, dict[str, int]] = {}
+    for r in rows:
+        for o in r["variants"][variant]["per_object"]:
+            k = out.setdefault(o["kind"], {"objects": 0, "matched": 0, "split": 0, "merged": 0})
+            k["objects"] += 1
+            k["matched"] += int(o["iou"] > 0)
+            k["split"] += int(o["split"])
+            k["merged"] += int(o["merged"])
+    return dict(sorted(out.items()))
+
+
+def _kind_table(doc: dict) -> list[str]:
+    variants = list(doc["variants"])
+    kinds = sorted({k for v in variants for k in doc["variants"][v]["per_kind"]})
+    lines = ["| kind | objects | " + " | ".join(f"{v}: matched / split / merged" for v in variants)
+             + " |", "|---|---|" + "---|" * len(variants)]  # fmt: skip
+    for kind in kinds:
+        cells = []
+        for v in variants:
+            k = doc["variants"][v]["per_kind"].get(kind, {"matched": 0, "split": 0, "merged": 0})
+            cells.append(f"{k['matched']} / {k['split']} / {k['merged']}")
+        n = doc["variants"][variants[0]]["per_kind"].get(kind, {}).get("objects", 0)
+        lines.append(f"| {kind} | {n} | " + " | ".join(cells) + " |")
+    return lines
 
 
 def _csv(rows: list[dict], variants: list[str]) -> str:
@@ -138,6 +167,8 @@ def _markdown(spec, doc: dict, rows: list[dict], pictures: list[tuple[str, dict]
         "(docs/segment.md).", "",
     ]  # fmt: skip
     lines += segmentation_table(doc["variants"], "variant")
+    lines += ["", "Per object kind (counted true objects; a merged object is held by a region "
+              "that holds another one too):", ""] + _kind_table(doc)  # fmt: skip
     lines += ["", "Variants:", ""]
     for v in spec.variants:
         sets = ", ".join(f"{key.replace('__', '.')}={val}" for key, val in v.settings) or "-"
@@ -159,7 +190,10 @@ def write_outputs(spec, out: Path, rows: list[dict]) -> dict:
 
     variants = [v.name for v in spec.variants]
     doc = {
-        "variants": {v: summarize(r["variants"][v] for r in rows) for v in variants},
+        "variants": {
+            v: {**summarize(r["variants"][v] for r in rows), "per_kind": per_kind(rows, v)}
+            for v in variants
+        },
         "scenes": [{k: r[k] for k in ("scene", "objects", "variants")} for r in rows],
         "config": json.loads((out / "config.json").read_text()),
     }
