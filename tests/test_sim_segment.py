@@ -144,3 +144,18 @@ def test_bad_options_are_one_line_errors(tmp_path, capsys, extra, message):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("error: ") and message in err[0], err
     assert not out.exists()
+
+
+def test_a_detector_error_scores_no_regions(monkeypatch):
+    from skelgrasp.sim import segment
+
+    def fail(*args, **kwargs):
+        raise InputError("no support plane found")
+
+    monkeypatch.setattr(segment, "_detect", fail)
+    spec = segment.SegmentSpec("isolated", "builtin", 1, 1, 0)
+    row, arrays = segment.run_scene(spec, 0)
+    base = row["variants"]["base"]
+    assert base["detect_error"] == "no support plane found"
+    assert (base["detected"], base["matched"], base["true_objects"]) == (0, 0, 1)
+    assert (arrays["regions_base"] == -1).all() and (arrays["labels"] >= 0).any()

@@ -198,8 +198,11 @@ def run_scene(spec: SegmentSpec, index: int) -> tuple[dict, dict[str, np.ndarray
     detect_s: dict[str, float] = {}
     for v in spec.variants:
         t0 = time.perf_counter()
-        det = _detect(depth, bgr, v.detector(), cfg)
-        masks = det.region_masks()
+        try:
+            masks = _detect(depth, bgr, v.detector(), cfg).region_masks()
+            failed = None
+        except InputError as exc:  # e.g. no support found: no regions, said in the row
+            masks, failed = np.zeros((0, *depth.shape), dtype=bool), str(exc)
         detect_s[v.name] = round(time.perf_counter() - t0, 3)
         score = score_segmentation(labels, masks, valid=valid, config=spec.scoring)
         row["variants"][v.name] = {**score.to_dict(), "per_object": [
@@ -207,6 +210,8 @@ def run_scene(spec: SegmentSpec, index: int) -> tuple[dict, dict[str, np.ndarray
              "iou": round(o.iou, 4), "split": o.split, "merged": o.merged}
             for o in score.objects
         ]}  # fmt: skip
+        if failed is not None:
+            row["variants"][v.name]["detect_error"] = failed
         arrays[f"regions_{v.name}"] = region_labels(masks)
     row["timings_s"] = {
         "build": round(built - start, 3), "render": round(rendered - built, 3),
