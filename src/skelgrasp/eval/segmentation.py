@@ -170,12 +170,12 @@ def score_segmentation(
         labels = np.where(valid, labels, -1)
         masks = masks & valid
     lab = labels.astype(np.int64)
-    objects = int(lab.max()) + 1 if lab.size and lab.max() >= 0 else 0
+    n_labels = int(lab.max()) + 1 if lab.size and lab.max() >= 0 else 0
     on = lab >= 0
-    visible = np.bincount(lab[on], minlength=objects)
-    inter = np.zeros((len(masks), objects), dtype=np.int64)
+    visible = np.bincount(lab[on], minlength=n_labels)
+    inter = np.zeros((len(masks), n_labels), dtype=np.int64)
     for k, mask in enumerate(masks):
-        inter[k] = np.bincount(lab[mask & on], minlength=objects)
+        inter[k] = np.bincount(lab[mask & on], minlength=n_labels)
     area = masks.sum(axis=(1, 2))
     union = area[:, None] + visible[None, :] - inter
     iou = np.where(union > 0, inter / np.maximum(union, 1), 0.0)
