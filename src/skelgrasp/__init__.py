@@ -21,7 +21,7 @@ from .config import (
     SelectionConfig,
     SkeletonConfig,
 )
-from .detector import detect, detect_cloud
+from .detector import detect, detect_cloud, grasps_of
 from .errors import InputError
 from .result import Detection, Grasp, ObjectRegion
 
@@ -43,5 +43,6 @@ __all__ = [
     "__version__",
     "detect",
     "detect_cloud",
+    "grasps_of",
     "load_intrinsics",
 ]

@@ -55,7 +55,7 @@ from .splat import splat_cloud
 from .support import fit_support_plane, height_above_background
 from .transforms import check_transform, gripper_pose
 
-__all__ = ["detect", "detect_cloud"]
+__all__ = ["detect", "detect_cloud", "grasps_of"]
 
 
 _LEVEL_TOP_M = 10.0  # any height above the support stays below this
@@ -685,3 +685,54 @@ def _make_grasp_on_support(
         centroid_distance_m=float(np.hypot(x - cu, y - cv)),
         **extra,  # type: ignore[arg-type]
     )
+
+
+def grasps_of(
+    det: Detection,
+    object_id: int,
+    *,
+    config: DetectorConfig = DetectorConfig(),
+    cam_to_base: np.ndarray | None = None,
+) -> Iterator[Grasp]:
+    """Every valid candidate of one object as a grasp, best first.
+
+    The order is the object's ranking (``CandidateSet.ranking`` with
+    ``config.selection.opening_weight``, as :func:`detect` ranks), so the first grasp is
+    the object's grasp in ``det.grasps``; the next ones are alternatives, e.g. for a
+    robot whose first attempt failed. Grasps are built lazily, on either planning path.
+
+    Parameters
+    ----------
+    det : Detection
+        What :func:`detect` or :func:`detect_cloud` returned.
+    object_id : int
+        Index into ``det.objects`` (``Grasp.object_id``).
+    config, cam_to_base
+        The detector config and camera pose ``det`` was detected with; ``cam_to_base``
+        ``(4, 4)`` adds the ``*_base`` fields.
+
+    Returns
+    -------
+    iterator of Grasp
+        Empty when the object has no valid candidate.
+
+    Raises
+    ------
+    InputError
+        On an ``object_id`` outside ``det.objects`` or a bad ``cam_to_base``.
+    """
+    if not 0 <= object_id < len(det.objects):
+        raise InputError(
+            f"object_id must be in [0, {len(det.objects)}) (the detection's objects), "
+            f"got {object_id}"
+        )
+    cam_to_base = None if cam_to_base is None else check_transform(cam_to_base, "cam_to_base")
+    obj = det.objects[object_id]
+    order = obj.candidates.ranking(config.selection.opening_weight)
+    if det.plan_in == "support":
+        hm, support = det.heightmap, det.support
+        return (
+            _make_grasp_on_support(obj, int(i), hm, support, det.intrinsics, cam_to_base, config)
+            for i in order
+        )
+    return (_make_grasp(obj, int(i), det.intrinsics, cam_to_base) for i in order)

@@ -49,6 +49,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="GROUP.FIELD=VALUE",
         help="change one DetectorConfig field for every strategy (repeatable)",
     )
+    parser.add_argument(
+        "--max-consecutive-failures",
+        default=None,
+        metavar="N",
+        help="end a round after N failed attempts in a row; 0 = no limit (default 2, VGN)",
+    )
     parser.add_argument("--workers", default="1", metavar="W", help="local processes (1)")
     parser.add_argument("--ray", default=None, metavar="ADDRESS", help="run on a Ray cluster")
     parser.add_argument("--no-noise", action="store_true", help="exact depth, no Kinect noise")
@@ -71,11 +77,12 @@ def _int(args: argparse.Namespace, name: str, *, minimum: int) -> int:
     return value
 
 
-def _urdfs(objects: str) -> tuple[str, ...]:
+def _urdfs(objects: str) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """The URDF paths of ``--objects`` and their object names."""
     from ..errors import InputError
 
     if objects == "builtin":
-        return ()
+        return (), ()
     if objects == "pybullet-random":
         try:
             import pybullet_data
@@ -87,9 +94,10 @@ def _urdfs(objects: str) -> tuple[str, ...]:
         folder = Path(pybullet_data.getDataPath()) / "random_urdfs"
     else:
         folder = Path(objects)
-    from .urdf import find_urdfs
+    from .urdf import find_urdfs, urdf_names
 
-    return tuple(str(p) for p in find_urdfs(folder))
+    paths = find_urdfs(folder)
+    return tuple(str(p) for p in paths), urdf_names(paths, folder)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -103,6 +111,13 @@ def run(args: argparse.Namespace) -> int:
     k = _int(args, "objects_per_round", minimum=1)
     seed = _int(args, "seed", minimum=0)
     workers = _int(args, "workers", minimum=1)
+    from .config import SimConfig
+
+    max_failures = (
+        SimConfig.max_consecutive_failures
+        if args.max_consecutive_failures is None
+        else _int(args, "max_consecutive_failures", minimum=0)
+    )
     strategies = ("skeleton", "centroid", "pca") if args.strategy == "all" else (args.strategy,)
     import_mujoco()
     from ..config import parse_setting
@@ -112,9 +127,11 @@ def run(args: argparse.Namespace) -> int:
     settings = tuple(parse_setting(text) for text in args.settings)
     if args.plan_in is not None:
         settings = (("plan_in", args.plan_in), *settings)
+    urdfs, names = _urdfs(args.objects)
     spec = BenchSpec(
-        args.scenario, args.objects, rounds, k, strategies, seed, _urdfs(args.objects),
-        noise=not args.no_noise, settings=settings,
+        args.scenario, args.objects, rounds, k, strategies, seed, urdfs,
+        noise=not args.no_noise, settings=settings, urdf_names=names,
+        max_consecutive_failures=max_failures,
     )  # fmt: skip
     for s in strategies:
         detector_config(s, settings)  # an unknown field fails here, before any work

@@ -175,6 +175,10 @@ class SceneConfig:
     38 x 28 cm tote, about a Euro container. A grasp centre that is not on an object and
     lies within ``wall_grasp_tolerance_m`` (one wall thickness) of a wall counts as a
     wall grasp: depth noise puts a centre on the rim's edge a few millimetres off it.
+
+    A ``clutter`` or ``bin`` pile of K objects is dropped within ``pile_radius_m`` of a
+    seeded centre when K <= ``pile_radius_objects``, and within
+    ``pile_radius_m * sqrt(K / pile_radius_objects)`` beyond: the same ground per object.
     """
 
     table_half_m: tuple[float, float] = (1.0, 0.6)
@@ -183,6 +187,7 @@ class SceneConfig:
     tote_wall_height_m: float = 0.08
     workspace_half_m: float = 0.12
     pile_radius_m: float = 0.06
+    pile_radius_objects: int = 5
     drop_height_m: float = 0.12
     timestep_s: float = 0.002
     bin_center_m: tuple[float, float] = (0.0, 0.0)
@@ -193,7 +198,10 @@ class SceneConfig:
     wall_grasp_tolerance_m: float = 0.015
 
     def __post_init__(self) -> None:
-        _positive(self, "bin_wall_thickness_m", "bin_floor_thickness_m", "wall_grasp_tolerance_m")
+        _positive(
+            self, "bin_wall_thickness_m", "bin_floor_thickness_m", "wall_grasp_tolerance_m",
+            "pile_radius_m", "pile_radius_objects",
+        )  # fmt: skip
         lo, hi = self.bin_wall_height_range_m
         if not 0 < lo <= hi or not all(v > 0 for v in self.bin_inner_half_m):
             raise InputError(
@@ -201,16 +209,45 @@ class SceneConfig:
                 f"positive, got {self.bin_wall_height_range_m!r}, {self.bin_inner_half_m!r}"
             )
 
+    def pile_radius_for(self, k: int) -> float:
+        """Radius in metres of the disc a pile of ``k`` objects is dropped into."""
+        return self.pile_radius_m * math.sqrt(max(k / self.pile_radius_objects, 1.0))
+
 
 @dataclass(frozen=True)
 class SimConfig:
-    """Everything one benchmark run needs besides the detector config."""
+    """Everything one benchmark run needs besides the detector config.
+
+    Attributes
+    ----------
+    max_consecutive_failures : int
+        A round ends after this many failed attempts in a row (VGN's protocol: 2);
+        0 switches the limit off, leaving the attempt budget
+        ``attempts_per_object * K + extra_attempts``.
+    attempts_per_object, extra_attempts : int
+        The attempt budget of a round of K spawned objects (VGN: ``2 K + 2``).
+    same_grasp_distance_m, same_grasp_yaw_rad : float
+        A grasp within this distance (world position) and this yaw (modulo pi) of a grasp
+        that failed earlier in the round is not tried again (see
+        :mod:`skelgrasp.sim.retry`).
+    """
 
     camera: CameraConfig = field(default_factory=CameraConfig)
     hand: HandConfig = field(default_factory=HandConfig)
     motion: MotionConfig = field(default_factory=MotionConfig)
     scene: SceneConfig = field(default_factory=SceneConfig)
     max_consecutive_failures: int = 2
+    attempts_per_object: int = 2
+    extra_attempts: int = 2
+    same_grasp_distance_m: float = 0.01
+    same_grasp_yaw_rad: float = math.radians(15.0)
+
+    def __post_init__(self) -> None:
+        _positive(self, "attempts_per_object", "same_grasp_distance_m", "same_grasp_yaw_rad")
+        for name in ("max_consecutive_failures", "extra_attempts"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                raise InputError(f"{name} must be a whole number >= 0, got {value!r}")
 
     def to_dict(self) -> dict:
         return asdict(self)

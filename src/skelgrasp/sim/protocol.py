@@ -2,8 +2,10 @@
 
 A round spawns objects (one in ``isolated``, K dropped as a pile in ``clutter``, K
 dropped as the same pile into a bin with seeded 10-15 cm walls in ``bin``) and repeats
-view -> detect -> pick-and-place until the table (or bin) is empty, the detector finds
-no grasp, or ``max_consecutive_failures`` attempts in a row failed. Each attempt also
+view -> detect -> pick-and-place until the table (or bin) is empty, no grasp is left
+(the detector finds none, or every valid one repeats a grasp that failed earlier in the
+round, see :mod:`.retry`), ``max_consecutive_failures`` attempts in a row failed, or the
+attempt budget is spent. Each attempt also
 records, from the simulator's geometry, what the chosen grasp's centre lies on
 (``AttemptRecord.grasp_on``: an object, a bin wall, the bin's floor, the table).
 Everything is a pure function of ``(seed, round)``: the scene never depends on the
@@ -19,13 +21,15 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .. import DetectorConfig, detect
-from .config import SimConfig
+from .config import SceneConfig, SimConfig
 from .cycle import execute_grasp, sweep
 from .noise import kinect_noise
 from .objects import BUILTIN_KINDS, ObjectModel, builtin_object
+from .retry import TriedGrasp, choose_grasp
 from .scene import Bin, Placement, SimScene, random_quat_yaw
 
 __all__ = [
+    "NO_UNTRIED_GRASP",
     "AttemptRecord",
     "ObjectSource",
     "RoundResult",
@@ -37,10 +41,19 @@ __all__ = [
 
 @dataclass(frozen=True)
 class ObjectSource:
-    """Where objects come from: ``"builtin"`` or a sorted list of URDF paths."""
+    """Where objects come from: ``"builtin"`` or a sorted list of URDF paths.
+
+    ``names`` are the URDFs' object names (:func:`~skelgrasp.sim.urdf.urdf_names`), one
+    per path; empty: each URDF's robot name, else its file stem.
+    """
 
     name: str
     urdfs: tuple[str, ...] = ()
+    names: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        if self.names and len(self.names) != len(self.urdfs):
+            raise ValueError(f"{len(self.names)} names for {len(self.urdfs)} URDFs")
 
     def sample(self, rng: np.random.Generator, k: int) -> list[ObjectModel]:
         if not self.urdfs:
@@ -48,8 +61,9 @@ class ObjectSource:
             return [builtin_object(BUILTIN_KINDS[int(i)], rng) for i in kinds]
         from .urdf import load_urdf
 
-        picks = rng.choice(len(self.urdfs), size=k, replace=len(self.urdfs) < k)
-        return [load_urdf(self.urdfs[int(i)]) for i in picks]
+        picks = [int(i) for i in rng.choice(len(self.urdfs), size=k, replace=len(self.urdfs) < k)]
+        names = self.names or (None,) * len(self.urdfs)
+        return [load_urdf(self.urdfs[i], name=names[i]) for i in picks]
 
 
 @dataclass(frozen=True)
@@ -78,7 +92,13 @@ class AttemptRecord:
 
 @dataclass(frozen=True)
 class RoundResult:
-    """The outcome of one (round, strategy)."""
+    """The outcome of one (round, strategy).
+
+    ``end`` says why the round ended: ``table empty`` (``bin empty``), ``no grasp: WHY``
+    (the detector's reason, or :data:`NO_UNTRIED_GRASP`), ``N failures in a row`` or
+    ``attempt limit``. ``left`` is how many objects then remained on the table (or in
+    the bin); the others of ``spawned`` were ``cleared`` or knocked off the table.
+    """
 
     round: int
     strategy: str
@@ -90,9 +110,11 @@ class RoundResult:
     wall_s: float = 0.0
     pictures: dict = field(default_factory=dict, repr=False)
     bin_wall_height_m: float | None = None
+    left: int = 0
 
     def to_dict(self) -> dict:
-        d = {k: getattr(self, k) for k in ("round", "strategy", "spawned", "cleared", "end")}
+        keys = ("round", "strategy", "spawned", "cleared", "left", "end")
+        d = {k: getattr(self, k) for k in keys}
         d["objects"] = list(self.objects)
         d["wall_s"] = round(self.wall_s, 3)
         d["attempts"] = [a.__dict__ for a in self.attempts]
@@ -106,7 +128,12 @@ class RoundResult:
             d["round"], d["strategy"], d["spawned"], d["cleared"], d["end"],
             tuple(AttemptRecord(**a) for a in d["attempts"]), tuple(d["objects"]),
             d.get("wall_s", 0.0), bin_wall_height_m=d.get("bin_wall_height_m"),
+            left=d.get("left", 0),
         )  # fmt: skip
+
+
+NO_UNTRIED_GRASP = "every valid grasp repeats one that failed"
+"""Why a round ended with ``no grasp`` when the detector found grasps, all tried before."""
 
 
 def _round_rng(seed: int, round_index: int) -> np.random.Generator:
@@ -152,21 +179,29 @@ def round_bin(seed: int, round_index: int, cfg: SimConfig) -> Bin:
 
 
 def round_objects(
-    scenario: str, source: ObjectSource, seed: int, round_index: int, k: int
+    scenario: str,
+    source: ObjectSource,
+    seed: int,
+    round_index: int,
+    k: int,
+    *,
+    scene: SceneConfig = SceneConfig(),
 ) -> tuple[list[ObjectModel], list[tuple[float, float, float, tuple]]]:
     """The objects of a round and their drop poses ``(x, y, z_lift, quat)`` (x, y about
-    the drop centre: the table's origin, or the bin's centre)."""
+    the drop centre: the table's origin, or the bin's centre); a pile lies within
+    ``scene.pile_radius_for(k)`` of a seeded centre."""
     rng = _round_rng(seed, round_index)
     n = 1 if scenario == "isolated" else k
     objs = source.sample(rng, n)
     poses = []
     centre = rng.uniform(-0.05, 0.05, size=2)
+    radius = scene.pile_radius_for(n)
     for _ in objs:
         if scenario == "isolated":
             xy = rng.uniform(-0.1, 0.1, size=2)
             quat = random_quat_yaw(rng)
         else:
-            r, a = 0.06 * math.sqrt(rng.uniform()), rng.uniform(-math.pi, math.pi)
+            r, a = radius * math.sqrt(rng.uniform()), rng.uniform(-math.pi, math.pi)
             xy = centre + r * np.array([math.cos(a), math.sin(a)])
             quat = random_quat_yaw(rng, tilt_rad=0.5)
         poses.append((float(xy[0]), float(xy[1]), float(rng.uniform(0.0, 0.02)), quat))
@@ -178,7 +213,7 @@ def build_round_scene(
 ) -> SimScene:
     """The settled scene of a round; objects that fell off the table (or out of the bin)
     are removed."""
-    objs, poses = round_objects(scenario, source, seed, round_index, k)
+    objs, poses = round_objects(scenario, source, seed, round_index, k, scene=cfg.scene)
     storage = [Placement((5.0 + 0.5 * i, 5.0, 1.0)) for i in range(len(objs))]
     bin = round_bin(seed, round_index, cfg) if scenario == "bin" else None
     scene = SimScene(cfg, objs, storage, bin=bin)
@@ -224,10 +259,11 @@ def run_round(
     spawned = len(scene.active())
     names = tuple(o.kind for o in scene.objects)
     attempts: list[AttemptRecord] = []
+    failed: list[TriedGrasp] = []
     consecutive, cleared, end = 0, 0, "bin empty" if scenario == "bin" else "table empty"
     cam = cfg.camera
     intr = cam.intrinsics
-    max_attempts = 2 * max(spawned, 1) + 2
+    max_attempts = cfg.attempts_per_object * max(spawned, 1) + cfg.extra_attempts
     pictures: dict[str, bytes] = {}
     while scene.active():
         if len(attempts) >= max_attempts:
@@ -242,10 +278,11 @@ def run_round(
         if not det.grasps:
             end = f"no grasp: {det.reason}"
             break
-        g = det.grasps[0]
-        if g.position_base_m is None or g.yaw_base_rad is None:  # pragma: no cover
-            raise RuntimeError("detect() returned no base-frame pose despite cam_to_base")
-        position, yaw = g.position_base_m, float(g.yaw_base_rad)
+        g = choose_grasp(det, failed, detector=detector, cam_to_world=cam.cam_to_world, cfg=cfg)
+        if g is None:
+            end = f"no grasp: {NO_UNTRIED_GRASP}"
+            break
+        position, yaw = g.position_base_m, float(g.yaw_base_rad)  # type: ignore[arg-type]
         grasp_on = scene.grasp_on(position)  # before the hand moves anything
         outcome = execute_grasp(
             scene,
@@ -283,15 +320,18 @@ def run_round(
                 grasp_on=grasp_on,
             )
         )
+        if not outcome.success:
+            failed.append((np.array(position, dtype=np.float64), yaw))
         consecutive = 0 if outcome.success else consecutive + 1
-        if consecutive >= cfg.max_consecutive_failures:
+        if 0 < cfg.max_consecutive_failures <= consecutive:
             end = f"{consecutive} failures in a row"
             break
+    left = len(scene.active())
     scene.close()
     wall_height = scene.bin.wall_height_m if scene.bin is not None else None
     return RoundResult(
         round_index, strategy, spawned, cleared, end, tuple(attempts), names,
-        time.perf_counter() - start, pictures, wall_height,
+        time.perf_counter() - start, pictures, wall_height, left,
     )  # fmt: skip
 
 

@@ -127,11 +127,18 @@ def _markdown(spec, strategies: dict, results: list[RoundResult], plots: list[st
     for s, v in strategies.items():
         on = ", ".join(f"{k}: {n}" for k, n in v["grasp_on"].items()) or "no attempts"
         lines.append(f"- **{s}**: {on}")
-    lines += ["", "## Failures and round ends", ""]
+    lines += ["", "## Failures", ""]
     for s, v in strategies.items():
         reasons = ", ".join(f"{k}: {n}" for k, n in v["failure_reasons"].items()) or "none"
-        ends = ", ".join(f"{k}: {n}" for k, n in v["round_ends"].items())
-        lines.append(f"- **{s}**: failures {reasons}; rounds ended by {ends}")
+        lines.append(f"- **{s}**: {reasons}")
+    lines += ["", "## Round ends", "",
+              "Why each round ended, and how many objects were then left on the table "
+              "(in the bin); the others not cleared were knocked off during an attempt.",
+              "", "| strategy | round ended by | rounds | objects left |",
+              "|---|---|---|---|"]  # fmt: skip
+    for s, v in strategies.items():
+        for end, row in v["round_ends"].items():
+            lines.append(f"| {s} | {end} | {row['rounds']} | {row['objects_left']} |")
     wall = sum(r.wall_s for r in results)
     n_att = sum(len(r.attempts) for r in results)
     if wall > 0:

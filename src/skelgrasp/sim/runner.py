@@ -34,7 +34,11 @@ STRATEGY_CHOICES = ("skeleton", "centroid", "pca", "paper")
 
 @dataclass(frozen=True)
 class BenchSpec:
-    """What a benchmark run computes (not how it is executed)."""
+    """What a benchmark run computes (not how it is executed).
+
+    ``urdf_names`` are the object names of ``urdfs`` (:func:`~.urdf.urdf_names`);
+    ``max_consecutive_failures`` overrides :attr:`SimConfig.max_consecutive_failures`.
+    """
 
     scenario: str
     objects: str
@@ -46,6 +50,8 @@ class BenchSpec:
     noise: bool = True
     max_pictures_per_round: int = 1
     settings: tuple[tuple[str, Any], ...] = ()
+    urdf_names: tuple[str, ...] = ()
+    max_consecutive_failures: int = SimConfig.max_consecutive_failures
 
     def __post_init__(self) -> None:
         if self.scenario not in SCENARIOS:
@@ -66,19 +72,20 @@ class BenchSpec:
 
     @property
     def source(self) -> ObjectSource:
-        return ObjectSource(self.objects, self.urdfs)
+        return ObjectSource(self.objects, self.urdfs, self.urdf_names)
 
     @property
     def sim_config(self) -> SimConfig:
         from dataclasses import replace
 
-        cfg = SimConfig()
+        cfg = SimConfig(max_consecutive_failures=self.max_consecutive_failures)
         return replace(cfg, camera=replace(cfg.camera, noise=self.noise))
 
     def to_dict(self) -> dict:
         d = asdict(self)
         d["strategies"] = list(self.strategies)
         d["urdfs"] = len(self.urdfs)
+        del d["urdf_names"]  # follow from the URDFs
         d["sim"] = self.sim_config.to_dict()
         from .. import __version__
         from .protocol import detector_config
@@ -264,10 +271,11 @@ def aggregate(results: Iterable[RoundResult], strategies: Iterable[str]) -> dict
         for a in atts:
             grasp_on[a.grasp_on or "-"] = grasp_on.get(a.grasp_on or "-", 0) + 1
         walls = grasp_on.get("wall", 0)
-        ends: dict[str, int] = {}
+        ends: dict[str, dict[str, int]] = {}
         for r in mine:
-            key = "no grasp" if r.end.startswith("no grasp") else r.end
-            ends[key] = ends.get(key, 0) + 1
+            row = ends.setdefault(r.end, {"rounds": 0, "objects_left": 0})
+            row["rounds"] += 1
+            row["objects_left"] += r.left
         out[s] = {
             "attempts": len(atts),
             "successes": succ,
@@ -280,7 +288,8 @@ def aggregate(results: Iterable[RoundResult], strategies: Iterable[str]) -> dict
             "wall_grasp_rate": round(walls / len(atts), 4) if atts else 0.0,
             "grasp_on": dict(sorted(grasp_on.items(), key=lambda kv: (-kv[1], kv[0]))),
             "failure_reasons": dict(sorted(reasons.items(), key=lambda kv: -kv[1])),
-            "round_ends": dict(sorted(ends.items(), key=lambda kv: -kv[1])),
+            "round_ends": dict(sorted(ends.items(), key=lambda kv: (-kv[1]["rounds"], kv[0]))),
+            "objects_left": sum(r.left for r in mine),
             "per_object": dict(sorted(per_object.items())),
         }
     return out

@@ -23,7 +23,12 @@ import numpy as np
 from ..errors import InputError
 from .objects import Inertial, MeshData, ObjectModel, Part
 
-__all__ = ["find_urdfs", "load_mesh_groups", "load_urdf"]
+__all__ = ["GENERIC_ROBOT_NAMES", "find_urdfs", "load_mesh_groups", "load_urdf", "urdf_names"]
+
+GENERIC_ROBOT_NAMES = frozenset(
+    {"", "base", "body", "link", "mesh", "model", "obj", "object", "part", "robot", "urdf"}
+)
+"""Robot names (lower case, stripped) that do not name an object: the file's place does."""
 
 
 def find_urdfs(folder: str | Path) -> list[Path]:
@@ -35,6 +40,39 @@ def find_urdfs(folder: str | Path) -> list[Path]:
     if not found:
         raise InputError(f"no URDF in {str(folder)!r}: expected DIR/<name>/*.urdf or DIR/*.urdf")
     return found
+
+
+def _robot_name(path: Path) -> str:
+    """The ``name`` of the URDF's root element, read without parsing the rest."""
+    try:
+        _, root = next(ET.iterparse(path, events=("start",)))
+    except (ET.ParseError, OSError, StopIteration) as exc:
+        raise InputError(f"cannot read URDF {str(path)!r}: {exc}") from None
+    return str(root.get("name") or "").strip()
+
+
+def urdf_names(paths: list[Path], folder: str | Path) -> tuple[str, ...]:
+    """Object names of the URDFs ``paths`` that :func:`find_urdfs` found in ``folder``.
+
+    An object is named by its URDF's robot name, or, when that is generic (see
+    :data:`GENERIC_ROBOT_NAMES`), by its folder for ``folder/<name>/*.urdf`` and by its
+    file stem for ``folder/*.urdf``. A name that several URDFs would share is replaced,
+    for each of them, by the URDF's path under ``folder`` without ``.urdf`` (unique).
+    """
+    folder = Path(folder)
+    wanted = []
+    for path in map(Path, paths):
+        name = _robot_name(path)
+        if name.lower() in GENERIC_ROBOT_NAMES:
+            name = path.stem if path.parent == folder else path.parent.name
+        wanted.append(name)
+    count: dict[str, int] = {}
+    for name in wanted:
+        count[name] = count.get(name, 0) + 1
+    return tuple(
+        name if count[name] == 1 else Path(path).relative_to(folder).with_suffix("").as_posix()
+        for name, path in zip(wanted, paths)
+    )
 
 
 def _floats(text: str | None, n: int, default: float = 0.0) -> np.ndarray:
@@ -200,8 +238,12 @@ def _geometry_parts(
     return parts
 
 
-def load_urdf(path: str | Path) -> ObjectModel:
-    """One rigid :class:`ObjectModel` from a URDF file (all links merged)."""
+def load_urdf(path: str | Path, *, name: str | None = None) -> ObjectModel:
+    """One rigid :class:`ObjectModel` from a URDF file (all links merged).
+
+    ``name`` (from :func:`urdf_names`) becomes the object's name and kind; without it
+    the name is the robot name (else the file stem) and the kind the file stem.
+    """
     path = Path(path)
     try:
         root = ET.parse(path).getroot()
@@ -228,8 +270,8 @@ def load_urdf(path: str | Path) -> ObjectModel:
     visual: list[Part] = []
     mass, com_sum, inertia_ok = 0.0, np.zeros(3), len(links) == 1
     inertia6: tuple[float, float, float, float, float, float] | None = None
-    for name, link in links.items():
-        base_pose = pose_of(name)
+    for link_name, link in links.items():
+        base_pose = pose_of(link_name)
         for elem in link.findall("collision"):
             geom = elem.find("geometry")
             if geom is not None:
@@ -266,8 +308,8 @@ def load_urdf(path: str | Path) -> ObjectModel:
         r, g, b, a = (float(v) for v in _floats(mat.get("rgba"), 4, 1.0))
         rgba = (r, g, b, a)
     return ObjectModel(
-        root.get("name") or path.stem,
-        path.stem,
+        name or root.get("name") or path.stem,
+        name or path.stem,
         tuple(collision + visual),
         tuple(meshes),
         inertial=inert,
