@@ -25,7 +25,7 @@ from .config import SceneConfig, SimConfig
 from .cycle import execute_grasp, sweep
 from .noise import kinect_noise
 from .objects import BUILTIN_KINDS, ObjectModel, builtin_object
-from .retry import TriedGrasp, choose_grasp
+from .retry import TriedGrasp, choose_grasp, world_pose
 from .scene import Bin, Placement, SimScene, random_quat_yaw
 
 __all__ = [
@@ -282,7 +282,7 @@ def run_round(
         if g is None:
             end = f"no grasp: {NO_UNTRIED_GRASP}"
             break
-        position, yaw = g.position_base_m, float(g.yaw_base_rad)  # type: ignore[arg-type]
+        position, yaw = world_pose(g)
         grasp_on = scene.grasp_on(position)  # before the hand moves anything
         outcome = execute_grasp(
             scene,
@@ -321,7 +321,7 @@ def run_round(
             )
         )
         if not outcome.success:
-            failed.append((np.array(position, dtype=np.float64), yaw))
+            failed.append((position, yaw))
         consecutive = 0 if outcome.success else consecutive + 1
         if 0 < cfg.max_consecutive_failures <= consecutive:
             end = f"{consecutive} failures in a row"

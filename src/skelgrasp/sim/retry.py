@@ -19,7 +19,7 @@ import numpy as np
 from .. import Detection, DetectorConfig, Grasp, grasps_of
 from .config import SimConfig
 
-__all__ = ["TriedGrasp", "choose_grasp", "same_grasp"]
+__all__ = ["TriedGrasp", "choose_grasp", "same_grasp", "world_pose"]
 
 TriedGrasp = tuple[np.ndarray, float]
 """A grasp that was tried: world position ``(3,)`` in metres and yaw in radians."""
@@ -51,7 +51,7 @@ def choose_grasp(
     """
 
     def untried(g: Grasp) -> bool:
-        return not any(same_grasp(*_pose(g), f, cfg) for f in failed)
+        return not any(same_grasp(*world_pose(g), f, cfg) for f in failed)
 
     for best in det.grasps:
         if untried(best):  # the usual case: no need to build the alternatives
@@ -63,7 +63,8 @@ def choose_grasp(
     return None
 
 
-def _pose(g: Grasp) -> TriedGrasp:
+def world_pose(g: Grasp) -> TriedGrasp:
+    """A grasp's world position and yaw (it was detected with ``cam_to_base``)."""
     if g.position_base_m is None or g.yaw_base_rad is None:
         raise ValueError("the grasp has no base-frame pose: detect with cam_to_base")
     return g.position_base_m, float(g.yaw_base_rad)
