@@ -162,6 +162,9 @@ class _StillScene:
     def render_depth(self):
         return self.depth
 
+    def render_labels(self):
+        return np.full(self.depth.shape, -1, dtype=np.int16)
+
     def grasp_on(self, xyz):
         return "object"
 
