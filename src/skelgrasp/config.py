@@ -27,6 +27,8 @@ __all__ = [
     "SupportConfig",
     "PLAN_IN",
     "PlanConfig",
+    "RANKING_TERMS",
+    "RankingConfig",
     "parse_setting",
 ]
 
@@ -394,6 +396,115 @@ class SelectionConfig:
         _check_choice("finger_placement", self.finger_placement, ("adaptive", "max_opening"))
 
 
+RANKING_TERMS = (
+    "antipodality_rad",
+    "width_fraction",
+    "centroid_distance_m",
+    "free_margin_m",
+    "skeleton_angle_rad",
+)
+_DEFAULT_WEIGHTS = (
+    ("antipodality_rad", 1.0),
+    ("width_fraction", 1.0),
+    ("centroid_distance_m", 1.0),
+    ("free_margin_m", 0.25),
+    ("skeleton_angle_rad", 0.25),
+)
+
+
+def parse_weights(text: str) -> tuple[tuple[str, float], ...]:
+    """``"TERM=W,TERM=W"`` (or ``TERM:W``) into ``((term, weight), ...)``."""
+    pairs = []
+    for item in filter(None, (x.strip() for x in text.split(","))):
+        term, sep, raw = item.replace(":", "=").partition("=")
+        try:
+            weight = float(raw)
+        except ValueError:
+            sep = ""
+        if not sep:
+            raise InputError(f"expected ranking weights as TERM=W[,TERM=W...], got {text!r}")
+        pairs.append((term.strip(), weight))
+    return tuple(pairs)
+
+
+@dataclass(frozen=True)
+class RankingConfig:
+    """Which valid candidate of an object wins (ours; the paper's rule is ``"paper"``).
+
+    Attributes
+    ----------
+    method : {"geometric", "paper"}
+        ``"paper"``: the valid candidate nearest the centroid (plus
+        ``SelectionConfig.opening_weight`` times its opening), ties to the narrower
+        opening, then the lower index. ``"geometric"`` (default): the highest score
+        ``1 - sum_k w_k c_k / sum_k w_k`` of the normalised costs ``c_k`` in [0, 1] of
+        the terms below (:mod:`~skelgrasp.ranking`).
+    weights : tuple of (term, weight)
+        Weight of each term of :data:`RANKING_TERMS`, all >= 0, not all 0. A term left
+        out keeps its default weight; a mapping or a ``"TERM=W,TERM=W"`` string is
+        accepted too. The defaults were chosen on development sets (``docs/ranking.md``).
+    antipodality_scale_rad : float
+        ``antipodality_rad`` (the larger angle between a contact's outline normal and
+        the closing line) costs ``min(angle / scale, 1)``.
+    width_scale : float
+        ``width_fraction`` (object width along the closing line / maximum opening)
+        costs ``min(fraction / scale, 1)``.
+    centroid_scale_m : float
+        ``centroid_distance_m`` (centroid to the segment between the contacts) costs
+        ``min(distance / scale, 1)``.
+    free_margin_scale_m : float
+        ``free_margin_m`` (free space beyond the outer finger faces, along the closing
+        line, searched this far) costs ``1 - min(margin / scale, 1)``.
+    skeleton_scale_rad : float
+        ``skeleton_angle_rad`` (closing direction against the normal of the local
+        skeleton line at the nearest skeleton pixel) costs ``min(angle / scale, 1)``.
+    normal_sigma_px : float
+        Gaussian blur of the region mask whose gradient gives the outline normals.
+    """
+
+    method: Literal["geometric", "paper"] = "geometric"
+    weights: Any = _DEFAULT_WEIGHTS
+    antipodality_scale_rad: float = math.pi / 2
+    width_scale: float = 1.0
+    centroid_scale_m: float = 0.05
+    free_margin_scale_m: float = 0.02
+    skeleton_scale_rad: float = math.pi / 2
+    normal_sigma_px: float = 1.5
+
+    def __post_init__(self) -> None:
+        _check_choice("ranking method", self.method, ("geometric", "paper"))
+        _check_positive(
+            self, "antipodality_scale_rad", "width_scale", "centroid_scale_m",
+            "free_margin_scale_m", "skeleton_scale_rad", "normal_sigma_px",
+        )  # fmt: skip
+        given = self.weights
+        if isinstance(given, str):
+            given = parse_weights(given)
+        elif isinstance(given, dict):
+            given = tuple(given.items())
+        merged = dict(_DEFAULT_WEIGHTS)
+        try:
+            pairs = [(term, weight) for term, weight in given]
+        except (TypeError, ValueError):
+            raise InputError(f"ranking weights must be (term, weight) pairs, got {given!r}") from None
+        for term, weight in pairs:
+            if term not in RANKING_TERMS:
+                raise InputError(
+                    f"unknown ranking term {term!r}; expected one of {', '.join(RANKING_TERMS)}"
+                )
+            if isinstance(weight, bool) or not (
+                isinstance(weight, (int, float)) and 0 <= weight < math.inf
+            ):
+                raise InputError(f"ranking weight of {term} must be >= 0 and finite, got {weight!r}")
+            merged[term] = float(weight)
+        if not any(merged.values()):
+            raise InputError("ranking weights are all 0; give at least one a positive weight")
+        object.__setattr__(self, "weights", tuple((t, merged[t]) for t in RANKING_TERMS))
+
+    def weight(self, term: str) -> float:
+        return dict(self.weights)[term]
+
+
 @dataclass(frozen=True)
 class PlanConfig:
     """Planning on the support surface (``DetectorConfig.plan_in="support"``; ours).
@@ -522,6 +633,7 @@ class DetectorConfig:
     candidates: CandidateConfig = field(default_factory=CandidateConfig)
     selection: SelectionConfig = field(default_factory=SelectionConfig)
     plan: PlanConfig = field(default_factory=PlanConfig)
+    ranking: RankingConfig = field(default_factory=RankingConfig)
 
     def __post_init__(self) -> None:
         _check_choice("strategy", self.strategy, STRATEGIES)
@@ -548,6 +660,7 @@ class DetectorConfig:
                 finger_placement="max_opening",
                 min_finger_clearance_m=0.03,
             ),
+            ranking=RankingConfig(method="paper"),
         )
 
     def with_options(self, **changes: Any) -> DetectorConfig:

@@ -22,6 +22,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from dataclasses import replace
 
 import cv2
 import numpy as np
@@ -47,6 +48,7 @@ from .config import DetectorConfig
 from .contour import Loop, core_loops, find_loops, footprint_loops
 from .errors import InputError
 from .plan import HeightMap, Support, build_heightmap, find_support
+from .ranking import rank_order, ranking_record, ranking_terms
 from .region import loop_region, loop_window, region_centroid
 from .result import Detection, Grasp, ObjectRegion
 from .selection import REASONS, CandidateSet, evaluate_candidates
@@ -255,9 +257,14 @@ def _best_grasps(
     """The first-ranked valid candidate of every object that has one, as a grasp."""
     grasps = []
     for obj in objects:
-        order = obj.candidates.ranking(config.selection.opening_weight)
+        order = rank_order(obj.candidates, obj.ranking,
+                           opening_weight=config.selection.opening_weight, config=config.ranking)  # fmt: skip
         if len(order):
-            grasps.append(make(obj, int(order[0])))
+            best = int(order[0])
+            record = None if obj.ranking is None else ranking_record(
+                obj.ranking, best, config.ranking.method
+            )  # fmt: skip
+            grasps.append(replace(make(obj, best), ranking=record))
     return grasps
 
 
@@ -528,7 +535,13 @@ def _object(
             level=level,
             px_per_m=px_per_m,
         )
-    return ObjectRegion(object_id, loop, region, centroid, skeleton, cands)
+    with timer.stage("ranking"):
+        terms = ranking_terms(
+            cands, region=region, skeleton=skeleton, level=depth if level is None else level,
+            centroid_uv=centroid, gripper=config.gripper, selection=config.selection,
+            candidates=config.candidates, config=config.ranking,
+        )  # fmt: skip
+    return ObjectRegion(object_id, loop, region, centroid, skeleton, cands, terms)
 
 
 def _border_components(mask: np.ndarray, border_px: int) -> np.ndarray | None:

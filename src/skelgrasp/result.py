@@ -60,6 +60,9 @@ class Grasp:
         :class:`~skelgrasp.plan.Support`).
     centroid_distance_m : float, optional
         Support planning: distance from the centre to the object's centroid.
+    ranking : dict, optional
+        Why this candidate won: ``{"method", "score", "terms": {term: value}}``, the
+        terms with their units in their names (:mod:`~skelgrasp.ranking`).
     """
 
     u_px: float
@@ -84,6 +87,7 @@ class Grasp:
     position_support_m: np.ndarray | None = None
     yaw_support_rad: float | None = None
     centroid_distance_m: float | None = None
+    ranking: dict[str, Any] | None = None
 
     def corners_uv(self, length_px: float | None = None) -> np.ndarray:
         """Rectangle corners ``(4, 2)`` as ``(u, v)``; length defaults to ``length_px``."""
@@ -118,6 +122,8 @@ class Grasp:
             out["position_support_m"] = _list(self.position_support_m)
             out["yaw_support_rad"] = round(float(self.yaw_support_rad), 6)  # type: ignore[arg-type]
             out["centroid_distance_m"] = round(float(self.centroid_distance_m), 6)  # type: ignore[arg-type]
+        if self.ranking is not None:
+            out["ranking"] = self.ranking
         return out
 
 
@@ -145,6 +151,8 @@ class ObjectRegion:
     skeleton : (H, W) bool
     candidates : CandidateSet
         Every candidate of the active strategy, with its rejection reason.
+    ranking : RankingTerms, optional
+        The ranking terms and score of every valid candidate.
     """
 
     object_id: int
@@ -153,6 +161,7 @@ class ObjectRegion:
     centroid_uv: tuple[float, float]
     skeleton: np.ndarray
     candidates: CandidateSet
+    ranking: Any = None
 
     def rejection_counts(self) -> dict[str, int]:
         """How many candidates failed for each reason (``"valid"`` for those that passed)."""

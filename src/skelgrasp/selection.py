@@ -69,6 +69,12 @@ class CandidateSet(NamedTuple):
         Index into :data:`REASONS`; 0 means valid.
     centroid_distance_px : (N,) float64
         Distance from the centre to the object centroid.
+    run_lo_px, run_hi_px : (N,) float64
+        The object run along the closing line: its first and last sample, in pixels
+        from ``centres_uv`` along the closing direction (``run_lo_px <= 0``).
+    block_level : (N,) float64
+        Valid candidates: a cell of the ``level`` image at or below this blocks a finger
+        (the reference plus the clearance); NaN for the others.
     """
 
     centres_uv: np.ndarray
@@ -81,6 +87,9 @@ class CandidateSet(NamedTuple):
     grasp_depth_m: np.ndarray
     reason: np.ndarray
     centroid_distance_px: np.ndarray
+    run_lo_px: np.ndarray
+    run_hi_px: np.ndarray
+    block_level: np.ndarray
 
     @property
     def valid(self) -> np.ndarray:
@@ -213,7 +222,7 @@ def evaluate_candidates(
     clearance = np.array(
         [config.min_finger_clearance_m, config.finger_clearance_m, config.floor_margin_m]
     )
-    reason, run_lo, run_hi, surface_z, grasp_depth = test(
+    reason, run_lo, run_hi, surface_z, grasp_depth, block = test(
         centres, angles, reason, z0, length_px, breadth_px, thick_px, margin_px,
         np.ascontiguousarray(region, dtype=np.bool_), np.ascontiguousarray(depth, np.float32),
         np.ascontiguousarray(level, np.float32),
@@ -223,6 +232,7 @@ def evaluate_candidates(
     needed_px = np.minimum(run_hi - run_lo + 2 * margin_px, length_px)
     if config.finger_placement == "adaptive":
         shift = (run_lo + run_hi) / 2
+        run_lo, run_hi = run_lo - shift, run_hi - shift
         centres = centres + shift[:, None] * np.stack([np.cos(angles), np.sin(angles)], axis=1)
         # Re-centred across a gap (the two arms of a U): the fingers would close on
         # nothing in the middle. The centre must stay on the object.
@@ -246,6 +256,9 @@ def evaluate_candidates(
         grasp_depth_m=grasp_depth,
         reason=reason,
         centroid_distance_px=dist,
+        run_lo_px=run_lo,
+        run_hi_px=run_hi,
+        block_level=np.where(reason == 0, block, np.nan),
     )
 
 
@@ -325,7 +338,7 @@ def _test_rectangles_reference(
     too_shallow = sample_level <= (ref_z + clear)[:, None, None]
     collision = (finger_valid & too_shallow).any(axis=(1, 2))
     reason[(reason == 0) & collision] = REASONS.index("finger_collision")
-    return reason, run_lo, run_hi, surface_z, clear
+    return reason, run_lo, run_hi, surface_z, clear, ref_z + clear
 
 
 _CENTER_OFF = REASONS.index("center_off_object")
@@ -367,9 +380,10 @@ def _test_rectangles(
     top by ``clip(floor - top - floor_margin, min, max)``, where ``floor`` is the
     shallower of the two finger regions' deepest pixels.
 
-    Returns ``(reason, run_lo, run_hi, surface_z, clearance_used)``: the first rejection
-    reason, the object run along the closing line (first and last t, px), the top's
-    z-depth, and the clearance each candidate was tested with.
+    Returns ``(reason, run_lo, run_hi, surface_z, clearance_used, block_level)``: the
+    first rejection reason, the object run along the closing line (first and last t,
+    px), the top's z-depth, the clearance each candidate was tested with, and the level
+    at or below which a finger cell collides.
     """
     n = centres.shape[0]
     h, w = depth.shape
@@ -378,6 +392,7 @@ def _test_rectangles(
     run_hi = np.zeros(n)
     surface_z = z0.copy()
     used = np.full(n, clearance[1])
+    block = np.full(n, np.nan)
     center_off = _CENTER_OFF
     too_wide = _TOO_WIDE
     outside = _OUTSIDE
@@ -469,6 +484,7 @@ def _test_rectangles(
             clearance[0] if not np.isfinite(clear) else min(max(clear, clearance[0]), clearance[1])
         )
         used[i] = clear
+        block[i] = ref + clear
         for ti in range(
             max(-half_t, int(np.floor(outer_lo))), min(half_t, int(np.ceil(outer_hi))) + 1
         ):
@@ -485,7 +501,7 @@ def _test_rectangles(
                         hit = True
         if hit:
             reason[i] = collision
-    return reason, run_lo, run_hi, surface_z, used
+    return reason, run_lo, run_hi, surface_z, used, block
 
 
 # The same kernel on one thread (``prange`` runs as ``range``).
