@@ -293,7 +293,7 @@ def test_selection_kernel_matches_numpy_reference(demo, demo_detection_camera, p
         ok = fast.valid
         n_valid += int(ok.sum())
         for name in ("centres_uv", "opening_px", "opening_m", "surface_depth_m",
-                     "grasp_depth_m"):  # fmt: skip
+                     "grasp_depth_m", "run_lo_px", "run_hi_px", "block_level"):  # fmt: skip
             np.testing.assert_allclose(getattr(fast, name)[ok], getattr(slow, name)[ok])
     assert n_valid > 0
 

@@ -93,6 +93,29 @@ def add_detector_options(p: argparse.ArgumentParser) -> None:
                    "support frame")  # fmt: skip
     g.add_argument("--table-z-m", type=float,
                    help="with --cam-to-base: the support's height in the base frame")  # fmt: skip
+    add_ranking_options(g)
+
+
+def add_ranking_options(g) -> None:
+    """``--ranking`` and ``--weight`` (for ``detect``, the services and ``eval``)."""
+    g.add_argument("--ranking", choices=("geometric", "paper"),
+                   help="which valid candidate wins: measured geometry (default; the paper's "
+                   "nearest-the-centroid rule with --paper), or the paper's rule")  # fmt: skip
+    g.add_argument("--weight", action="append", default=[], metavar="TERM=W",
+                   help="weight of one geometric ranking term, e.g. antipodality_rad=2 "
+                   "(repeatable)")  # fmt: skip
+
+
+def ranking_changes(args: argparse.Namespace) -> dict[str, object]:
+    """The ``with_options`` changes of ``--ranking`` and ``--weight``."""
+    from .config import parse_weights
+
+    changes: dict[str, object] = {}
+    if args.ranking is not None:
+        changes["ranking__method"] = args.ranking
+    if args.weight:
+        changes["ranking__weights"] = tuple(p for text in args.weight for p in parse_weights(text))
+    return changes
 
 
 def config_from_args(args: argparse.Namespace):
@@ -109,6 +132,7 @@ def config_from_args(args: argparse.Namespace):
         "plan__cell_m": args.cell_m,
         "plan__table_z_m": args.table_z_m,
         "plan__workspace_box": None if args.workspace is None else parse_workspace(args.workspace),
+        **ranking_changes(args),
     }
     return config.with_options(**{k: v for k, v in changes.items() if v is not None})
 

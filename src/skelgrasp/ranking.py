@@ -25,9 +25,10 @@ Terms, per valid candidate (all in :class:`RankingTerms`; NaN for invalid ones):
     clearance test); the smaller side, searched up to ``free_margin_scale_m``.
 ``skeleton_angle_rad``
     Angle between the closing direction and the normal of the local skeleton line
-    (total least squares within ``CandidateConfig.fit_radius_px``) at the skeleton pixel
-    nearest the grasp centre. 0 for skeleton candidates by construction; it tells the
-    principal-axis candidates across a bend from those along an arm.
+    (total least squares over the skeleton pixels within ``CandidateConfig.fit_radius_px``
+    beyond the nearest one, around the grasp centre). Near 0 for skeleton candidates by
+    construction; it tells the principal-axis candidates across a bend from those
+    along an arm.
 
 Each term becomes a cost in [0, 1] (see :class:`~skelgrasp.config.RankingConfig`), and
 ``score = 1 - sum_k w_k c_k / sum_k w_k``: 1 is a perfect grasp. Ties go to the
@@ -43,9 +44,8 @@ from typing import Any, NamedTuple
 
 import cv2
 import numpy as np
-from scipy import ndimage
 
-from .candidates import _local_moments, line_angle_tls, wrap_angle
+from .candidates import line_angle_tls, wrap_angle
 from .config import RANKING_TERMS, CandidateConfig, GripperConfig, RankingConfig, SelectionConfig
 from .selection import CandidateSet
 
@@ -107,7 +107,7 @@ def _bilinear(image: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 def _outline_gradient(region: np.ndarray, sigma_px: float) -> tuple[np.ndarray, np.ndarray]:
     """``(d/du, d/dv)`` of the blurred region mask (points into the object)."""
-    blurred = cv2.GaussianBlur(region.astype(np.float32), (0, 0), sigma_px)
+    blurred = cv2.GaussianBlur(region.astype(np.float64), (0, 0), sigma_px)
     gv, gu = np.gradient(blurred.astype(np.float64))
     return gu, gv
 
@@ -125,15 +125,24 @@ def _crop(
     return (int(r0), int(c0)), region[r0:r1, c0:c1], skeleton[r0:r1, c0:c1]
 
 
-def _skeleton_normals(skeleton: np.ndarray, fit_radius_px: float) -> tuple[np.ndarray, np.ndarray]:
-    """Per pixel: the index of the nearest skeleton pixel (raster order) and, per skeleton
-    pixel, the direction normal to its local line (rad)."""
+def _skeleton_normals(
+    skeleton: np.ndarray, centres_uv: np.ndarray, fit_radius_px: float
+) -> np.ndarray:
+    """Per centre: the direction (rad) normal to the total-least-squares line of the
+    skeleton pixels within ``fit_radius_px`` of the skeleton pixel nearest it (all those
+    within the nearest distance plus the radius of the centre)."""
     rows, cols = np.nonzero(skeleton)
-    label = np.full(skeleton.shape, -1, dtype=np.int64)
-    label[rows, cols] = np.arange(len(rows))
-    _, (ir, ic) = ndimage.distance_transform_edt(~skeleton, return_indices=True)
-    normal = line_angle_tls(*_local_moments(skeleton, fit_radius_px)) + np.pi / 2
-    return label[ir, ic], normal
+    du = cols[None, :] - centres_uv[:, 0, None]  # (M, P)
+    dv = rows[None, :] - centres_uv[:, 1, None]
+    dist = np.hypot(du, dv)
+    near = dist <= dist.min(axis=1, keepdims=True) + fit_radius_px
+    cnt = near.sum(axis=1)
+    mu = np.where(near, du, 0).sum(axis=1) / cnt
+    mv = np.where(near, dv, 0).sum(axis=1) / cnt
+    eu = np.where(near, du - mu[:, None], 0)
+    ev = np.where(near, dv - mv[:, None], 0)
+    suu, svv, suv = (eu * eu).sum(axis=1), (ev * ev).sum(axis=1), (eu * ev).sum(axis=1)
+    return line_angle_tls(suu, svv, suv) + np.pi / 2
 
 
 def ranking_terms(
@@ -213,11 +222,8 @@ def ranking_terms(
                                              gripper, selection, config)  # fmt: skip
 
     if skel.any():
-        nearest, normal = _skeleton_normals(skel, candidates.fit_radius_px)
-        h, w = skel.shape
-        ci = np.clip(np.rint(c[:, 1]).astype(np.int64) - r0, 0, h - 1)
-        cj = np.clip(np.rint(c[:, 0]).astype(np.int64) - c0, 0, w - 1)
-        out["skeleton_angle_rad"][idx] = np.abs(wrap_angle(a - normal[nearest[ci, cj]]))
+        normal = _skeleton_normals(skel, c - [c0, r0], candidates.fit_radius_px)
+        out["skeleton_angle_rad"][idx] = np.abs(wrap_angle(a - normal))
     else:
         out["skeleton_angle_rad"][idx] = 0.0
     return RankingTerms(**out, score=score_terms(out, config))

@@ -11,6 +11,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+from ..cli import add_ranking_options, ranking_changes
 from ..cli import positive_float as _positive
 from ..errors import InputError
 
@@ -60,6 +61,7 @@ def _detector_options(p: argparse.ArgumentParser) -> None:
         metavar="GROUP.FIELD=VALUE",
         help="change one DetectorConfig field, e.g. boundary.radius_m=0.015 (repeatable)",
     )
+    add_ranking_options(g)
 
 
 def _output_options(p: argparse.ArgumentParser, default_out: str) -> None:
@@ -111,6 +113,7 @@ def _config(args: argparse.Namespace) -> Any:
     settings = dict(args.settings)
     if args.plan_in is not None:
         settings["plan_in"] = args.plan_in
+    settings.update(ranking_changes(args))
     try:
         return base.with_options(**settings)
     except (TypeError, AttributeError) as exc:

@@ -1,0 +1,339 @@
+"""The grasp ranking: known answers on hand-made regions, invariants, terms against a
+slow reference, bad input."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from skelgrasp.camera import Intrinsics
+from skelgrasp.candidates import pca_candidates, skeleton_candidates, wrap_angle
+from skelgrasp.cli import main
+from skelgrasp.config import (
+    RANKING_TERMS,
+    DetectorConfig,
+    GripperConfig,
+    RankingConfig,
+    SelectionConfig,
+    SkeletonConfig,
+)
+from skelgrasp.errors import InputError
+from skelgrasp.ranking import rank_order, ranking_terms
+from skelgrasp.region import region_centroid
+from skelgrasp.selection import evaluate_candidates
+from skelgrasp.skeleton import skeletonize
+
+PX_PER_M = 400.0  # a 2.5 mm height-map cell: the 10 cm opening spans 40 cells
+TOP, FLOOR = 9.95, 10.0  # depth-like levels: a 5 cm tall object on the floor
+
+
+def scene(boxes, size=(100, 100), extra=()):
+    """Region of the union of ``(r0, r1, c0, c1)`` boxes, and its depth-like level;
+    ``extra`` boxes are a neighbour of the same height, outside the region."""
+    region = np.zeros(size, dtype=bool)
+    for r0, r1, c0, c1 in boxes:
+        region[r0:r1, c0:c1] = True
+    level = np.where(region, TOP, FLOOR).astype(np.float32)
+    for r0, r1, c0, c1 in extra:
+        level[r0:r1, c0:c1] = TOP
+    return region, level
+
+
+def choose(region, level, method="geometric", selection=SelectionConfig()):
+    """Skeleton and principal-axis candidates, as the detector makes them; the winner's
+    index, the candidates and the terms."""
+    skel = skeletonize(region, SkeletonConfig())
+    c1, a1 = skeleton_candidates(skel)
+    c2, a2 = pca_candidates(region)
+    centres, angles = np.concatenate([c1, c2]), np.concatenate([a1, a2])
+    centroid = region_centroid(region)
+    h, w = region.shape
+    cands = evaluate_candidates(
+        centres, angles, region=region, depth=level, intrinsics=Intrinsics(1.0, 1.0, 0, 0, w, h),
+        centroid_uv=centroid, config=selection, px_per_m=PX_PER_M,
+    )  # fmt: skip
+    terms = ranking_terms(cands, region=region, skeleton=skel, level=level, centroid_uv=centroid,
+                          selection=selection)  # fmt: skip
+    order = rank_order(cands, terms, opening_weight=0.0, config=RankingConfig(method=method))
+    return int(order[0]), cands, terms
+
+
+L_SHAPE = [(20, 80, 20, 36), (64, 80, 20, 80)]  # 4 cm arms, 15 and 15 cm long
+
+
+def test_l_shape_paper_closes_along_an_arm_geometric_across_one():
+    region, level = scene(L_SHAPE)
+    i, cands, terms = choose(region, level, "paper")
+    # Nearest the centroid: a slanted grasp through the corner, at 80 % of the opening,
+    # fingers 70 degrees off the outline normal.
+    assert terms.width_fraction[i] > 0.75
+    assert terms.antipodality_rad[i] > 1.0
+    j, cands, terms = choose(region, level, "geometric")
+    # Across an arm, 4 cm wide: 40 % of the opening, square on.
+    assert terms.width_fraction[j] == pytest.approx(16 / 40)
+    assert terms.antipodality_rad[j] < 0.1
+    assert abs(math.cos(cands.angles_rad[j])) in (pytest.approx(0.0, abs=1e-9), 1.0)
+    assert terms.score[j] > terms.score[i]
+
+
+def test_rectangle_both_rules_agree():
+    region, level = scene([(30, 50, 20, 80)])
+    i, ci, _ = choose(region, level, "paper")
+    j, cj, terms = choose(region, level, "geometric")
+    # Across the bar's middle: the short side, square on.
+    assert ci.angles_rad[i] == cj.angles_rad[j] == -np.pi / 2
+    np.testing.assert_allclose(ci.centres_uv[i], cj.centres_uv[j], atol=1.0)
+    assert terms.antipodality_rad[j] == pytest.approx(0.0, abs=1e-9)
+    assert terms.width_fraction[j] == pytest.approx(20 / 40)
+
+
+def test_neighbour_beside_a_finger_costs_free_margin():
+    # A bar (rows 30-49) with a neighbour from row 62 below its middle. Closing across
+    # the bar, the lower finger's outer face lies 9.5 + 4 (margin) + 4.8 (thickness)
+    # cells below the centre row 39.5: at row 57.8. Rows 59-61 are free, row 62 blocks.
+    region, level = scene([(30, 50, 20, 80)], extra=[(62, 66, 45, 55)])
+    _, cands, terms = choose(region, level)
+    ok = cands.valid & (cands.angles_rad == -np.pi / 2)
+    near = ok & (np.abs(cands.centres_uv[:, 0] - 50) < 3)
+    far = ok & (cands.centres_uv[:, 0] < 35)
+    assert near.any() and far.any()
+    np.testing.assert_allclose(terms.free_margin_m[far], 0.02)  # searched 2 cm: all free
+    # Centres re-centred on row 39.5 have 3 free rows; those on row 39 (a half-cell
+    # rounding of the run) have their face at 57.3 and 4 free rows.
+    row = cands.centres_uv[near, 1]
+    assert set(row) <= {39.0, 39.5}
+    np.testing.assert_allclose(terms.free_margin_m[near], np.where(row == 39.5, 3, 4) / PX_PER_M)
+
+
+# -- invariants -----------------------------------------------------------------------------
+
+
+def evaluate(region, level, centres, angles, skel):
+    h, w = region.shape
+    centroid = region_centroid(region)
+    cands = evaluate_candidates(
+        centres, angles, region=region, depth=level, intrinsics=Intrinsics(1.0, 1.0, 0, 0, w, h),
+        centroid_uv=centroid, px_per_m=PX_PER_M,
+    )  # fmt: skip
+    terms = ranking_terms(cands, region=region, skeleton=skel, level=level, centroid_uv=centroid)
+    return cands, terms
+
+
+@settings(max_examples=12, deadline=None)
+@given(
+    arm=st.integers(8, 16),
+    long=st.integers(40, 70),
+    short=st.integers(24, 40),
+    k=st.integers(1, 3),
+)
+def test_rotating_the_scene_rotates_the_choice(arm, long, short, k):
+    # An L with a neighbour. Thinning is not rotation invariant, so the same candidates,
+    # turned with the scene, are ranked in both (the ranking is what is tested here).
+    boxes = [(10, 10 + long, 10, 10 + arm), (10 + long - arm, 10 + long, 10, 10 + short)]
+    region, level = scene(boxes, extra=[(10, 30, 10 + arm + 14, 10 + arm + 20)])
+    skel = skeletonize(region, SkeletonConfig())
+    c1, a1 = skeleton_candidates(skel)
+    c2, a2 = pca_candidates(region)
+    centres, angles = np.concatenate([c1, c2]), np.concatenate([a1, a2])
+    cands, terms = evaluate(region, level, centres, angles, skel)
+    # np.rot90 by one quarter: pixel (u, v) goes to (v, W - 1 - u), a direction turns
+    # by -pi/2.
+    rot_c, rot_a = centres.copy(), angles.copy()
+    for q in range(k):
+        width = region.shape[1] if q % 2 == 0 else region.shape[0]
+        rot_c = np.stack([rot_c[:, 1], width - 1 - rot_c[:, 0]], axis=1)
+        rot_a = wrap_angle(rot_a - np.pi / 2)
+    rot = [np.rot90(x, k).copy() for x in (region, level, skel)]
+    rc, rt = evaluate(rot[0], rot[1], rot_c, rot_a, rot[2])
+    # The validity test rounds half-pixels to even, which a quarter turn can change for
+    # a candidate or two: compare where both are valid.
+    both = rc.valid & cands.valid
+    assert both.sum() >= 0.9 * cands.valid.sum()
+    for t in (*RANKING_TERMS, "score"):
+        np.testing.assert_allclose(getattr(rt, t)[both], getattr(terms, t)[both], atol=1e-9)
+    keep = rc.reason.copy(), cands.reason.copy()
+    rc.reason[~both] = cands.reason[~both] = 1  # rank the common valid ones
+    order = rank_order(cands, terms, opening_weight=0.0, config=RankingConfig())
+    rot_order = rank_order(rc, rt, opening_weight=0.0, config=RankingConfig())
+    rc.reason[:], cands.reason[:] = keep
+    # The same winner, or one that ties with it on every key.
+    i, j = order[0], rot_order[0]
+    assert rt.score[j] == pytest.approx(terms.score[i], abs=1e-9)
+    assert rc.centroid_distance_px[j] == pytest.approx(cands.centroid_distance_px[i], abs=1e-9)
+
+
+def test_ranking_is_deterministic():
+    region, level = scene(L_SHAPE)
+    a = choose(region, level)
+    b = choose(region.copy(), level.copy())
+    assert a[0] == b[0]
+    np.testing.assert_array_equal(a[2].score, b[2].score)
+
+
+# -- terms against a slow reference -----------------------------------------------------------
+
+
+def _bilinear_scalar(image, u, v):
+    h, w = image.shape
+    total = 0.0
+    u0, v0 = math.floor(u), math.floor(v)
+    for uu, vv in ((u0, v0), (u0 + 1, v0), (u0, v0 + 1), (u0 + 1, v0 + 1)):
+        if 0 <= uu < w and 0 <= vv < h:
+            total += (1 - abs(u - uu)) * (1 - abs(v - vv)) * image[vv, uu]
+    return total
+
+
+def reference_terms(cands, i, region, skeleton, level, centroid, gripper, selection, config):
+    """Every term of candidate ``i``, one sample at a time."""
+    import cv2
+
+    cu, cv = cands.centres_uv[i]
+    a = cands.angles_rad[i]
+    d = (math.cos(a), math.sin(a))
+    e = (-math.sin(a), math.cos(a))
+    lo, hi = cands.run_lo_px[i], cands.run_hi_px[i]
+    along = cands.length_px[i] / gripper.max_opening_m
+    b = cands.breadth_px[i]
+    offsets = [s for s in range(-int(math.ceil(b / 2)), int(math.ceil(b / 2)) + 1) if abs(s) <= b / 2]
+    blurred = cv2.GaussianBlur(region.astype(np.float64), (0, 0), config.normal_sigma_px)
+    gv, gu = np.gradient(blurred.astype(np.float64))
+    angles = []
+    for t in (hi + 0.5, lo - 0.5):
+        nu = nv = 0.0
+        for s in offsets:
+            u, v = cu + t * d[0] + s * e[0], cv + t * d[1] + s * e[1]
+            nu += _bilinear_scalar(gu, u, v)
+            nv += _bilinear_scalar(gv, u, v)
+        norm = math.hypot(nu, nv)
+        angles.append(math.acos(min(abs(nu * d[0] + nv * d[1]) / norm, 1.0)))
+    out = {"antipodality_rad": max(angles)}
+    out["width_fraction"] = (hi - lo + 1) / along / gripper.max_opening_m
+    ends = [(cu + t * d[0], cv + t * d[1]) for t in np.linspace(lo - 0.5, hi + 0.5, 20001)]
+    out["centroid_distance_m"] = min(math.dist(p, centroid) for p in ends) / along
+    thick = gripper.finger_thickness_m * along
+    margin = selection.finger_margin_m * along
+    reach = math.ceil(config.free_margin_scale_m * along)
+    free = []
+    for face, sign in ((hi + margin + thick, 1), (lo - margin - thick, -1)):
+        k = 1
+        while k <= reach:
+            t = face + sign * k
+            cells = [(round(cv + t * d[1] + s * e[1]), round(cu + t * d[0] + s * e[0])) for s in offsets]
+            h, w = level.shape
+            if any(0 <= r < h and 0 <= c < w and 0 < level[r, c] <= cands.block_level[i]
+                   for r, c in cells):  # fmt: skip
+                break
+            k += 1
+        free.append(k - 1)
+    out["free_margin_m"] = min(free) / along
+    pixels = [(c, r) for r, c in zip(*np.nonzero(skeleton))]
+    nearest = min(math.dist(p, (cu, cv)) for p in pixels)
+    local = np.array([p for p in pixels if math.dist(p, (cu, cv)) <= nearest + 10.0], float)
+    spread = np.cov(local.T, bias=True) * len(local)  # central sums of squares
+    line = 0.5 * math.atan2(2 * spread[0, 1], spread[0, 0] - spread[1, 1])
+    out["skeleton_angle_rad"] = abs(float(wrap_angle(a - line - np.pi / 2)))
+    return out
+
+
+@pytest.mark.parametrize("boxes", [L_SHAPE, [(30, 50, 20, 80)], [(20, 36, 20, 80), (20, 80, 42, 58)]])
+def test_terms_match_the_reference(boxes):
+    region, level = scene(boxes, extra=[(85, 90, 10, 90)])
+    _, cands, terms = choose(region, level)
+    skel = skeletonize(region, SkeletonConfig())
+    centroid = region_centroid(region)
+    valid = np.flatnonzero(cands.valid)
+    assert len(valid) > 10
+    for i in valid[:: max(1, len(valid) // 25)]:
+        ref = reference_terms(cands, i, region, skel, level, centroid, GripperConfig(),
+                              SelectionConfig(), RankingConfig())  # fmt: skip
+        assert terms.antipodality_rad[i] == pytest.approx(ref["antipodality_rad"], abs=1e-7)
+        assert terms.width_fraction[i] == pytest.approx(ref["width_fraction"])
+        assert terms.centroid_distance_m[i] == pytest.approx(ref["centroid_distance_m"], abs=1e-5)
+        assert terms.free_margin_m[i] == pytest.approx(ref["free_margin_m"])
+        assert terms.skeleton_angle_rad[i] == pytest.approx(ref["skeleton_angle_rad"], abs=1e-7)
+    assert np.isnan(terms.score[~cands.valid]).all()
+
+
+def test_score_is_the_weighted_normalised_sum():
+    region, level = scene(L_SHAPE)
+    _, cands, terms = choose(region, level)
+    cfg = RankingConfig()
+    i = int(np.flatnonzero(cands.valid)[0])
+    costs = {
+        "antipodality_rad": min(terms.antipodality_rad[i] / (math.pi / 2), 1),
+        "width_fraction": min(terms.width_fraction[i], 1),
+        "centroid_distance_m": min(terms.centroid_distance_m[i] / cfg.centroid_scale_m, 1),
+        "free_margin_m": 1 - min(terms.free_margin_m[i] / cfg.free_margin_scale_m, 1),
+        "skeleton_angle_rad": min(terms.skeleton_angle_rad[i] / (math.pi / 2), 1),
+    }
+    weights = dict(cfg.weights)
+    expected = 1 - sum(weights[t] * costs[t] for t in RANKING_TERMS) / sum(weights.values())
+    assert terms.score[i] == pytest.approx(expected)
+
+
+# -- configuration and bad input --------------------------------------------------------------
+
+
+def test_weights_merge_over_the_defaults():
+    cfg = RankingConfig(weights="antipodality_rad=3,free_margin_m:0")
+    assert cfg.weight("antipodality_rad") == 3.0
+    assert cfg.weight("free_margin_m") == 0.0
+    assert cfg.weight("width_fraction") == RankingConfig().weight("width_fraction")
+    assert [t for t, _ in cfg.weights] == list(RANKING_TERMS)
+    assert RankingConfig(weights={"width_fraction": 2}).weight("width_fraction") == 2.0
+
+
+def test_paper_config_uses_the_paper_rule():
+    assert DetectorConfig.paper().ranking.method == "paper"
+    assert DetectorConfig().ranking.method == "geometric"
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        (dict(weights="grip=1"), "unknown ranking term 'grip'"),
+        (dict(weights={"width_fraction": -1.0}), "must be >= 0"),
+        (dict(weights="width_fraction=x"), "expected ranking weights"),
+        (dict(weights=dict.fromkeys(RANKING_TERMS, 0)), "all 0"),
+        (dict(method="best"), "ranking method must be one of"),
+        (dict(centroid_scale_m=0.0), "centroid_scale_m must be a positive"),
+    ],
+)
+def test_bad_ranking_config(kwargs, message):
+    with pytest.raises(InputError, match=message):
+        RankingConfig(**kwargs)
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--ranking", "best"], "invalid choice: 'best'"),
+        (["--weight", "grip=1"], "unknown ranking term 'grip'"),
+        (["--weight", "width_fraction=-2"], "must be >= 0"),
+    ],
+)
+def test_cli_bad_ranking(tmp_path, capsys, args, message):
+    depth = tmp_path / "d.npy"
+    np.save(depth, np.full((40, 40), 1.0, dtype=np.float32))
+    rc = main(["detect", "--depth", str(depth), "--fx", "300", "--fy", "300", "--cx", "20",
+               "--cy", "20", *args])  # fmt: skip
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert err.startswith("error: ") and message in err and err.count("\n") == 1
+
+
+def test_detect_json_records_the_ranking(demo):
+    from skelgrasp.detector import detect
+
+    det = detect(demo.depth, demo.intrinsics)
+    record = json.loads(json.dumps(det.grasps[0].to_dict()))["ranking"]
+    assert record["method"] == "geometric"
+    assert set(record["terms"]) == set(RANKING_TERMS)
+    assert 0.0 <= record["score"] <= 1.0
+    paper = detect(demo.depth, demo.intrinsics, config=DetectorConfig(ranking=RankingConfig("paper")))
+    assert paper.grasps[0].to_dict()["ranking"]["method"] == "paper"
