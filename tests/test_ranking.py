@@ -199,7 +199,9 @@ def reference_terms(cands, i, region, skeleton, level, centroid, gripper, select
     lo, hi = cands.run_lo_px[i], cands.run_hi_px[i]
     along = cands.length_px[i] / gripper.max_opening_m
     b = cands.breadth_px[i]
-    offsets = [s for s in range(-int(math.ceil(b / 2)), int(math.ceil(b / 2)) + 1) if abs(s) <= b / 2]
+    offsets = [
+        s for s in range(-int(math.ceil(b / 2)), int(math.ceil(b / 2)) + 1) if abs(s) <= b / 2
+    ]
     blurred = cv2.GaussianBlur(region.astype(np.float64), (0, 0), config.normal_sigma_px)
     gv, gu = np.gradient(blurred.astype(np.float64))
     angles = []
@@ -223,7 +225,9 @@ def reference_terms(cands, i, region, skeleton, level, centroid, gripper, select
         k = 1
         while k <= reach:
             t = face + sign * k
-            cells = [(round(cv + t * d[1] + s * e[1]), round(cu + t * d[0] + s * e[0])) for s in offsets]
+            cells = [
+                (round(cv + t * d[1] + s * e[1]), round(cu + t * d[0] + s * e[0])) for s in offsets
+            ]
             h, w = level.shape
             if any(0 <= r < h and 0 <= c < w and 0 < level[r, c] <= cands.block_level[i]
                    for r, c in cells):  # fmt: skip
@@ -240,7 +244,9 @@ def reference_terms(cands, i, region, skeleton, level, centroid, gripper, select
     return out
 
 
-@pytest.mark.parametrize("boxes", [L_SHAPE, [(30, 50, 20, 80)], [(20, 36, 20, 80), (20, 80, 42, 58)]])
+@pytest.mark.parametrize(
+    "boxes", [L_SHAPE, [(30, 50, 20, 80)], [(20, 36, 20, 80), (20, 80, 42, 58)]]
+)
 def test_terms_match_the_reference(boxes):
     region, level = scene(boxes, extra=[(85, 90, 10, 90)])
     _, cands, terms = choose(region, level)
@@ -335,5 +341,7 @@ def test_detect_json_records_the_ranking(demo):
     assert record["method"] == "geometric"
     assert set(record["terms"]) == set(RANKING_TERMS)
     assert 0.0 <= record["score"] <= 1.0
-    paper = detect(demo.depth, demo.intrinsics, config=DetectorConfig(ranking=RankingConfig("paper")))
+    paper = detect(
+        demo.depth, demo.intrinsics, config=DetectorConfig(ranking=RankingConfig("paper"))
+    )
     assert paper.grasps[0].to_dict()["ranking"]["method"] == "paper"

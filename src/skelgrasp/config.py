@@ -486,7 +486,9 @@ class RankingConfig:
         try:
             pairs = [(term, weight) for term, weight in given]
         except (TypeError, ValueError):
-            raise InputError(f"ranking weights must be (term, weight) pairs, got {given!r}") from None
+            raise InputError(
+                f"ranking weights must be (term, weight) pairs, got {given!r}"
+            ) from None
         for term, weight in pairs:
             if term not in RANKING_TERMS:
                 raise InputError(
@@ -495,7 +497,9 @@ class RankingConfig:
             if isinstance(weight, bool) or not (
                 isinstance(weight, (int, float)) and 0 <= weight < math.inf
             ):
-                raise InputError(f"ranking weight of {term} must be >= 0 and finite, got {weight!r}")
+                raise InputError(
+                    f"ranking weight of {term} must be >= 0 and finite, got {weight!r}"
+                )
             merged[term] = float(weight)
         if not any(merged.values()):
             raise InputError("ranking weights are all 0; give at least one a positive weight")

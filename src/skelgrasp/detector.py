@@ -257,8 +257,10 @@ def _best_grasps(
     """The first-ranked valid candidate of every object that has one, as a grasp."""
     grasps = []
     for obj in objects:
-        order = rank_order(obj.candidates, obj.ranking,
-                           opening_weight=config.selection.opening_weight, config=config.ranking)  # fmt: skip
+        weight = config.selection.opening_weight
+        order = rank_order(
+            obj.candidates, obj.ranking, opening_weight=weight, config=config.ranking
+        )
         if len(order):
             best = int(order[0])
             record = None if obj.ranking is None else ranking_record(

@@ -68,11 +68,17 @@ def _costs(terms: dict[str, np.ndarray], config: RankingConfig) -> dict[str, np.
     """Each term as a cost in [0, 1]."""
     margin = np.minimum(terms["free_margin_m"] / config.free_margin_scale_m, 1.0)
     return {
-        "antipodality_rad": np.minimum(terms["antipodality_rad"] / config.antipodality_scale_rad, 1),
+        "antipodality_rad": np.minimum(
+            terms["antipodality_rad"] / config.antipodality_scale_rad, 1
+        ),
         "width_fraction": np.minimum(terms["width_fraction"] / config.width_scale, 1.0),
-        "centroid_distance_m": np.minimum(terms["centroid_distance_m"] / config.centroid_scale_m, 1),
+        "centroid_distance_m": np.minimum(
+            terms["centroid_distance_m"] / config.centroid_scale_m, 1
+        ),
         "free_margin_m": 1.0 - margin,
-        "skeleton_angle_rad": np.minimum(terms["skeleton_angle_rad"] / config.skeleton_scale_rad, 1),
+        "skeleton_angle_rad": np.minimum(
+            terms["skeleton_angle_rad"] / config.skeleton_scale_rad, 1
+        ),
     }
 
 
@@ -80,7 +86,8 @@ def score_terms(terms: dict[str, np.ndarray], config: RankingConfig) -> np.ndarr
     """``1 - sum_k w_k c_k / sum_k w_k`` of the normalised costs ``c_k``."""
     costs = _costs(terms, config)
     total = sum(config.weight(t) for t in RANKING_TERMS)
-    return 1.0 - sum(config.weight(t) * costs[t] for t in RANKING_TERMS) / total
+    weighted = np.sum([config.weight(t) * costs[t] for t in RANKING_TERMS], axis=0)
+    return np.asarray(1.0 - weighted / total, dtype=np.float64)
 
 
 def _breadth_offsets(breadth_px: float) -> np.ndarray:
@@ -108,8 +115,8 @@ def _bilinear(image: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
 def _outline_gradient(region: np.ndarray, sigma_px: float) -> tuple[np.ndarray, np.ndarray]:
     """``(d/du, d/dv)`` of the blurred region mask (points into the object)."""
     blurred = cv2.GaussianBlur(region.astype(np.float64), (0, 0), sigma_px)
-    gv, gu = np.gradient(blurred.astype(np.float64))
-    return gu, gv
+    gv, gu = np.gradient(blurred)
+    return np.asarray(gu), np.asarray(gv)
 
 
 def _crop(
