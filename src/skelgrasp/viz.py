@@ -101,6 +101,18 @@ def draw_grasp(
     cv2.line(img, tuple(pts[3]), tuple(pts[0]), color, thickness + 1, cv2.LINE_AA)
 
 
+def _chosen_label(det: Detection) -> str:
+    """Panel 4's title: why the first grasp won (its ranking score and main terms)."""
+    if not det.grasps:
+        return f"4 no grasp: {det.reason}"
+    rank = det.grasps[0].ranking
+    if rank is None:
+        return "4 chosen grasps"
+    off_deg = np.degrees(rank["terms"]["antipodality_rad"])
+    width = 100 * rank["terms"]["width_fraction"]
+    return f"4 chosen; 1: score {rank['score']:.2f}, contacts {off_deg:.0f} deg, {width:.0f} % open"
+
+
 def _label(img: np.ndarray, text: str) -> None:
     cv2.rectangle(img, (0, 0), (img.shape[1], 22), (0, 0, 0), -1)
     cv2.putText(img, text, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1)
@@ -157,7 +169,7 @@ def stages_image(det: Detection, color: np.ndarray | None = None) -> np.ndarray:
         draw_grasp(p4, g.u_px, g.v_px, g.angle_rad, g.opening_px, g.breadth_px, _GREEN, thick)
         cv2.putText(p4, str(rank + 1), (int(g.u_px) + 6, int(g.v_px) - 6),
                     cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1)  # fmt: skip
-    _label(p4, "4 chosen grasps" if det.grasps else f"4 no grasp: {det.reason}")
+    _label(p4, _chosen_label(det))
     panels = [p1, p2, p3]
     if hm is not None:  # height-map panels at the image's height, aspect kept
         h = p4.shape[0]
