@@ -22,6 +22,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from dataclasses import replace
 
 import cv2
 import numpy as np
@@ -47,6 +48,7 @@ from .config import DetectorConfig
 from .contour import Loop, core_loops, find_loops, footprint_loops
 from .errors import InputError
 from .plan import HeightMap, Support, build_heightmap, find_support
+from .ranking import rank_order, ranking_record, ranking_terms
 from .region import loop_region, loop_window, region_centroid
 from .result import Detection, Grasp, ObjectRegion
 from .selection import REASONS, CandidateSet, evaluate_candidates
@@ -255,10 +257,29 @@ def _best_grasps(
     """The first-ranked valid candidate of every object that has one, as a grasp."""
     grasps = []
     for obj in objects:
-        order = obj.candidates.ranking(config.selection.opening_weight)
+        order = _ranked(obj, config)
         if len(order):
-            grasps.append(make(obj, int(order[0])))
+            grasps.append(_ranked_grasp(obj, int(order[0]), config, make))
     return grasps
+
+
+def _ranked(obj: ObjectRegion, config: DetectorConfig) -> np.ndarray:
+    """Indices of an object's valid candidates, best first, by ``config.ranking``."""
+    weight = config.selection.opening_weight
+    return rank_order(obj.candidates, obj.ranking, opening_weight=weight, config=config.ranking)
+
+
+def _ranked_grasp(
+    obj: ObjectRegion,
+    index: int,
+    config: DetectorConfig,
+    make: Callable[[ObjectRegion, int], Grasp],
+) -> Grasp:
+    """Candidate ``index`` of ``obj`` as a grasp, with its ranking record."""
+    record = None if obj.ranking is None else ranking_record(
+        obj.ranking, index, config.ranking.method
+    )  # fmt: skip
+    return replace(make(obj, index), ranking=record)
 
 
 def _check_workspace_mask(mask: object, shape: tuple[int, ...]) -> np.ndarray | None:
@@ -536,7 +557,13 @@ def _object(
             level=level,
             px_per_m=px_per_m,
         )
-    return ObjectRegion(object_id, loop, region, centroid, skeleton, cands)
+    with timer.stage("ranking"):
+        terms = ranking_terms(
+            cands, region=region, skeleton=skeleton, level=depth if level is None else level,
+            centroid_uv=centroid, gripper=config.gripper, selection=config.selection,
+            candidates=config.candidates, config=config.ranking,
+        )  # fmt: skip
+    return ObjectRegion(object_id, loop, region, centroid, skeleton, cands, terms)
 
 
 def _border_components(mask: np.ndarray, border_px: int) -> np.ndarray | None:
@@ -704,8 +731,8 @@ def grasps_of(
 ) -> Iterator[Grasp]:
     """Every valid candidate of one object as a grasp, best first.
 
-    The order is the object's ranking (``CandidateSet.ranking`` with
-    ``config.selection.opening_weight``, as :func:`detect` ranks), so the first grasp is
+    The order is the object's ranking (``config.ranking``: the geometric score, or the
+    paper's nearest-the-centroid rule, as :func:`detect` ranks), so the first grasp is
     the object's grasp in ``det.grasps``; the next ones are alternatives, e.g. for a
     robot whose first attempt failed. Grasps are built lazily, on either planning path.
 
@@ -736,11 +763,14 @@ def grasps_of(
         )
     cam_to_base = None if cam_to_base is None else check_transform(cam_to_base, "cam_to_base")
     obj = det.objects[object_id]
-    order = obj.candidates.ranking(config.selection.opening_weight)
     if det.plan_in == "support":
         hm, support = det.heightmap, det.support
-        return (
-            _make_grasp_on_support(obj, int(i), hm, support, det.intrinsics, cam_to_base, config)
-            for i in order
-        )
-    return (_make_grasp(obj, int(i), det.intrinsics, cam_to_base) for i in order)
+
+        def make(o: ObjectRegion, i: int) -> Grasp:
+            return _make_grasp_on_support(o, i, hm, support, det.intrinsics, cam_to_base, config)
+    else:
+
+        def make(o: ObjectRegion, i: int) -> Grasp:
+            return _make_grasp(o, i, det.intrinsics, cam_to_base)
+
+    return (_ranked_grasp(obj, int(i), config, make) for i in _ranked(obj, config))
