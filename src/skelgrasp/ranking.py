@@ -40,12 +40,13 @@ max_opening_m`` (the height map's cells, or ``f / z`` in the camera image).
 
 from __future__ import annotations
 
+import math
 from typing import Any, NamedTuple
 
 import cv2
+import numba as nb
 import numpy as np
 
-from .candidates import line_angle_tls, wrap_angle
 from .config import RANKING_TERMS, CandidateConfig, GripperConfig, RankingConfig, SelectionConfig
 from .selection import CandidateSet
 
@@ -97,59 +98,20 @@ def _breadth_offsets(breadth_px: float) -> np.ndarray:
     return s[np.abs(s) <= breadth_px / 2]
 
 
-def _bilinear(image: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """``image`` at fractional ``(u, v)``, 0 outside."""
-    h, w = image.shape
-    u0 = np.floor(u).astype(np.int64)
-    v0 = np.floor(v).astype(np.int64)
-    fu, fv = u - u0, v - v0
-    out = np.zeros(np.shape(u))
-    for du, dv, wt in ((0, 0, (1 - fu) * (1 - fv)), (1, 0, fu * (1 - fv)),
-                       (0, 1, (1 - fu) * fv), (1, 1, fu * fv)):  # fmt: skip
-        uu, vv = u0 + du, v0 + dv
-        inside = (uu >= 0) & (uu < w) & (vv >= 0) & (vv < h)
-        out += np.where(inside, wt * image[np.clip(vv, 0, h - 1), np.clip(uu, 0, w - 1)], 0.0)
-    return out
-
-
 def _outline_gradient(region: np.ndarray, sigma_px: float) -> tuple[np.ndarray, np.ndarray]:
     """``(d/du, d/dv)`` of the blurred region mask (points into the object)."""
     blurred = cv2.GaussianBlur(region.astype(np.float64), (0, 0), sigma_px)
     gv, gu = np.gradient(blurred)
-    return np.asarray(gu), np.asarray(gv)
+    return np.ascontiguousarray(gu), np.ascontiguousarray(gv)
 
 
-def _crop(
-    region: np.ndarray, skeleton: np.ndarray, pad: int
-) -> tuple[tuple[int, int], np.ndarray, np.ndarray]:
-    """``(row0, col0)`` and the region and skeleton in the region's box plus ``pad``."""
-    rows, cols = np.nonzero(region | skeleton)
-    if len(rows) == 0:
-        return (0, 0), region, skeleton
-    h, w = region.shape
-    r0, r1 = max(rows.min() - pad, 0), min(rows.max() + pad + 1, h)
-    c0, c1 = max(cols.min() - pad, 0), min(cols.max() + pad + 1, w)
-    return (int(r0), int(c0)), region[r0:r1, c0:c1], skeleton[r0:r1, c0:c1]
-
-
-def _skeleton_normals(
-    skeleton: np.ndarray, centres_uv: np.ndarray, fit_radius_px: float
-) -> np.ndarray:
-    """Per centre: the direction (rad) normal to the total-least-squares line of the
-    skeleton pixels within ``fit_radius_px`` of the skeleton pixel nearest it (all those
-    within the nearest distance plus the radius of the centre)."""
-    rows, cols = np.nonzero(skeleton)
-    du = cols[None, :] - centres_uv[:, 0, None]  # (M, P)
-    dv = rows[None, :] - centres_uv[:, 1, None]
-    dist = np.hypot(du, dv)
-    near = dist <= dist.min(axis=1, keepdims=True) + fit_radius_px
-    cnt = near.sum(axis=1)
-    mu = np.where(near, du, 0).sum(axis=1) / cnt
-    mv = np.where(near, dv, 0).sum(axis=1) / cnt
-    eu = np.where(near, du - mu[:, None], 0)
-    ev = np.where(near, dv - mv[:, None], 0)
-    suu, svv, suv = (eu * eu).sum(axis=1), (ev * ev).sum(axis=1), (eu * ev).sum(axis=1)
-    return line_angle_tls(suu, svv, suv) + np.pi / 2
+def _crop_box(region: np.ndarray, skeleton: np.ndarray, pad: int) -> tuple[int, int, int, int]:
+    """``(row0, row1, col0, col1)``: the region's and skeleton's box plus ``pad``."""
+    c, r, w, h = cv2.boundingRect((region | skeleton).astype(np.uint8))
+    rows, cols = region.shape
+    if w == 0:
+        return 0, rows, 0, cols
+    return max(r - pad, 0), min(r + h + pad, rows), max(c - pad, 0), min(c + w + pad, cols)
 
 
 def ranking_terms(
@@ -185,82 +147,159 @@ def ranking_terms(
     out = {t: nan.copy() for t in RANKING_TERMS}
     if len(idx) == 0:
         return RankingTerms(**out, score=nan.copy())
-    c = cands.centres_uv[idx]
-    a = cands.angles_rad[idx]
-    d = np.stack([np.cos(a), np.sin(a)], axis=1)
-    e = np.stack([-np.sin(a), np.cos(a)], axis=1)
-    lo, hi = cands.run_lo_px[idx], cands.run_hi_px[idx]
     along = cands.length_px[idx] / gripper.max_opening_m  # px per metre
-    s = _breadth_offsets(float(np.max(cands.breadth_px[idx])))
-    in_breadth = np.abs(s)[None, :] <= cands.breadth_px[idx, None] / 2  # (M, S)
-
-    def samples(t: np.ndarray, s_: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(u, v) of ``t`` px along and ``s_`` px across each candidate; ``t`` is
-        (M, ...) and broadcasts with ``s_``."""
-        shape = (-1,) + (1,) * (t.ndim - 1)
-        u = c[:, 0].reshape(shape) + t * d[:, 0].reshape(shape) + s_ * e[:, 0].reshape(shape)
-        v = c[:, 1].reshape(shape) + t * d[:, 1].reshape(shape) + s_ * e[:, 1].reshape(shape)
-        return u, v
-
-    # The blur and the nearest-skeleton search need only the object's box.
-    (r0, c0), part, skel = _crop(region, skeleton, int(np.ceil(4 * config.normal_sigma_px)) + 2)
-    gu, gv = _outline_gradient(part, config.normal_sigma_px)
-    worst = np.zeros(len(idx))
-    for t_contact in (hi + 0.5, lo - 0.5):
-        u, v = samples(t_contact[:, None], s[None, :])
-        nu = np.where(in_breadth, _bilinear(gu, u - c0, v - r0), 0.0).sum(axis=1)
-        nv = np.where(in_breadth, _bilinear(gv, u - c0, v - r0), 0.0).sum(axis=1)
-        norm = np.hypot(nu, nv)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            cos = np.abs(nu * d[:, 0] + nv * d[:, 1]) / norm
-        angle = np.where(norm > 1e-9, np.arccos(np.clip(cos, 0.0, 1.0)), np.pi / 2)
-        worst = np.maximum(worst, angle)
-    out["antipodality_rad"][idx] = worst
-
-    out["width_fraction"][idx] = (hi - lo + 1.0) / along / gripper.max_opening_m
-
-    # Centroid to the segment between the contacts.
-    rel = np.asarray(centroid_uv, dtype=np.float64)[None, :] - c
-    t_proj = np.clip(rel[:, 0] * d[:, 0] + rel[:, 1] * d[:, 1], lo - 0.5, hi + 0.5)
-    gap = rel - t_proj[:, None] * d
-    out["centroid_distance_m"][idx] = np.hypot(gap[:, 0], gap[:, 1]) / along
-
-    out["free_margin_m"][idx] = _free_margin(cands, idx, along, samples, s, in_breadth, level,
-                                             gripper, selection, config)  # fmt: skip
-
-    if skel.any():
-        normal = _skeleton_normals(skel, c - [c0, r0], candidates.fit_radius_px)
-        out["skeleton_angle_rad"][idx] = np.abs(wrap_angle(a - normal))
-    else:
-        out["skeleton_angle_rad"][idx] = 0.0
-    return RankingTerms(**out, score=score_terms(out, config))
-
-
-def _free_margin(cands, idx, along, samples, s, in_breadth, level, gripper, selection, config):
-    """Free distance (m) beyond the outer finger faces, the smaller side, capped."""
-    lo, hi = cands.run_lo_px[idx], cands.run_hi_px[idx]
     thick = gripper.finger_thickness_m * along
     if selection.finger_placement == "adaptive":
         margin = selection.finger_margin_m * along
-        outer_lo, outer_hi = lo - margin - thick, hi + margin + thick
+        outer_lo = cands.run_lo_px[idx] - margin - thick
+        outer_hi = cands.run_hi_px[idx] + margin + thick
     else:
         outer_lo, outer_hi = -cands.length_px[idx] / 2, cands.length_px[idx] / 2
-    reach = np.ceil(config.free_margin_scale_m * along)
-    k = np.arange(1, int(np.max(reach)) + 1, dtype=np.float64)
+    # The blur and the nearest-skeleton search need only the object's box.
+    r0, r1, c0, c1 = _crop_box(region, skeleton, int(np.ceil(4 * config.normal_sigma_px)) + 2)
+    gu, gv = _outline_gradient(region[r0:r1, c0:c1], config.normal_sigma_px)
+    skel_rows, skel_cols = np.nonzero(skeleton[r0:r1, c0:c1])
+    terms = _terms_kernel(
+        cands.centres_uv[idx], cands.angles_rad[idx], cands.run_lo_px[idx],
+        cands.run_hi_px[idx], along, cands.breadth_px[idx], outer_lo, outer_hi,
+        np.ceil(config.free_margin_scale_m * along), cands.block_level[idx],
+        np.asarray(centroid_uv, dtype=np.float64), gu, gv, np.ascontiguousarray(level),
+        float(c0), float(r0), skel_rows.astype(np.float64), skel_cols.astype(np.float64),
+        float(candidates.fit_radius_px), float(gripper.max_opening_m),
+    )  # fmt: skip
+    for name, values in zip(RANKING_TERMS, terms):
+        out[name][idx] = values
+    return RankingTerms(**out, score=score_terms(out, config))
+
+
+@nb.njit(cache=True, inline="always")
+def _bilinear_at(image, u, v):  # pragma: no cover
+    """``image`` at fractional ``(u, v)``, 0 outside."""
+    h, w = image.shape
+    u0 = math.floor(u)
+    v0 = math.floor(v)
+    fu = u - u0
+    fv = v - v0
+    total = 0.0
+    for du in range(2):
+        for dv in range(2):
+            uu = int(u0) + du
+            vv = int(v0) + dv
+            if 0 <= uu < w and 0 <= vv < h:
+                wt = (fu if du else 1.0 - fu) * (fv if dv else 1.0 - fv)
+                total += wt * image[vv, uu]
+    return total
+
+
+@nb.njit(cache=True, inline="always")
+def _wrap(angle):  # pragma: no cover
+    """An undirected angle wrapped to [-pi/2, pi/2), as ``candidates.wrap_angle``."""
+    return (angle + math.pi / 2) % math.pi - math.pi / 2
+
+
+@nb.njit(cache=True)
+def _terms_kernel(
+    centres, angles, run_lo, run_hi, along, breadth, outer_lo, outer_hi, reach, block,
+    centroid, gu, gv, level, c0, r0, skel_rows, skel_cols, fit_radius, opening,
+):  # pragma: no cover  # fmt: skip
+    """The five terms of each candidate (see the module), one candidate at a time.
+    ``gu``, ``gv`` and the skeleton's pixels are in the object's crop, at ``(c0, r0)``."""
+    m = centres.shape[0]
+    anti = np.empty(m)
+    width = np.empty(m)
+    cdist = np.empty(m)
+    free = np.empty(m)
+    skel_angle = np.zeros(m)
     h, w = level.shape
-    block = cands.block_level[idx]
-    free = []
-    for start, sign in ((outer_hi, 1.0), (outer_lo, -1.0)):
-        t = start[:, None] + sign * k[None, :]  # (M, K)
-        u, v = samples(t[:, :, None], s[None, None, :])
-        iu, iv = np.rint(u).astype(np.int64), np.rint(v).astype(np.int64)
-        inside = (iu >= 0) & (iu < w) & (iv >= 0) & (iv < h)
-        z = np.where(inside, level[np.clip(iv, 0, h - 1), np.clip(iu, 0, w - 1)], 0.0)
-        blocked = ((z > 0) & (z <= block[:, None, None]) & in_breadth[:, None, :]).any(axis=2)
-        blocked |= k[None, :] > reach[:, None]  # searched this far only
-        first = np.where(blocked.any(axis=1), np.argmax(blocked, axis=1), len(k))
-        free.append(np.minimum(first, reach))  # k = 1 is the first cell beyond the face
-    return np.minimum(free[0], free[1]) / along
+    for i in range(m):
+        cu, cv = centres[i, 0], centres[i, 1]
+        du, dv = math.cos(angles[i]), math.sin(angles[i])
+        eu, ev = -dv, du
+        half = int(math.ceil(breadth[i] / 2))
+        # Antipodality: the outline normal summed over the finger's breadth at each contact.
+        worst = 0.0
+        for side in range(2):
+            t = run_hi[i] + 0.5 if side == 0 else run_lo[i] - 0.5
+            nu = 0.0
+            nv = 0.0
+            for si in range(-half, half + 1):
+                s = float(si)
+                if abs(s) > breadth[i] / 2:
+                    continue
+                u = cu + t * du + s * eu - c0
+                v = cv + t * dv + s * ev - r0
+                nu += _bilinear_at(gu, u, v)
+                nv += _bilinear_at(gv, u, v)
+            # The angle between the normal's line and the closing line; atan2 stays
+            # exact near 0, where acos of the cosine would not.
+            if math.hypot(nu, nv) > 1e-9:
+                angle = math.atan2(abs(nu * dv - nv * du), abs(nu * du + nv * dv))
+            else:
+                angle = math.pi / 2
+            worst = max(worst, angle)
+        anti[i] = worst
+        width[i] = (run_hi[i] - run_lo[i] + 1.0) / along[i] / opening
+        # Centroid to the segment between the contacts.
+        ru, rv = centroid[0] - cu, centroid[1] - cv
+        tp = min(max(ru * du + rv * dv, run_lo[i] - 0.5), run_hi[i] + 0.5)
+        cdist[i] = math.hypot(ru - tp * du, rv - tp * dv) / along[i]
+        # Free space beyond each finger's outer face, the smaller side.
+        smaller = reach[i]
+        for side in range(2):
+            face = outer_hi[i] if side == 0 else outer_lo[i]
+            sign = 1.0 if side == 0 else -1.0
+            k = 1
+            while k <= reach[i]:
+                t = face + sign * k
+                hit = False
+                for si in range(-half, half + 1):
+                    s = float(si)
+                    if abs(s) > breadth[i] / 2:
+                        continue
+                    iu = int(np.rint(cu + t * du + s * eu))
+                    iv = int(np.rint(cv + t * dv + s * ev))
+                    if 0 <= iu < w and 0 <= iv < h:
+                        z = level[iv, iu]
+                        if z > 0 and z <= block[i]:
+                            hit = True
+                            break
+                if hit:
+                    break
+                k += 1
+            smaller = min(smaller, k - 1.0)
+        free[i] = smaller / along[i]
+        # The local skeleton line around the skeleton pixel nearest the centre.
+        p = skel_rows.shape[0]
+        if p == 0:
+            continue
+        ku, kv = cu - c0, cv - r0
+        nearest = np.inf
+        for j in range(p):
+            nearest = min(nearest, math.hypot(skel_cols[j] - ku, skel_rows[j] - kv))
+        cnt = 0.0
+        su = 0.0
+        sv = 0.0
+        for j in range(p):
+            a = skel_cols[j] - ku
+            b = skel_rows[j] - kv
+            if math.hypot(a, b) <= nearest + fit_radius:
+                cnt += 1.0
+                su += a
+                sv += b
+        mu, mv = su / cnt, sv / cnt
+        suu = 0.0
+        svv = 0.0
+        suv = 0.0
+        for j in range(p):
+            a = skel_cols[j] - ku
+            b = skel_rows[j] - kv
+            if math.hypot(a, b) <= nearest + fit_radius:
+                suu += (a - mu) * (a - mu)
+                svv += (b - mv) * (b - mv)
+                suv += (a - mu) * (b - mv)
+        line = _wrap(0.5 * math.atan2(2.0 * suv, max(suu, 0.0) - max(svv, 0.0)))
+        skel_angle[i] = abs(_wrap(angles[i] - (line + math.pi / 2)))
+    return anti, width, cdist, free, skel_angle
 
 
 def rank_order(cands: CandidateSet, terms: RankingTerms | None, *, opening_weight: float,
