@@ -107,7 +107,8 @@ def _outline_gradient(region: np.ndarray, sigma_px: float) -> tuple[np.ndarray, 
 
 def _crop_box(region: np.ndarray, skeleton: np.ndarray, pad: int) -> tuple[int, int, int, int]:
     """``(row0, row1, col0, col1)``: the region's and skeleton's box plus ``pad``."""
-    c, r, w, h = cv2.boundingRect((region | skeleton).astype(np.uint8))
+    box = region if (skeleton <= region).all() else region | skeleton
+    c, r, w, h = cv2.boundingRect(np.ascontiguousarray(box).view(np.uint8))
     rows, cols = region.shape
     if w == 0:
         return 0, rows, 0, cols
