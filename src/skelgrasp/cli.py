@@ -129,7 +129,10 @@ def _build_parser() -> _Parser:
     src.add_argument("--cloud", type=Path, help="unorganized cloud: .pcd, .ply, .npy (N x 3)")
     src.add_argument("--bag", type=Path, help="ROS 1 .bag or ROS 2 bag folder (sqlite3, mcap)")
     src.add_argument("--realsense", action="store_true", help="a live Intel RealSense camera")
-    det.add_argument("--color", type=Path, help="colour image for the picture")
+    det.add_argument(
+        "--color", type=Path,
+        help="colour image registered to the depth: for the picture and the colour edges",
+    )  # fmt: skip
     det.add_argument("--intrinsics", type=Path, help="JSON or gqcnn .intr file")
     for name in ("fx", "fy", "cx", "cy"):
         det.add_argument(f"--{name}", type=float)
@@ -254,7 +257,7 @@ def _run_demo(args: argparse.Namespace) -> int:
     scene = demo_scene(args.seed)
     det = detect(
         scene.depth, scene.intrinsics, config=config_from_args(args),
-        cam_to_base=scene.cam_to_world,
+        cam_to_base=scene.cam_to_world, color=scene.color[:, :, ::-1].copy(),
     )  # fmt: skip
     write_outputs(det, args.out / "grasp.json", args.out / "stages.png", scene.color)
     _print_grasp(det)
@@ -279,13 +282,17 @@ def _run_detect(args: argparse.Namespace) -> int:
             args.depth, intrinsics=intr, depth_scale=args.depth_scale, depth_kind=args.depth_kind
         )
         mask = None if args.workspace_mask is None else load_mask(args.workspace_mask, depth.shape)
-        det = detect(depth, intr, config=config, cam_to_base=cam_to_base, workspace_mask=mask)
+        color = load_color(args.color, depth.shape) if args.color else None
+        rgb = None if color is None else color[:, :, ::-1].copy()  # BGR -> RGB
+        det = detect(
+            depth, intr, config=config, cam_to_base=cam_to_base, workspace_mask=mask, color=rgb
+        )
     else:
         if args.workspace_mask is not None:
             raise InputError("--workspace-mask needs --depth (a cloud has no image grid)")
         intr = _intrinsics_from_args(args, None)
         det = detect_cloud(load_cloud(args.cloud), intr, config=config, cam_to_base=cam_to_base)
-    color = load_color(args.color, det.depth.shape) if args.color else None
+        color = load_color(args.color, det.depth.shape) if args.color else None
     write_outputs(det, args.json, args.viz, color)
     _print_grasp(det)
     return 0

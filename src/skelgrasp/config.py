@@ -18,6 +18,7 @@ __all__ = [
     "CandidateConfig",
     "CleanupConfig",
     "DetectorConfig",
+    "EdgeConfig",
     "GripperConfig",
     "LoopConfig",
     "RegionConfig",
@@ -502,6 +503,49 @@ def parse_workspace(text: str) -> tuple[float, float, float, float, float, float
 
 
 @dataclass(frozen=True)
+class EdgeConfig:
+    """Crease and colour edges that separate touching objects (ours; see
+    :mod:`skelgrasp.edges`). The paper's boundary score finds depth steps only.
+
+    Attributes
+    ----------
+    crease : bool
+        Cut the objects' footprint along creases: jumps of the surface normal.
+    crease_angle_rad : float
+        Least jump of the normal, radians, between the surface windows either side of a
+        cell (beyond the change one window further out) that makes a crease.
+    crease_window_m : float
+        Half-size of the window the surface normal is fitted over, metres (a height-map
+        cell count on the support path, pixels at the median depth in the camera path).
+    color : bool
+        Cut the footprint along colour edges when a colour image is given.
+    color_low, color_high : int
+        Canny hysteresis thresholds on the gradient (L2, 3x3 Sobel) of each Lab channel
+        of the 8-bit colour image.
+    color_blur_px : int
+        Half-size of the Gaussian blur before Canny, pixels (0: none).
+    """
+
+    crease: bool = True
+    crease_angle_rad: float = 0.35
+    crease_window_m: float = 0.005
+    color: bool = True
+    color_low: int = 40
+    color_high: int = 100
+    color_blur_px: int = 2
+
+    def __post_init__(self) -> None:
+        _check_positive(self, "crease_angle_rad", most=math.pi)
+        _check_positive(self, "crease_window_m", most=0.1)
+        _check_int(self, "color_low", "color_high", least=1)
+        _check_int(self, "color_blur_px", least=0)
+        if self.color_low > self.color_high:
+            raise InputError(
+                f"color_low ({self.color_low}) must not exceed color_high ({self.color_high})"
+            )
+
+
+@dataclass(frozen=True)
 class DetectorConfig:
     """All settings of the detector. ``DetectorConfig.paper()`` gives the literal paper.
 
@@ -522,6 +566,7 @@ class DetectorConfig:
     candidates: CandidateConfig = field(default_factory=CandidateConfig)
     selection: SelectionConfig = field(default_factory=SelectionConfig)
     plan: PlanConfig = field(default_factory=PlanConfig)
+    edges: EdgeConfig = field(default_factory=EdgeConfig)
 
     def __post_init__(self) -> None:
         _check_choice("strategy", self.strategy, STRATEGIES)
@@ -533,11 +578,13 @@ class DetectorConfig:
     def paper(cls, strategy: str = "skeleton") -> DetectorConfig:
         """The method as printed: exact score everywhere, no cleanup, no support stage,
         flood fill, morphological skeleton, eq. (10) literally, fingers at the maximum
-        opening, a fixed 3 cm clearance from the centroid, planned in the camera image."""
+        opening, a fixed 3 cm clearance from the centroid, planned in the camera image,
+        no crease or colour edges."""
         return cls(
             strategy=strategy,
             plan_in="camera",
             boundary=BoundaryConfig(method="exact"),
+            edges=EdgeConfig(crease=False, color=False),
             cleanup=CleanupConfig(enabled=False),
             support=SupportConfig(enabled=False),
             region=RegionConfig(method="flood", border_px=0),

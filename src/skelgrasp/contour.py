@@ -30,6 +30,7 @@ from .config import LoopConfig
 from .skeleton import thin
 
 __all__ = [
+    "Core",
     "Loop",
     "core_loops",
     "find_loops",
@@ -314,6 +315,25 @@ def find_loops(
     return loops, curves
 
 
+class Core(NamedTuple):
+    """One object of a footprint, from :func:`core_loops`.
+
+    Attributes
+    ----------
+    loop : Loop
+        The outer contour of its cells.
+    region : (H, W) bool
+        Its cells.
+    split : bool
+        True when the ``cut`` curves (crease or colour edges) split it from an object it
+        touches at about the same height.
+    """
+
+    loop: Loop
+    region: np.ndarray
+    split: bool
+
+
 def core_loops(
     footprint: np.ndarray,
     height: np.ndarray,
@@ -322,27 +342,38 @@ def core_loops(
     *,
     jump_m: float,
     min_core_px: int,
-) -> list[tuple[Loop, np.ndarray]]:
+    cut: np.ndarray | None = None,
+) -> list[Core]:
     """Objects of a footprint split where one meets a higher one (ours, support planning).
 
     In a pile the footprint is one component, and the walk closes few loops through the
     network of boundary curves. Where an object lies against a higher one, its cells
     next to the step have a neighbour (within two cells) higher by more than ``jump_m``;
     without them the footprint falls apart into one core per object. An object on its
-    own keeps its whole top; objects that touch at the same height stay one. Each core
-    then takes back the cut cells within three cells that lie nearer to it than to any
-    other core. Returns ``(loop, region)`` pairs: the outer contour of each grown core,
-    and its cells.
+    own keeps its whole top; objects that touch at the same height stay one, unless the
+    ``cut`` cells (one-cell curves of crease or colour edges, :mod:`skelgrasp.edges`)
+    run between them. Each core then takes back the cut cells within three cells that
+    lie nearer to it than to any other core. Returns the grown cores: the outer contour
+    of each, its cells, and whether ``cut`` split it from another core.
     """
     top = np.where(known, height, np.float32(-1e3)).astype(np.float32)
     higher = cv2.dilate(top, np.ones((5, 5), np.uint8)) > top + jump_m
-    cores = (footprint & ~higher).astype(np.uint8)
+    uncut = footprint & ~higher
+    cores = (uncut if cut is None else uncut & ~cut).astype(np.uint8)
     n, labels, stats, _ = cv2.connectedComponentsWithStats(cores, connectivity=4)
     keep = stats[:, cv2.CC_STAT_AREA] >= min_core_px
     keep[0] = False
     if not keep.any():
         return []
     labels = np.where(keep[labels], labels, 0)
+    split = np.zeros(n, dtype=bool)
+    if cut is not None:
+        # Kept cores that lie in one component of the footprint without the cut.
+        _, parents = cv2.connectedComponents(uncut.astype(np.uint8), connectivity=4)
+        first = np.zeros(n, dtype=np.int64)
+        first[labels.ravel()] = parents.ravel()  # any cell's parent: a core has one
+        counts = np.bincount(first[keep], minlength=int(parents.max()) + 1)
+        split = keep & (counts[first] > 1)
     # The cut band (an object's own side walls seen obliquely, the low side of a step)
     # goes back to the nearest core, so that a region reaches its object's edge.
     dist, (ir, ic) = ndimage.distance_transform_edt(labels == 0, return_indices=True)
@@ -355,5 +386,5 @@ def core_loops(
         region[window] = grown[window] == label
         loops = footprint_loops(region, depth, LoopConfig(min_loop_points=1))
         if loops:
-            out.append((loops[0], region))
+            out.append(Core(loops[0], region, bool(split[label])))
     return out

@@ -45,6 +45,7 @@ from .candidates import centroid_candidates, pca_candidates, skeleton_candidates
 from .cleanup import clean_boundary, inside_view
 from .config import DetectorConfig
 from .contour import Loop, core_loops, find_loops, footprint_loops
+from .edges import check_color, heightmap_edges, image_edges
 from .errors import InputError
 from .plan import HeightMap, Support, build_heightmap, find_support
 from .region import loop_region, loop_window, region_centroid
@@ -80,6 +81,7 @@ def detect(
     config: DetectorConfig = DetectorConfig(),
     cam_to_base: np.ndarray | None = None,
     workspace_mask: np.ndarray | None = None,
+    color: np.ndarray | None = None,
 ) -> Detection:
     """Detect top-down grasps in one z-depth image.
 
@@ -97,6 +99,9 @@ def detect(
     workspace_mask : (H, W) bool array, optional
         Support planning: image pixels that belong to the workspace (as GraspNet's
         ``workspace_mask.png``).
+    color : (H, W, 3) uint8 array, optional
+        RGB image registered to the depth, for the colour edges (``config.edges.color``);
+        another size with the same aspect ratio is resized to the depth's.
 
     Returns
     -------
@@ -107,7 +112,8 @@ def detect(
     Raises
     ------
     InputError
-        On a bad depth image, a size mismatch, a bad transform or workspace mask, or
+        On a bad depth image, a size mismatch, a bad transform, workspace mask or
+        colour image, or
         (support planning) a scene where no support plane is found.
     """
     timer = _Timer()
@@ -115,8 +121,11 @@ def detect(
     depth = check_depth(depth, intrinsics)
     cam_to_base = None if cam_to_base is None else check_transform(cam_to_base, "cam_to_base")
     mask = _check_workspace_mask(workspace_mask, depth.shape)
+    rgb = None if color is None else check_color(color, depth.shape)
     if config.plan_in == "support":
-        return _detect_on_support(depth, intrinsics, config, cam_to_base, mask, timer, start)
+        return _detect_on_support(
+            depth, intrinsics, config, cam_to_base, mask, timer, start, rgb
+        )
     with timer.stage("boundary"):
         if config.boundary.method == "exact":
             score, _ = boundary_score(depth, intrinsics, radius_m=config.boundary.radius_m)
@@ -127,7 +136,7 @@ def detect(
                 radius_m=config.boundary.radius_m,
                 threshold=config.boundary.threshold,
             )
-    return _detect_from_score(depth, intrinsics, score, config, cam_to_base, timer, start)
+    return _detect_from_score(depth, intrinsics, score, config, cam_to_base, timer, start, rgb)
 
 
 def detect_cloud(
@@ -194,6 +203,7 @@ def _detect_from_score(
     cam_to_base: np.ndarray | None,
     timer: _Timer,
     start: float,
+    color: np.ndarray | None = None,
 ) -> Detection:
     points_cam = points_from_depth(depth, intrinsics)
     median_z = float(np.median(depth[depth > 0]))  # sizes the support and layer windows
@@ -213,6 +223,17 @@ def _detect_from_score(
                 if config.selection.clearance_along == "support":
                     # Clearance in height above the support: depth-like, larger = lower.
                     level = np.where(depth > 0, _LEVEL_TOP_M - height, 0).astype(np.float32)
+    if _wants_edges(config, color):
+        with timer.stage("edges"):
+            # Edges between touching objects join the boundary and cut the footprint.
+            half = pixels_for(config.edges.crease_window_m, intrinsics.fx, median_z, most_px=8)
+            edges = image_edges(
+                points_cam, depth > 0 if above is None else above,
+                half_px=max(1, round(half)), config=config.edges, color=color,
+            )  # fmt: skip
+            boundary = boundary | edges
+            if above is not None:
+                above = above & ~cv2.dilate(edges.astype(np.uint8), _CROSS).astype(bool)
     with timer.stage("loops"):
         loops, curves = find_loops(
             boundary,
@@ -282,6 +303,7 @@ def _detect_on_support(
     workspace_mask: np.ndarray | None,
     timer: _Timer,
     start: float,
+    color: np.ndarray | None = None,
 ) -> Detection:
     """The stages on a height map over the support (see the module docstring)."""
     plan = config.plan
@@ -319,6 +341,13 @@ def _detect_on_support(
         # from the support): the workspace stops short of both by its wall margin.
         edge = ~_inside_grid(hm.shape, int(np.ceil(plan.wall_margin_m / cell)) + 3)
         cut = _components_touching(footprint, hm.border | edge)
+    edges = None
+    if _wants_edges(config, color) and footprint.any():
+        with timer.stage("edges"):
+            edges = heightmap_edges(
+                hm.height_m, hm.known, hm.source_px, footprint, cell_m=cell,
+                config=config.edges, color=color,
+            )  # fmt: skip
     rows, cols = hm.shape
     points_g = np.empty((rows, cols, 3), dtype=np.float32)
     points_g[:, :, 0] = np.arange(cols, dtype=np.float32)[None, :] * np.float32(cell)
@@ -331,14 +360,19 @@ def _detect_on_support(
             )
             cores = core_loops(
                 footprint, hm.height_m, hm.known, depth_g, jump_m=config.loops.layer_jump_m,
-                min_core_px=config.region.min_region_px,
+                min_core_px=config.region.min_region_px, cut=edges,
             )  # fmt: skip
             outlines = footprint_loops(footprint, depth_g, config.loops)
         with timer.stage("regions"):
-            # Walked loops and cores by height, highest first; a whole footprint only
-            # fills in what they left.
+            # Cores that edges split from a neighbour first (a walked loop would hold
+            # both), then walked loops and cores by height, highest first; a whole
+            # footprint only fills in what they left.
+            by_height = lambda pair: pair[0].start_depth_m  # noqa: E731
             given: list[tuple[Loop, np.ndarray | None]] = [(lp, None) for lp in walked]
-            given = sorted([*given, *cores], key=lambda pair: pair[0].start_depth_m)
+            given += [(c.loop, c.region) for c in cores if not c.split]
+            given = sorted(
+                [(c.loop, c.region) for c in cores if c.split], key=by_height
+            ) + sorted(given, key=by_height)
             given += sorted(((lp, None) for lp in outlines), key=lambda p: p[0].start_depth_m)
             loops = [lp for lp, _ in given]
             accepted = _accept_regions(
@@ -386,6 +420,13 @@ def _detect_on_support(
 
 
 _EDGE_BAND_CELLS = 3  # a rim loop runs this far inside its object's edge, at most
+
+
+_CROSS = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
+
+
+def _wants_edges(config: DetectorConfig, color: np.ndarray | None) -> bool:
+    return config.edges.crease or (config.edges.color and color is not None)
 
 
 def _reach_the_edges(

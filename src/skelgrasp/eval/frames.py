@@ -228,12 +228,15 @@ def evaluate_frame(
 ) -> tuple[FrameResult, Any]:
     """Detect on one frame; return its metrics and the :class:`~skelgrasp.Detection`."""
     from ..detector import detect
-    from ..io import load_depth
+    from ..io import load_color, load_depth
 
     depth = load_depth(frame.depth_path, intrinsics=intrinsics, depth_scale=depth_scale)
     mask = None if frame.segmask_path is None else load_segmask(frame.segmask_path, depth.shape)
+    rgb = None
+    if frame.color_path is not None and config.edges.color:  # BGR -> RGB, for colour edges
+        rgb = load_color(frame.color_path, depth.shape, quiet=True)[:, :, ::-1].copy()
     start = time.perf_counter()
-    det = detect(depth, intrinsics, config=config)
+    det = detect(depth, intrinsics, config=config, color=rgb)
     ms = (time.perf_counter() - start) * 1e3
     g = det.best
     if g is None:

@@ -238,7 +238,8 @@ def run_round(
             np.random.SeedSequence([seed, round_index, len(attempts), 7]).generate_state(1)[0]
         )  # noqa: E501
         depth = kinect_noise(exact, cam, noise_seed)
-        det = detect(depth, intr, config=detector, cam_to_base=cam.cam_to_world)
+        rgb = scene.render_rgb() if detector.edges.color else None  # for colour edges
+        det = detect(depth, intr, config=detector, cam_to_base=cam.cam_to_world, color=rgb)
         if not det.grasps:
             end = f"no grasp: {det.reason}"
             break
