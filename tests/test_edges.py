@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
+from scipy import ndimage
 
 from skelgrasp import DetectorConfig, Intrinsics, detect
 from skelgrasp.cli import main
@@ -31,7 +32,7 @@ from skelgrasp.synthetic import _colour, _march
 
 INTR = Intrinsics(525.0, 525.0, 319.5, 239.5, 640, 480)
 CAM_H = 0.8
-TILT = math.tan(math.radians(20))
+TILT = math.tan(math.radians(35))  # two tops meet at 70 degrees, 1.22 rad
 OFF = DetectorConfig().with_options(edges__crease=False, edges__color=False)
 CREASE = DetectorConfig().with_options(edges__crease=True, edges__color=False)
 BOTH = DetectorConfig().with_options(edges__crease=True, edges__color=True)
@@ -134,7 +135,7 @@ def _profile_jump(profile_m, cell=0.0025):
 def test_a_valley_is_a_crease_a_ridge_and_a_cylinder_are_not():
     x = (np.arange(61) - 30) * 0.0025
     valley = _profile_jump(0.03 + TILT * np.abs(x))
-    assert valley[30] == pytest.approx(2 * math.radians(20), abs=0.05)
+    assert valley[30] == pytest.approx(2 * math.radians(35), abs=0.05)
     assert valley[:20].max() < 1e-3 and valley[41:].max() < 1e-3  # planes either side
     ridge = _profile_jump(0.05 - TILT * np.abs(x))
     assert ridge.max() < 1e-3  # convex: an object's own ridge
@@ -172,7 +173,7 @@ def test_colour_edges_follow_a_colour_change_of_equal_grey():
     img = np.zeros((20, 30, 3), np.uint8)
     img[:, :15] = (200, 60, 60)
     img[:, 15:] = (60, 130, 60)  # about the same grey, another hue
-    edges = color_edges(img, EdgeConfig())
+    edges = color_edges(img, EdgeConfig(color_low=40, color_high=100))
     assert edges[:, 13:17].any(axis=1)[3:-3].all()
     assert not edges[:, :10].any() and not edges[:, 20:].any()
 
@@ -185,8 +186,11 @@ def test_only_curves_that_reach_the_outline_cut_the_footprint():
     label = np.zeros_like(footprint)
     label[12:18, 9:14] = True
     label[13:17, 10:13] = False  # a printed ring inside the object
-    cut = separating_edges(across | label, footprint, reach_px=3)
-    assert not cut[label].any()
+    crack = np.zeros_like(footprint)
+    crack[5:15, 30] = True  # from the outline into the object, and no further
+    outline = footprint & ~ndimage.binary_erosion(footprint)  # as an object's colour edge
+    cut = separating_edges(across | label | crack | outline, footprint, reach_px=3)
+    assert not cut[label].any() and not cut[8:15, 30].any()
     assert cut[5:25, 20].all()  # closed up to the outline
     assert not cut[~footprint].any()
 
@@ -232,8 +236,9 @@ def test_two_tops_meeting_in_a_valley_are_two_objects_with_crease_edges():
     assert n_objects(V_GROOVE, OFF, grey=True)[0] == 1
     count, det = n_objects(V_GROOVE, CREASE, with_color=False)
     assert count == 2
-    xs = sorted(float(g.position_base_m[0]) for g in det.grasps)
-    assert xs[0] < -0.01 and xs[1] > 0.01
+    left, right = sorted(det.objects, key=lambda obj: obj.centroid_uv[0])
+    assert left.centroid_uv[0] < right.centroid_uv[0] - 10  # cells: 2.5 cm apart at least
+    assert det.grasps and all(abs(float(g.position_base_m[0])) > 0.01 for g in det.grasps)
 
 
 def test_one_object_is_not_split():

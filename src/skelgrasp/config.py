@@ -527,11 +527,11 @@ class EdgeConfig:
     """
 
     crease: bool = True
-    crease_angle_rad: float = 0.35
+    crease_angle_rad: float = 1.0
     crease_window_m: float = 0.005
     color: bool = True
-    color_low: int = 40
-    color_high: int = 100
+    color_low: int = 150
+    color_high: int = 250
     color_blur_px: int = 2
 
     def __post_init__(self) -> None:

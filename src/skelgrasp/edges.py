@@ -17,8 +17,8 @@ skeleton puts the grasp on their junction. Two more cues can separate them:
 
 Edges are kept only inside the objects' footprint, thinned to one-cell curves (which
 block every 4-connected path across them), and only the edge curves that reach the
-footprint's outline (or a cut) are kept: a printed label or a texture inside an object
-closes no cut between objects and is dropped. :func:`skelgrasp.contour.core_loops` then
+footprint's outline in two places (a cut across it) are kept: a printed label or a
+texture inside an object closes no cut between objects and is dropped. :func:`skelgrasp.contour.core_loops` then
 cuts the footprint along the kept curves.
 """
 
@@ -122,28 +122,31 @@ def normals_from_cloud(points_cam: np.ndarray, *, half_px: int) -> tuple[np.ndar
     """
     k = int(half_px)
     size = 2 * k + 1
+    s = k + 1
     valid_px = points_cam[:, :, 2] > 0
     kernel = np.ones((size, size), np.uint8)
     full = cv2.erode(valid_px.astype(np.uint8), kernel, borderValue=0).astype(bool)
-    mean = cv2.blur(points_cam.astype(np.float32), (size, size), borderType=cv2.BORDER_CONSTANT)
-    s = k + 1
-    h, w = full.shape
-    du = np.zeros_like(mean)
-    dv = np.zeros_like(mean)
-    du[:, s:-s] = mean[:, 2 * s :] - mean[:, : -2 * s]
-    dv[s:-s] = mean[2 * s :] - mean[: -2 * s]
     valid = np.zeros_like(full)
     valid[s:-s, s:-s] = (
         full[s:-s, 2 * s :] & full[s:-s, : -2 * s] & full[2 * s :, s:-s] & full[: -2 * s, s:-s]
     )
     valid &= valid_px
-    normals = np.cross(du, dv)
-    length = np.sqrt((normals * normals).sum(axis=-1, keepdims=True))
-    valid &= length[:, :, 0] > 0
-    normals = normals / np.where(length > 0, length, 1)
-    normals *= np.where(normals[:, :, 2:] > 0, -1, 1).astype(np.float32)
-    normals[~valid] = 0
-    return normals.astype(np.float32), valid
+    mean = cv2.blur(points_cam.astype(np.float32), (size, size), borderType=cv2.BORDER_CONSTANT)
+    # Differences of the averaged points along the row (du) and the column (dv).
+    du = np.zeros_like(mean)
+    dv = np.zeros_like(mean)
+    du[:, s:-s] = mean[:, 2 * s :] - mean[:, : -2 * s]
+    dv[s:-s] = mean[2 * s :] - mean[: -2 * s]
+    ux, uy, uz = du[:, :, 0], du[:, :, 1], du[:, :, 2]
+    vx, vy, vz = dv[:, :, 0], dv[:, :, 1], dv[:, :, 2]
+    nx, ny, nz = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
+    length = np.sqrt(nx * nx + ny * ny + nz * nz)
+    valid &= length > 0
+    # Towards the camera: the normal's z is negative.
+    sign = np.where(nz > 0, -1, 1)
+    scale = np.where(valid, sign / np.where(length > 0, length, 1), 0).astype(np.float32)
+    normals = np.stack([nx * scale, ny * scale, nz * scale], axis=-1)
+    return normals, valid
 
 
 @nb.njit(cache=True)
@@ -271,19 +274,30 @@ def separating_edges(edges: np.ndarray, footprint: np.ndarray, *, reach_px: int)
 
     ``edges`` is restricted to ``footprint`` and thinned to one-cell curves; a curve
     (8-connected component) is kept when it comes within ``reach_px`` of a cell outside
-    the footprint: a curve wholly inside an object (a printed label, a texture) closes
-    no cut and is dropped. Near the footprint's outline a crease fades (the normals'
-    windows reach over the object's edge), so the footprint cells within ``reach_px`` of
-    both a kept curve and the outside join the cut, closing the gap to the outline.
+    the footprint in two separate places, as a cut across the footprint does: a curve
+    wholly inside an object (a printed label, a texture), or one that meets the outline
+    once (a crack), is dropped. Only the curves' parts farther than ``reach_px`` from
+    the outside count, so that edges along the outline do not join them all into one.
+    Near the outline a crease fades (the normals' windows reach over the object's
+    edge), so the footprint cells within ``reach_px`` of both a kept curve and the
+    outside join the cut, closing the gap to the outline.
     """
     curves = thin(edges & footprint)
     if not curves.any():
         return curves
     square = np.ones((2 * reach_px + 1, 2 * reach_px + 1), np.uint8)
     outside = cv2.dilate((~footprint).astype(np.uint8), square, borderValue=1).astype(bool)
-    n, labels = cv2.connectedComponents(curves.astype(np.uint8), connectivity=8)
-    reaching = np.zeros(n, dtype=bool)
-    reaching[labels[curves & outside]] = True
+    # Edges along the outline itself (an object's colour against the table, the foot of
+    # its walls) would join every curve into one: only the curves inside the band count.
+    inner = curves & ~outside
+    n, labels = cv2.connectedComponents(inner.astype(np.uint8), connectivity=8)
+    # A curve that runs across the footprint meets the band at both its ends: two
+    # separate clusters of band cells beside it.
+    beside = cv2.dilate(labels.astype(np.float32), np.ones((3, 3), np.uint8)).astype(np.int64)
+    touch = footprint & outside & (beside > 0)
+    _, places = cv2.connectedComponents(touch.astype(np.uint8), connectivity=8)
+    pairs = np.unique(np.stack([beside[touch], places[touch]]), axis=1)
+    reaching = np.bincount(pairs[0], minlength=n) >= 2
     reaching[0] = False
     kept = reaching[labels]
     near_kept = cv2.dilate(kept.astype(np.uint8), square).astype(bool)
