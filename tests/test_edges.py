@@ -274,3 +274,13 @@ def test_cli_passes_the_colour_and_refuses_one_of_another_view(tmp_path, capsys)
     assert main([*base, "--color", str(tmp_path / "wide.png")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("error: ") and "aspect" in err[0]
+
+
+def test_camera_path_splits_the_touching_boxes_by_colour_and_keeps_one_cylinder():
+    camera = BOTH.with_options(plan_in="camera")
+    assert n_objects(TWO_BOXES, OFF.with_options(plan_in="camera"))[0] == 1
+    count, det = n_objects(TWO_BOXES, camera)
+    assert count == 2
+    assert all(abs(float(g.position_base_m[0])) > 0.01 for g in det.grasps)
+    assert n_objects(V_GROOVE, camera, grey=True)[0] == 2
+    assert n_objects([lying_cylinder(-0.07, 0.07, 0.03)], camera)[0] == 1

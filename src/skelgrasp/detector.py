@@ -45,7 +45,7 @@ from .candidates import centroid_candidates, pca_candidates, skeleton_candidates
 from .cleanup import clean_boundary, inside_view
 from .config import DetectorConfig
 from .contour import Loop, core_loops, find_loops, footprint_loops
-from .edges import check_color, heightmap_edges, image_edges
+from .edges import check_color, heightmap_edges, image_edges, split_outlines
 from .errors import InputError
 from .plan import HeightMap, Support, build_heightmap, find_support
 from .region import loop_region, loop_window, region_centroid
@@ -223,6 +223,7 @@ def _detect_from_score(
                 if config.selection.clearance_along == "support":
                     # Clearance in height above the support: depth-like, larger = lower.
                     level = np.where(depth > 0, _LEVEL_TOP_M - height, 0).astype(np.float32)
+    split: list[Loop] = []
     if _wants_edges(config, color):
         with timer.stage("edges"):
             # Edges between touching objects join the boundary and cut the footprint.
@@ -233,7 +234,11 @@ def _detect_from_score(
             )  # fmt: skip
             boundary = boundary | edges
             if above is not None:
+                whole = above
                 above = above & ~cv2.dilate(edges.astype(np.uint8), _CROSS).astype(bool)
+                split = split_outlines(
+                    whole, above, depth, config.loops, min_px=config.region.min_region_px
+                )
     with timer.stage("loops"):
         loops, curves = find_loops(
             boundary,
@@ -243,6 +248,7 @@ def _detect_from_score(
             footprint=above,
             median_depth_m=median_z,
         )
+        loops = split + loops  # the parts that edges split first: a loop may hold both
 
     with timer.stage("regions"):
         accepted = _accept_regions(loops, depth, config, above, cut)

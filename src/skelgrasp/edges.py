@@ -30,7 +30,8 @@ import cv2
 import numba as nb
 import numpy as np
 
-from .config import EdgeConfig
+from .config import EdgeConfig, LoopConfig
+from .contour import Loop, footprint_loops
 from .errors import InputError
 from .io import fit_color
 from .skeleton import thin
@@ -45,6 +46,7 @@ __all__ = [
     "normals_from_cloud",
     "normals_from_heightmap",
     "separating_edges",
+    "split_outlines",
 ]
 
 # Directions along which the normal's jump is measured: along a row, a column, both
@@ -115,14 +117,17 @@ def normals_from_heightmap(
 def normals_from_cloud(points_cam: np.ndarray, *, half_px: int) -> tuple[np.ndarray, np.ndarray]:
     """Unit normals of an organized cloud ``points_cam (H, W, 3)`` (z = 0: invalid).
 
-    The points are averaged over ``(2 k + 1)^2`` windows, and the normal is the cross
-    product of the averaged points' differences ``k + 1`` pixels apart along the row and
-    the column, turned towards the camera (negative z). Returns ``(normals (H, W, 3)
+    The normal of a pixel is the cross product of the differences, along the row and the
+    column, of averaged points either side of it, turned towards the camera (negative
+    z). The points are averaged over ``(2 m + 1)^2`` windows with ``m = k // 2``, taken
+    ``k - m`` pixels either side: the normal depends on the points within ``k`` pixels
+    (``half_px``), like a window of :func:`normals_from_heightmap`. Returns ``(normals (H, W, 3)
     float32, valid (H, W) bool)``; valid where the pixel and the four windows are.
     """
     k = int(half_px)
-    size = 2 * k + 1
-    s = k + 1
+    m = k // 2  # points averaged over (2 m + 1)^2, differences 2 s apart: span k = m + s
+    size = 2 * m + 1
+    s = k - m
     valid_px = points_cam[:, :, 2] > 0
     kernel = np.ones((size, size), np.uint8)
     full = cv2.erode(valid_px.astype(np.uint8), kernel, borderValue=0).astype(bool)
@@ -367,3 +372,32 @@ def image_edges(
     if not edges.any():
         return edges
     return separating_edges(edges, footprint, reach_px=2 * half_px + 1)
+
+
+def split_outlines(
+    whole: np.ndarray,
+    cut: np.ndarray,
+    depth: np.ndarray,
+    config: LoopConfig,
+    *,
+    min_px: int,
+) -> list[Loop]:
+    """Outlines of the parts that edges split off a footprint (camera path).
+
+    ``whole`` is the footprint, ``cut`` the footprint less the (widened) edges, both
+    ``(H, W)`` bool. A component of ``whole`` that falls apart into two or more
+    components of ``cut`` of at least ``min_px`` pixels gives the outer contour of each
+    of those, nearest the camera first (``depth`` z-depth, metres).
+    """
+    n, parts, stats, _ = cv2.connectedComponentsWithStats(cut.astype(np.uint8), connectivity=8)
+    big = stats[:, cv2.CC_STAT_AREA] >= min_px
+    big[0] = False
+    if big.sum() < 2:
+        return []
+    _, parents = cv2.connectedComponents(whole.astype(np.uint8), connectivity=8)
+    parent = np.zeros(n, dtype=np.int64)
+    parent[parts.ravel()] = parents.ravel()
+    counts = np.bincount(parent[big], minlength=int(parents.max()) + 1)
+    split = big & (counts[parent] >= 2)
+    loops = footprint_loops(split[parts], depth, config)
+    return sorted(loops, key=lambda loop: loop.start_depth_m)
