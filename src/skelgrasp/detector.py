@@ -45,7 +45,7 @@ from .candidates import centroid_candidates, pca_candidates, skeleton_candidates
 from .cleanup import clean_boundary, inside_view
 from .config import DetectorConfig
 from .contour import Loop, core_loops, find_loops, footprint_loops
-from .edges import check_color, heightmap_edges, image_edges, split_outlines
+from .edges import check_color, cut_image_footprint, heightmap_edges
 from .errors import InputError
 from .plan import HeightMap, Support, build_heightmap, find_support
 from .region import loop_region, loop_window, region_centroid
@@ -123,9 +123,7 @@ def detect(
     mask = _check_workspace_mask(workspace_mask, depth.shape)
     rgb = None if color is None else check_color(color, depth.shape)
     if config.plan_in == "support":
-        return _detect_on_support(
-            depth, intrinsics, config, cam_to_base, mask, timer, start, rgb
-        )
+        return _detect_on_support(depth, intrinsics, config, cam_to_base, mask, timer, start, rgb)
     with timer.stage("boundary"):
         if config.boundary.method == "exact":
             score, _ = boundary_score(depth, intrinsics, radius_m=config.boundary.radius_m)
@@ -228,17 +226,11 @@ def _detect_from_score(
         with timer.stage("edges"):
             # Edges between touching objects join the boundary and cut the footprint.
             half = pixels_for(config.edges.crease_window_m, intrinsics.fx, median_z, most_px=8)
-            edges = image_edges(
-                points_cam, depth > 0 if above is None else above,
-                half_px=max(1, round(half)), config=config.edges, color=color,
+            edges, above, split = cut_image_footprint(
+                points_cam, above, half_px=max(1, round(half)), config=config.edges,
+                loop_config=config.loops, min_px=config.region.min_region_px, color=color,
             )  # fmt: skip
             boundary = boundary | edges
-            if above is not None:
-                whole = above
-                above = above & ~cv2.dilate(edges.astype(np.uint8), _CROSS).astype(bool)
-                split = split_outlines(
-                    whole, above, depth, config.loops, min_px=config.region.min_region_px
-                )
     with timer.stage("loops"):
         loops, curves = find_loops(
             boundary,
@@ -376,9 +368,8 @@ def _detect_on_support(
             by_height = lambda pair: pair[0].start_depth_m  # noqa: E731
             given: list[tuple[Loop, np.ndarray | None]] = [(lp, None) for lp in walked]
             given += [(c.loop, c.region) for c in cores if not c.split]
-            given = sorted(
-                [(c.loop, c.region) for c in cores if c.split], key=by_height
-            ) + sorted(given, key=by_height)
+            split = [(c.loop, c.region) for c in cores if c.split]
+            given = sorted(split, key=by_height) + sorted(given, key=by_height)
             given += sorted(((lp, None) for lp in outlines), key=lambda p: p[0].start_depth_m)
             loops = [lp for lp, _ in given]
             accepted = _accept_regions(
@@ -426,9 +417,6 @@ def _detect_on_support(
 
 
 _EDGE_BAND_CELLS = 3  # a rim loop runs this far inside its object's edge, at most
-
-
-_CROSS = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
 
 
 def _wants_edges(config: DetectorConfig, color: np.ndarray | None) -> bool:

@@ -18,8 +18,10 @@ skeleton puts the grasp on their junction. Two more cues can separate them:
 Edges are kept only inside the objects' footprint, thinned to one-cell curves (which
 block every 4-connected path across them), and only the edge curves that reach the
 footprint's outline in two places (a cut across it) are kept: a printed label or a
-texture inside an object closes no cut between objects and is dropped. :func:`skelgrasp.contour.core_loops` then
-cuts the footprint along the kept curves.
+texture inside an object closes no cut between objects and is dropped. On the height
+map :func:`skelgrasp.contour.core_loops` then cuts the footprint along the kept curves;
+in the camera image they join the boundary and cut the footprint
+(:func:`split_outlines`).
 """
 
 from __future__ import annotations
@@ -39,6 +41,7 @@ from .skeleton import thin
 __all__ = [
     "check_color",
     "color_edges",
+    "cut_image_footprint",
     "heightmap_edges",
     "image_edges",
     "normal_jump",
@@ -401,3 +404,35 @@ def split_outlines(
     split = big & (counts[parent] >= 2)
     loops = footprint_loops(split[parts], depth, config)
     return sorted(loops, key=lambda loop: loop.start_depth_m)
+
+
+def cut_image_footprint(
+    points_cam: np.ndarray,
+    footprint: np.ndarray | None,
+    *,
+    half_px: int,
+    config: EdgeConfig,
+    loop_config: LoopConfig,
+    min_px: int,
+    color: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray | None, list[Loop]]:
+    """The camera path's edges: ``(edges, cut footprint, split outlines)``.
+
+    ``edges (H, W)`` bool are :func:`image_edges` within ``footprint`` (all valid pixels
+    when it is None); the footprint less the edges, widened to block 8-connected paths;
+    and the :func:`split_outlines` of the parts the edges split off it.
+    """
+    valid = points_cam[:, :, 2] > 0
+    edges = image_edges(
+        points_cam, valid if footprint is None else footprint, half_px=half_px,
+        config=config, color=color,
+    )  # fmt: skip
+    if footprint is None:
+        return edges, None, []
+    cross = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
+    cut = footprint & ~cv2.dilate(edges.astype(np.uint8), cross).astype(bool)
+    return (
+        edges,
+        cut,
+        split_outlines(footprint, cut, points_cam[:, :, 2], loop_config, min_px=min_px),
+    )
