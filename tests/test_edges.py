@@ -176,6 +176,10 @@ def test_colour_edges_follow_a_colour_change_of_equal_grey():
     edges = color_edges(img, EdgeConfig(color_low=40, color_high=100))
     assert edges[:, 13:17].any(axis=1)[3:-3].all()
     assert not edges[:, :10].any() and not edges[:, 20:].any()
+    shade = np.full((20, 30, 3), 200, np.uint8)
+    shade[:, 15:] = 90  # a shadow: lightness only
+    assert not color_edges(shade, EdgeConfig()).any()
+    assert color_edges(shade, EdgeConfig(color_lightness=True))[:, 13:17].any()
 
 
 def test_only_curves_that_reach_the_outline_cut_the_footprint():
@@ -227,7 +231,8 @@ def test_two_equal_boxes_of_different_colour_are_two_objects_with_colour_edges()
     assert n_objects(TWO_BOXES, CREASE)[0] == 1  # and no crease
     count, det = n_objects(TWO_BOXES, BOTH)
     assert count == 2 and len(det.grasps) == 2
-    assert "edges" in det.timings_ms
+    assert "edges" in det.timings_ms and det.edges is not None and det.edges.any()
+    assert n_objects(TWO_BOXES, OFF)[1].edges is None
     xs = sorted(float(g.position_base_m[0]) for g in det.grasps)
     assert xs[0] < -0.01 and xs[1] > 0.01  # one grasp on each box, not on the junction
 

@@ -524,15 +524,19 @@ class EdgeConfig:
         of the 8-bit colour image.
     color_blur_px : int
         Half-size of the Gaussian blur before Canny, pixels (0: none).
+    color_lightness : bool
+        Use the lightness channel L too, not only the chroma a, b. Off by default:
+        shading, shadows and highlights change mostly L (measured: ``docs/eval.md``).
     """
 
     crease: bool = True
     crease_angle_rad: float = 1.0
     crease_window_m: float = 0.005
     color: bool = True
-    color_low: int = 150
-    color_high: int = 250
+    color_low: int = 80
+    color_high: int = 160
     color_blur_px: int = 2
+    color_lightness: bool = False
 
     def __post_init__(self) -> None:
         _check_positive(self, "crease_angle_rad", most=math.pi)

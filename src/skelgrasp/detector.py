@@ -222,6 +222,7 @@ def _detect_from_score(
                     # Clearance in height above the support: depth-like, larger = lower.
                     level = np.where(depth > 0, _LEVEL_TOP_M - height, 0).astype(np.float32)
     split: list[Loop] = []
+    edges = None
     if _wants_edges(config, color):
         with timer.stage("edges"):
             # Edges between touching objects join the boundary and cut the footprint.
@@ -265,6 +266,7 @@ def _detect_from_score(
         strategy=config.strategy,
         timings_ms=dict(timer.ms),
         reason=None if grasps else _no_grasp_reason(boundary, loops, objects),
+        edges=edges,
     )
 
 
@@ -413,6 +415,7 @@ def _detect_on_support(
         plan_in="support",
         support=support,
         heightmap=hm,
+        edges=edges,
     )
 
 

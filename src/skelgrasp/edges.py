@@ -265,14 +265,15 @@ def normal_jump_reference(normals: np.ndarray, valid: np.ndarray, *, step: int) 
 
 
 def color_edges(color: np.ndarray, config: EdgeConfig) -> np.ndarray:
-    """Canny edges of each Lab channel of ``color (H, W, 3)`` uint8 RGB, OR-ed: ``(H, W)`` bool."""
+    """Canny edges of each Lab channel of ``color (H, W, 3)`` uint8 RGB, OR-ed: ``(H, W)``
+    bool (only a and b without ``config.color_lightness``)."""
     img = color
     if config.color_blur_px > 0:
         size = 2 * config.color_blur_px + 1
         img = cv2.GaussianBlur(img, (size, size), 0)
     lab = cv2.cvtColor(img, cv2.COLOR_RGB2LAB)
     out = np.zeros(color.shape[:2], dtype=bool)
-    for ch in range(3):
+    for ch in range(0 if config.color_lightness else 1, 3):
         out |= cv2.Canny(lab[:, :, ch], config.color_low, config.color_high, L2gradient=True) > 0
     return out
 

@@ -192,6 +192,10 @@ class Detection:
         The support surface and frame (support planning).
     heightmap : HeightMap or None
         The height map the stages ran on (support planning), with its workspace.
+    edges : (H, W) bool or None
+        The crease and colour edges that cut the objects' footprint
+        (:mod:`skelgrasp.edges`; height-map sized with ``plan_in="support"``), None when
+        none were computed.
     """
 
     grasps: tuple[Grasp, ...]
@@ -208,6 +212,7 @@ class Detection:
     plan_in: str = "camera"
     support: Any = None
     heightmap: Any = None
+    edges: np.ndarray | None = None
 
     @property
     def best(self) -> Grasp | None:
