@@ -526,7 +526,7 @@ class EdgeConfig:
         Half-size of the Gaussian blur before Canny, pixels (0: none).
     color_lightness : bool
         Use the lightness channel L too, not only the chroma a, b. Off by default:
-        shading, shadows and highlights change mostly L (measured: ``docs/eval.md``).
+        shading, shadows and highlights change mostly L (``docs/eval.md``).
     """
 
     crease: bool = True

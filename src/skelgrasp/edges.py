@@ -12,8 +12,8 @@ skeleton puts the grasp on their junction. Two more cues can separate them:
   a diagonal) differ by more than the normals one window further out do: the *jump* of
   the normal, not its smooth change over a curved surface (a cylinder lying down has
   none);
-* **colour edges**: Canny edges of the Lab colour image, when a colour image registered
-  to the depth is given.
+* **colour edges**: Canny edges of the Lab colour image's chroma (a, b; and L when
+  ``EdgeConfig.color_lightness``), when a colour image registered to the depth is given.
 
 Edges are kept only inside the objects' footprint, thinned to one-cell curves (which
 block every 4-connected path across them), and only the edge curves that reach the
