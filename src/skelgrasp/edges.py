@@ -329,7 +329,35 @@ def heightmap_edges(
     edges of the image onto the grid; ``footprint`` is the objects' cells.
     """
     edges = np.zeros(footprint.shape, dtype=bool)
+    if not footprint.any():
+        return edges
     half = max(1, int(round(config.crease_window_m / cell_m)))
+    # Only the footprint's box and what its cells' normals and jumps reach beyond it.
+    rows, cols = np.nonzero(footprint)
+    pad = 4 * half + 8
+    win = (
+        slice(max(int(rows.min()) - pad, 0), int(rows.max()) + pad + 1),
+        slice(max(int(cols.min()) - pad, 0), int(cols.max()) + pad + 1),
+    )
+    edges[win] = _heightmap_edges(
+        height_m[win], known[win], source_px[win], footprint[win], half=half, cell_m=cell_m,
+        config=config, color=color,
+    )  # fmt: skip
+    return edges
+
+
+def _heightmap_edges(
+    height_m: np.ndarray,
+    known: np.ndarray,
+    source_px: np.ndarray,
+    footprint: np.ndarray,
+    *,
+    half: int,
+    cell_m: float,
+    config: EdgeConfig,
+    color: np.ndarray | None,
+) -> np.ndarray:
+    edges = np.zeros(footprint.shape, dtype=bool)
     if config.crease:
         normals, valid = normals_from_heightmap(height_m, known, cell_m=cell_m, half_cells=half)
         jump = normal_jump(normals, valid, step=half + 1, wanted=footprint)
