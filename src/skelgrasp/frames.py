@@ -76,8 +76,9 @@ def detect_frames(
     for frame in frames:
         if workspace_mask is not None and (mask is None or mask.shape != frame.depth_m.shape):
             mask = load_mask(workspace_mask, frame.depth_m.shape)
+        rgb = None if frame.color is None else frame.color[:, :, ::-1].copy()  # BGR -> RGB
         det = detect(frame.depth_m, frame.intrinsics, config=config, cam_to_base=cam_to_base,
-                     workspace_mask=mask)  # fmt: skip
+                     workspace_mask=mask, color=rgb)  # fmt: skip
         yield frame, det
 
 

@@ -159,8 +159,11 @@ def detect_request(
         cam_to_base = load_transform(paths["cam_to_base"]) if "cam_to_base" in paths else None
         mask_path = paths.get("workspace_mask")
         mask = load_mask(mask_path, depth.shape) if mask_path is not None else None
-        det = detect(depth, intr, config=config, cam_to_base=cam_to_base, workspace_mask=mask)
-        color = load_color(paths["color"], det.depth.shape) if "color" in paths else None
+        color = load_color(paths["color"], depth.shape) if "color" in paths else None
+        rgb = None if color is None else color[:, :, ::-1].copy()  # BGR -> RGB, for edges
+        det = detect(
+            depth, intr, config=config, cam_to_base=cam_to_base, workspace_mask=mask, color=rgb
+        )
         out = Path(tmp) / ("stages.png" if picture else "grasp.json")
         write_outputs(det, None if picture else out, out if picture else None, color)
         return out.read_bytes()
