@@ -295,7 +295,8 @@ def run_round(
         exact = scene.render_depth()
         labels = scene.render_labels()
         depth = kinect_noise(exact, cam, noise_seed(seed, round_index, len(attempts)))
-        det = detect(depth, intr, config=detector, cam_to_base=cam.cam_to_world)
+        rgb = scene.render_rgb() if detector.edges.color else None  # for colour edges
+        det = detect(depth, intr, config=detector, cam_to_base=cam.cam_to_world, color=rgb)
         seg = score_segmentation(labels, det.region_masks(), valid=det.depth > 0)
         if not det.grasps:
             end = f"no grasp: {det.reason}"

@@ -16,7 +16,6 @@ Layout of an output folder::
 
 from __future__ import annotations
 
-import inspect
 import json
 import time
 from dataclasses import asdict, dataclass, field, replace
@@ -149,14 +148,10 @@ class SegmentSpec:
         }
 
 
-# The single place that hands the rendered colour to the detector, once detect() takes it.
-_DETECT_TAKES_COLOR = "color" in inspect.signature(detect).parameters
-
-
-def _detect(depth: np.ndarray, bgr: np.ndarray, config: DetectorConfig, cfg: SimConfig):
+def _detect(depth: np.ndarray, rgb: np.ndarray, config: DetectorConfig, cfg: SimConfig):
+    """The detector on one rendered frame, with its colour image (for colour edges)."""
     cam = cfg.camera
-    extra = {"color": bgr} if _DETECT_TAKES_COLOR else {}
-    return detect(depth, cam.intrinsics, config=config, cam_to_base=cam.cam_to_world, **extra)
+    return detect(depth, cam.intrinsics, config=config, cam_to_base=cam.cam_to_world, color=rgb)
 
 
 def region_labels(masks: np.ndarray) -> np.ndarray:
@@ -185,7 +180,8 @@ def run_scene(spec: SegmentSpec, index: int) -> tuple[dict, dict[str, np.ndarray
     try:
         exact = scene.render_depth()
         labels = scene.render_labels()
-        bgr = np.ascontiguousarray(scene.render_rgb()[:, :, ::-1])
+        rgb = scene.render_rgb()
+        bgr = np.ascontiguousarray(rgb[:, :, ::-1])  # for the pictures
         names = [o.kind for o in scene.objects]  # true label i is object i
         kinds = [names[i] for i in scene.active()]
     finally:
@@ -199,7 +195,7 @@ def run_scene(spec: SegmentSpec, index: int) -> tuple[dict, dict[str, np.ndarray
     for v in spec.variants:
         t0 = time.perf_counter()
         try:
-            masks = _detect(depth, bgr, v.detector(), cfg).region_masks()
+            masks = _detect(depth, rgb, v.detector(), cfg).region_masks()
             failed = None
         except InputError as exc:  # e.g. no support found: no regions, said in the row
             masks, failed = np.zeros((0, *depth.shape), dtype=bool), str(exc)
