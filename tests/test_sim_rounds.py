@@ -165,6 +165,9 @@ class _StillScene:
     def render_labels(self):
         return np.full(self.depth.shape, -1, dtype=np.int16)
 
+    def render_rgb(self):
+        return np.zeros((*self.depth.shape, 3), dtype=np.uint8)
+
     def grasp_on(self, xyz):
         return "object"
 
