@@ -176,6 +176,13 @@ class SceneConfig:
     lies within ``wall_grasp_tolerance_m`` (one wall thickness) of a wall counts as a
     wall grasp: depth noise puts a centre on the rim's edge a few millimetres off it.
 
+    The workspace (``isolated`` and ``clutter``): the robot clears the table within
+    ``workspace_half_m`` (x, y) of the point below the camera, as in VGN's protocol. An
+    object whose centre of mass leaves it is removed like one that falls off the table,
+    and the detector is given the workspace, ``workspace_margin_m`` larger on every
+    side (an object's extent), as ``PlanConfig.workspace_box`` in the base frame. In
+    ``bin`` the bin is the workspace, which the detector finds by itself.
+
     A ``clutter`` or ``bin`` pile of K objects is dropped within ``pile_radius_m`` of a
     seeded centre when K <= ``pile_radius_objects``, and within
     ``pile_radius_m * sqrt(K / pile_radius_objects)`` beyond: the same ground per object.
@@ -185,7 +192,8 @@ class SceneConfig:
     tote_center_m: tuple[float, float] = (0.70, 0.0)
     tote_inner_half_m: float = 0.18
     tote_wall_height_m: float = 0.08
-    workspace_half_m: float = 0.12
+    workspace_half_m: tuple[float, float] = (0.30, 0.22)
+    workspace_margin_m: float = 0.06
     pile_radius_m: float = 0.06
     pile_radius_objects: int = 5
     drop_height_m: float = 0.12
@@ -200,14 +208,22 @@ class SceneConfig:
     def __post_init__(self) -> None:
         _positive(
             self, "bin_wall_thickness_m", "bin_floor_thickness_m", "wall_grasp_tolerance_m",
-            "pile_radius_m", "pile_radius_objects",
+            "pile_radius_m", "pile_radius_objects", "workspace_margin_m",
         )  # fmt: skip
+        if not all(v > 0 for v in self.workspace_half_m):
+            raise InputError(f"workspace_half_m must be positive, got {self.workspace_half_m!r}")
         lo, hi = self.bin_wall_height_range_m
         if not 0 < lo <= hi or not all(v > 0 for v in self.bin_inner_half_m):
             raise InputError(
                 "bin_wall_height_range_m must be 0 < low <= high and bin_inner_half_m "
                 f"positive, got {self.bin_wall_height_range_m!r}, {self.bin_inner_half_m!r}"
             )
+
+    def workspace_box(self) -> tuple[float, float, float, float, float, float]:
+        """The detector's workspace for the table scenarios, base frame, metres:
+        ``(xmin, xmax, ymin, ymax, zmin, zmax)``."""
+        hx, hy = (h + self.workspace_margin_m for h in self.workspace_half_m)
+        return (-hx, hx, -hy, hy, -0.02, 0.4)
 
     def pile_radius_for(self, k: int) -> float:
         """Radius in metres of the disc a pile of ``k`` objects is dropped into."""

@@ -87,11 +87,15 @@ def _in_tote(pos: np.ndarray, cfg: SimConfig) -> bool:
 
 
 def _off_table(pos: np.ndarray, cfg: SimConfig) -> bool:
-    """Below the table top, or outside the camera's view of it."""
+    """Below the table top, or outside the camera's view of it, or (a table scenario,
+    ``cfg.scene.workspace_half_m``; the bin has its own test) outside the workspace."""
     cam = cfg.camera
     half_x = cam.height_m * (cam.width_px / 2) / cam.focal_px - 0.03
     half_y = cam.height_m * (cam.height_px / 2) / cam.focal_px - 0.03
-    return bool(pos[2] < -0.03 or abs(pos[0]) > half_x or abs(pos[1]) > half_y)
+    if pos[2] < -0.03 or abs(pos[0]) > half_x or abs(pos[1]) > half_y:
+        return True
+    work_x, work_y = cfg.scene.workspace_half_m
+    return bool(abs(pos[0]) > work_x or abs(pos[1]) > work_y)
 
 
 def _nearest_object(scene: SimScene, xy: np.ndarray) -> int | None:
@@ -112,7 +116,9 @@ def sweep(scene: SimScene, cfg: SimConfig) -> tuple[tuple[int, ...], tuple[int, 
         if _in_tote(pos, cfg):
             placed.append(i)
             scene.remove(i)
-        elif _off_table(pos, cfg) or (scene.bin is not None and not scene.bin.holds_xy(pos)):
+        elif (scene.bin is None and _off_table(pos, cfg)) or (
+            scene.bin is not None and (pos[2] < -0.03 or not scene.bin.holds_xy(pos))
+        ):
             fell.append(i)
             scene.remove(i)
     return tuple(placed), tuple(fell)

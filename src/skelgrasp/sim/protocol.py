@@ -38,6 +38,7 @@ __all__ = [
     "RoundResult",
     "build_round_scene",
     "detector_config",
+    "with_workspace",
     "noise_seed",
     "round_bin",
     "round_objects",
@@ -261,6 +262,15 @@ def detector_config(strategy: str, settings: tuple[tuple[str, object], ...] = ()
     return base.with_options(**dict(settings))
 
 
+def with_workspace(detector: DetectorConfig, scenario: str, cfg: SimConfig) -> DetectorConfig:
+    """The detector a round runs: on a table scenario, given the table's workspace
+    (``SceneConfig.workspace_box``) unless ``--set plan.workspace_box=...`` chose one; in
+    ``bin`` it finds the bin's by itself."""
+    if scenario == "bin" or detector.plan.workspace_box is not None:
+        return detector
+    return detector.with_options(plan__workspace_box=cfg.scene.workspace_box())
+
+
 def run_round(
     scenario: str,
     source: ObjectSource,
@@ -277,7 +287,7 @@ def run_round(
     import time
 
     start = time.perf_counter()
-    detector = detector or detector_config(strategy)
+    detector = with_workspace(detector or detector_config(strategy), scenario, cfg)
     scene = build_round_scene(scenario, source, seed, round_index, k, cfg)
     spawned = len(scene.active())
     names = tuple(o.kind for o in scene.objects)

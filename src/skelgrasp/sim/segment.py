@@ -29,7 +29,7 @@ from ..config import parse_setting
 from ..errors import InputError
 from ..eval.segmentation import SegmentationConfig, score_segmentation
 from .config import SCENARIOS, SimConfig
-from .protocol import ObjectSource, build_round_scene, detector_config, noise_seed
+from .protocol import ObjectSource, build_round_scene, detector_config, noise_seed, with_workspace
 from .runner import STRATEGY_CHOICES, prepare_folder, progress_bar, write_atomic
 
 __all__ = [
@@ -195,7 +195,8 @@ def run_scene(spec: SegmentSpec, index: int) -> tuple[dict, dict[str, np.ndarray
     for v in spec.variants:
         t0 = time.perf_counter()
         try:
-            masks = _detect(depth, rgb, v.detector(), cfg).region_masks()
+            detector = with_workspace(v.detector(), spec.scenario, cfg)
+            masks = _detect(depth, rgb, detector, cfg).region_masks()
             failed = None
         except InputError as exc:  # e.g. no support found: no regions, said in the row
             masks, failed = np.zeros((0, *depth.shape), dtype=bool), str(exc)
