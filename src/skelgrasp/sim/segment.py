@@ -100,6 +100,7 @@ class SegmentSpec:
     urdfs: tuple[str, ...] = ()
     noise: bool = True
     scoring: SegmentationConfig = field(default_factory=SegmentationConfig)
+    urdf_names: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         if self.scenario not in SCENARIOS:
@@ -173,7 +174,7 @@ def run_scene(spec: SegmentSpec, index: int) -> tuple[dict, dict[str, np.ndarray
     cfg = spec.sim_config
     start = time.perf_counter()
     scene = build_round_scene(
-        spec.scenario, ObjectSource(spec.objects, spec.urdfs), spec.seed, index,
+        spec.scenario, ObjectSource(spec.objects, spec.urdfs, spec.urdf_names), spec.seed, index,
         spec.objects_per_round, cfg,
     )  # fmt: skip
     built = time.perf_counter()

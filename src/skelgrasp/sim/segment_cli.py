@@ -108,6 +108,7 @@ def run(args: argparse.Namespace) -> int:
         settings = (("plan_in", args.plan_in), *settings)
     base = check_variant(Variant(BASE_VARIANT, args.strategy, settings))
     variants = (base, *(parse_variant(text, base) for text in args.variants))
+    urdfs, names = _urdfs(args.objects)
     spec = SegmentSpec(
         args.scenario,
         args.objects,
@@ -115,9 +116,10 @@ def run(args: argparse.Namespace) -> int:
         k,
         seed,
         variants,
-        _urdfs(args.objects),
+        urdfs,
         noise=not args.no_noise,
         scoring=SegmentationConfig(min_visible_px=min_px),
+        urdf_names=names,
     )
     doc = run_segment_bench(spec, out, resume=args.resume, progress=not args.quiet)
     for name, g in doc["variants"].items():
