@@ -471,3 +471,9 @@ def test_growing_cores_takes_the_nearest_core_within_reach(seed):
     for i, j in zip(*np.nonzero(footprint & (labels == 0) & (dist <= 3))):
         rr, cc = np.nonzero(labels == grown[i, j])
         assert np.min(np.hypot(rr - i, cc - j)) == pytest.approx(dist[i, j])
+
+
+def test_a_cell_finer_than_half_a_millimetre_is_a_clean_error():
+    with pytest.raises(InputError, match="cell_m must be at least"):
+        PlanConfig(cell_m=5e-324)
+    assert PlanConfig(cell_m=0.0005).cell_m == 0.0005

@@ -510,6 +510,9 @@ class RankingConfig:
         return dict(self.weights)[term]
 
 
+_MIN_CELL_M = 0.0005
+
+
 @dataclass(frozen=True)
 class PlanConfig:
     """Planning on the support surface (``DetectorConfig.plan_in="support"``; ours).
@@ -523,7 +526,8 @@ class PlanConfig:
     Attributes
     ----------
     cell_m : float
-        Height-map cell size: the resolution follows the gripper, not the camera.
+        Height-map cell size, 0.5 mm to 5 cm: the resolution follows the gripper, not
+        the camera.
     margin_m : float
         The grid reaches this far beyond the workspace, so fingers beside an object at
         the workspace's edge are still tested against what is there (a bin wall).
@@ -579,6 +583,8 @@ class PlanConfig:
 
     def __post_init__(self) -> None:
         _check_positive(self, "cell_m", most=0.05)
+        if self.cell_m < _MIN_CELL_M:  # finer than any depth camera resolves
+            raise InputError(f"cell_m must be at least {_MIN_CELL_M} m, got {self.cell_m!r}")
         _check_positive(
             self, "margin_m", "smooth_window_m", "extent_band_m", "max_deviation_m", most=10.0
         )

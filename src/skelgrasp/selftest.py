@@ -251,6 +251,11 @@ def _config(rng: np.random.Generator):
                     "boundary__threshold",
                     "gripper__max_opening_m",
                     "selection__finger_clearance_m",
+                    "ranking__weights",
+                    "ranking__method",
+                    "edges__crease_angle_rad",
+                    "edges__color_low",
+                    "plan__cell_m",
                 ]
             )
         )
@@ -480,10 +485,23 @@ def _write(tmp: Path, name: str, data: bytes) -> Path:
 # --------------------------------------------------------------------------- cases
 
 
+def _hostile_color(rng: np.random.Generator, shape: tuple[int, ...]) -> object:
+    """None mostly; else a colour image for a depth of ``shape``: registered, twice the
+    size, another aspect, floats, grey, four channels or empty."""
+    if rng.random() < 0.7 or len(shape) < 2:
+        return None
+    h, w = (max(int(v), 1) for v in shape[:2])
+    pick = int(rng.integers(0, 7))
+    sizes = [(h, w, 3), (2 * h, 2 * w, 3), (h + 3, w, 3), (h, w, 3), (h, w), (h, w, 4), (0, 0, 3)]
+    image = rng.integers(0, 256, size=sizes[pick], dtype=np.uint8)
+    return image.astype(np.float32) if pick == 3 else image
+
+
 def _detect_case(rng: np.random.Generator) -> tuple[str, Callable[[Path], str | None]]:
     depth = _hostile_array(rng)
     shape = np.shape(depth)
     cam_to_base = _maybe_transform(rng)
+    color = _hostile_color(rng, shape)
     seed = int(rng.integers(0, 2**31))
 
     def run(_tmp: Path) -> str | None:
@@ -491,11 +509,12 @@ def _detect_case(rng: np.random.Generator) -> tuple[str, Callable[[Path], str | 
 
         r = np.random.default_rng(seed)
         intr = _intrinsics(r, shape)
-        det = detect(depth, intr, config=_config(r), cam_to_base=cam_to_base)
+        det = detect(depth, intr, config=_config(r), cam_to_base=cam_to_base, color=color)
         json.dumps(det.to_dict(version="fuzz"), allow_nan=False)
         return None
 
-    return f"shape {shape} dtype {getattr(depth, 'dtype', type(depth).__name__)}", run
+    colour = "" if color is None else f" colour {np.shape(color)}"
+    return f"shape {shape} dtype {getattr(depth, 'dtype', type(depth).__name__)}{colour}", run
 
 
 def _detect_cloud_case(rng: np.random.Generator) -> tuple[str, Callable[[Path], str | None]]:
