@@ -23,7 +23,9 @@ Paths:
   ``radius_m``, exact;
 * height map (:func:`boundary_score_heightmap`): the points of an orthographic height
   map, one per cell, exact. A neighbour's cell offset is fixed, so the kernel sweeps
-  the disc of offsets and scores a whole row of centres per offset (SIMD over columns).
+  the disc of offsets for a block of listed cells at once (SIMD over the block); cells
+  that :func:`flat_bound` or :func:`noise_bound` prove below the threshold are not
+  listed.
 
 The paper's k-d tree version (:func:`boundary_score_kdtree`) is the reference for the
 tests and the speed benchmark. Departures: float32 arithmetic, so a neighbour at
