@@ -277,3 +277,31 @@ def test_a_pile_of_ten_settles_on_the_table():
             assert scene.object_com(i)[2] > -0.01
     finally:
         scene.close()
+
+
+def test_table_scenarios_give_the_detector_the_workspace_and_the_bin_finds_its_own():
+    from skelgrasp import DetectorConfig
+    from skelgrasp.sim.config import SimConfig
+
+    cfg = SimConfig()
+    hx, hy = cfg.scene.workspace_half_m
+    margin = cfg.scene.workspace_margin_m
+    for scenario in ("isolated", "clutter"):
+        box = protocol.with_workspace(DetectorConfig(), scenario, cfg).plan.workspace_box
+        assert box[:4] == pytest.approx((-hx - margin, hx + margin, -hy - margin, hy + margin))
+    assert protocol.with_workspace(DetectorConfig(), "bin", cfg).plan.workspace_box is None
+    mine = DetectorConfig().with_options(plan__workspace_box=(-0.1, 0.1, -0.1, 0.1, 0.0, 0.2))
+    kept = protocol.with_workspace(mine, "clutter", cfg).plan.workspace_box
+    assert kept == (-0.1, 0.1, -0.1, 0.1, 0.0, 0.2)
+
+
+def test_an_object_outside_the_table_workspace_is_off_the_table():
+    from skelgrasp.sim.config import SimConfig
+    from skelgrasp.sim.cycle import _off_table
+
+    cfg = SimConfig()
+    hx, hy = cfg.scene.workspace_half_m
+    assert not _off_table(np.array([hx - 0.01, hy - 0.01, 0.02]), cfg)
+    assert _off_table(np.array([hx + 0.01, 0.0, 0.02]), cfg)
+    assert _off_table(np.array([0.0, -hy - 0.01, 0.02]), cfg)
+    assert _off_table(np.array([0.0, 0.0, -0.05]), cfg)
