@@ -297,11 +297,11 @@ def test_table_scenarios_give_the_detector_the_workspace_and_the_bin_finds_its_o
 
 def test_an_object_outside_the_table_workspace_is_off_the_table():
     from skelgrasp.sim.config import SimConfig
-    from skelgrasp.sim.cycle import _off_table
+    from skelgrasp.sim.cycle import _fell
 
     cfg = SimConfig()
     hx, hy = cfg.scene.workspace_half_m
-    assert not _off_table(np.array([hx - 0.01, hy - 0.01, 0.02]), cfg)
-    assert _off_table(np.array([hx + 0.01, 0.0, 0.02]), cfg)
-    assert _off_table(np.array([0.0, -hy - 0.01, 0.02]), cfg)
-    assert _off_table(np.array([0.0, 0.0, -0.05]), cfg)
+    assert not _fell(np.array([hx - 0.01, hy - 0.01, 0.02]), cfg, None)
+    assert _fell(np.array([hx + 0.01, 0.0, 0.02]), cfg, None)
+    assert _fell(np.array([0.0, -hy - 0.01, 0.02]), cfg, None)
+    assert _fell(np.array([0.0, 0.0, -0.05]), cfg, None)

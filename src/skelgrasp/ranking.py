@@ -107,8 +107,7 @@ def _outline_gradient(region: np.ndarray, sigma_px: float) -> tuple[np.ndarray, 
 
 def _crop_box(region: np.ndarray, skeleton: np.ndarray, pad: int) -> tuple[int, int, int, int]:
     """``(row0, row1, col0, col1)``: the region's and skeleton's box plus ``pad``."""
-    box = region if (skeleton <= region).all() else region | skeleton
-    c, r, w, h = cv2.boundingRect(np.ascontiguousarray(box).view(np.uint8))
+    c, r, w, h = cv2.boundingRect((region | skeleton).view(np.uint8))
     rows, cols = region.shape
     if w == 0:
         return 0, rows, 0, cols
@@ -277,9 +276,9 @@ def _terms_kernel(
         nearest = np.inf
         for j in range(p):
             nearest = min(nearest, math.hypot(skel_cols[j] - ku, skel_rows[j] - kv))
-        cnt = 0.0
-        su = 0.0
-        sv = 0.0
+        # Central sums of squares in one pass, as candidates._moments_kernel forms them
+        # (offsets from the centre keep the sums small).
+        cnt = su = sv = quu = qvv = quv = 0.0
         for j in range(p):
             a = skel_cols[j] - ku
             b = skel_rows[j] - kv
@@ -287,17 +286,12 @@ def _terms_kernel(
                 cnt += 1.0
                 su += a
                 sv += b
-        mu, mv = su / cnt, sv / cnt
-        suu = 0.0
-        svv = 0.0
-        suv = 0.0
-        for j in range(p):
-            a = skel_cols[j] - ku
-            b = skel_rows[j] - kv
-            if math.hypot(a, b) <= nearest + fit_radius:
-                suu += (a - mu) * (a - mu)
-                svv += (b - mv) * (b - mv)
-                suv += (a - mu) * (b - mv)
+                quu += a * a
+                qvv += b * b
+                quv += a * b
+        suu = quu - su * su / cnt
+        svv = qvv - sv * sv / cnt
+        suv = quv - su * sv / cnt
         line = _wrap(0.5 * math.atan2(2.0 * suv, max(suu, 0.0) - max(svv, 0.0)))
         skel_angle[i] = abs(_wrap(angles[i] - (line + math.pi / 2)))
     return anti, width, cdist, free, skel_angle

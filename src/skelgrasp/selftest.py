@@ -485,7 +485,7 @@ def _write(tmp: Path, name: str, data: bytes) -> Path:
 # --------------------------------------------------------------------------- cases
 
 
-def _hostile_color(rng: np.random.Generator, shape: tuple[int, ...]) -> object:
+def _hostile_color(rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray | None:
     """None mostly; else a colour image for a depth of ``shape``: registered, twice the
     size, another aspect, floats, grey, four channels or empty."""
     if rng.random() < 0.7 or len(shape) < 2:

@@ -6,6 +6,7 @@ Imports only argparse and pathlib at import time; MuJoCo and the rest load in :f
 from __future__ import annotations
 
 import argparse
+from collections.abc import Callable
 from pathlib import Path
 
 __all__ = ["add_arguments", "main", "run"]
@@ -77,6 +78,50 @@ def _int(args: argparse.Namespace, name: str, *, minimum: int) -> int:
     return value
 
 
+def _out_folder(args: argparse.Namespace) -> Path:
+    """``--out`` as a path: required, and a folder if it exists."""
+    from ..errors import InputError
+
+    if args.out is None:
+        raise InputError("--out DIR is required")
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out {str(out)!r} is not a folder")
+    return out
+
+
+def _settings(args: argparse.Namespace) -> tuple[tuple[str, object], ...]:
+    """The ``--set`` changes, ``--plan-in`` first when given."""
+    from ..config import parse_setting
+
+    settings = tuple(parse_setting(text) for text in args.settings)
+    if args.plan_in is not None:
+        settings = (("plan_in", args.plan_in), *settings)
+    return settings
+
+
+def standalone(
+    prog: str,
+    add: Callable[[argparse.ArgumentParser], None],
+    run_args: Callable[[argparse.Namespace], int],
+    argv: list[str] | None,
+) -> int:
+    """Parse ``argv`` with ``add``'s options and run; bad input is one ``error:`` line
+    and exit code 2."""
+    import sys
+
+    from ..errors import InputError
+
+    parser = argparse.ArgumentParser(prog=prog)
+    add(parser)
+    args = parser.parse_args(argv)
+    try:
+        return run_args(args)
+    except InputError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+
+
 def _urdfs(objects: str) -> tuple[tuple[str, ...], tuple[str, ...]]:
     """The URDF paths of ``--objects`` and their object names."""
     from ..errors import InputError
@@ -102,11 +147,9 @@ def _urdfs(objects: str) -> tuple[tuple[str, ...], tuple[str, ...]]:
 
 def run(args: argparse.Namespace) -> int:
     """Run the benchmark described by ``args``; raises InputError on bad input."""
-    from ..errors import InputError
     from ._mujoco import import_mujoco
 
-    if args.out is None:
-        raise InputError("--out DIR is required")
+    out = _out_folder(args)
     rounds = _int(args, "rounds", minimum=1)
     k = _int(args, "objects_per_round", minimum=1)
     seed = _int(args, "seed", minimum=0)
@@ -120,13 +163,10 @@ def run(args: argparse.Namespace) -> int:
     )
     strategies = ("skeleton", "centroid", "pca") if args.strategy == "all" else (args.strategy,)
     import_mujoco()
-    from ..config import parse_setting
     from .protocol import detector_config
     from .runner import BenchSpec, run_benchmark
 
-    settings = tuple(parse_setting(text) for text in args.settings)
-    if args.plan_in is not None:
-        settings = (("plan_in", args.plan_in), *settings)
+    settings = _settings(args)
     urdfs, names = _urdfs(args.objects)
     spec = BenchSpec(
         args.scenario, args.objects, rounds, k, strategies, seed, urdfs,
@@ -135,9 +175,6 @@ def run(args: argparse.Namespace) -> int:
     )  # fmt: skip
     for s in strategies:
         detector_config(s, settings)  # an unknown field fails here, before any work
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise InputError(f"--out {str(out)!r} is not a folder")
     doc = run_benchmark(
         spec, out, workers=workers, ray_address=args.ray, resume=args.resume,
         progress=not args.quiet,
@@ -157,18 +194,7 @@ def run(args: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     """Stand-alone entry (``python -m skelgrasp.sim.cli``) until the core CLI dispatches."""
-    import sys
-
-    from ..errors import InputError
-
-    parser = argparse.ArgumentParser(prog="skelgrasp bench sim")
-    add_arguments(parser)
-    args = parser.parse_args(argv)
-    try:
-        return run(args)
-    except InputError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    return standalone("skelgrasp bench sim", add_arguments, run, argv)
 
 
 if __name__ == "__main__":

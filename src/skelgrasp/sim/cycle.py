@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .config import SimConfig
-from .scene import SimScene
+from .scene import Bin, SimScene
 
 __all__ = ["FAILURES", "AttemptOutcome", "execute_grasp", "grasp_tip_z"]
 
@@ -86,16 +86,18 @@ def _in_tote(pos: np.ndarray, cfg: SimConfig) -> bool:
     )
 
 
-def _off_table(pos: np.ndarray, cfg: SimConfig) -> bool:
-    """Below the table top, or outside the camera's view of it, or (a table scenario,
-    ``cfg.scene.workspace_half_m``; the bin has its own test) outside the workspace."""
-    cam = cfg.camera
-    half_x = cam.height_m * (cam.width_px / 2) / cam.focal_px - 0.03
-    half_y = cam.height_m * (cam.height_px / 2) / cam.focal_px - 0.03
-    if pos[2] < -0.03 or abs(pos[0]) > half_x or abs(pos[1]) > half_y:
+def _fell(pos: np.ndarray, cfg: SimConfig, bin: Bin | None) -> bool:
+    """Below the table top, or out of the workspace: the bin's inside, else the table
+    workspace (``cfg.scene.workspace_half_m``) within the camera's view of the table."""
+    if pos[2] < -0.03:
         return True
+    if bin is not None:
+        return not bin.holds_xy(pos)
+    cam = cfg.camera
+    view_x = cam.height_m * (cam.width_px / 2) / cam.focal_px - 0.03
+    view_y = cam.height_m * (cam.height_px / 2) / cam.focal_px - 0.03
     work_x, work_y = cfg.scene.workspace_half_m
-    return bool(abs(pos[0]) > work_x or abs(pos[1]) > work_y)
+    return bool(abs(pos[0]) > min(view_x, work_x) or abs(pos[1]) > min(view_y, work_y))
 
 
 def _nearest_object(scene: SimScene, xy: np.ndarray) -> int | None:
@@ -116,9 +118,7 @@ def sweep(scene: SimScene, cfg: SimConfig) -> tuple[tuple[int, ...], tuple[int, 
         if _in_tote(pos, cfg):
             placed.append(i)
             scene.remove(i)
-        elif (scene.bin is None and _off_table(pos, cfg)) or (
-            scene.bin is not None and (pos[2] < -0.03 or not scene.bin.holds_xy(pos))
-        ):
+        elif _fell(pos, cfg, scene.bin):
             fell.append(i)
             scene.remove(i)
     return tuple(placed), tuple(fell)

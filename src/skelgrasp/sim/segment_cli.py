@@ -6,7 +6,6 @@ Imports only argparse and pathlib at import time; MuJoCo and the rest load in :f
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
 __all__ = ["add_arguments", "main", "run"]
 
@@ -78,21 +77,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run the segmentation benchmark described by ``args``; raises InputError on bad input."""
-    from ..errors import InputError
     from ._mujoco import import_mujoco
-    from .cli import _int, _urdfs
+    from .cli import _int, _out_folder, _settings, _urdfs
 
-    if args.out is None:
-        raise InputError("--out DIR is required")
+    out = _out_folder(args)
     scenes = _int(args, "scenes", minimum=1)
     k = _int(args, "objects_per_round", minimum=1)
     seed = _int(args, "seed", minimum=0)
     min_px = _int(args, "min_visible_px", minimum=1)
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise InputError(f"--out {str(out)!r} is not a folder")
     import_mujoco()
-    from ..config import parse_setting
     from ..eval.segmentation import SegmentationConfig
     from .segment import (
         BASE_VARIANT,
@@ -103,10 +96,7 @@ def run(args: argparse.Namespace) -> int:
         run_segment_bench,
     )
 
-    settings = tuple(parse_setting(text) for text in args.settings)
-    if args.plan_in is not None:
-        settings = (("plan_in", args.plan_in), *settings)
-    base = check_variant(Variant(BASE_VARIANT, args.strategy, settings))
+    base = check_variant(Variant(BASE_VARIANT, args.strategy, _settings(args)))
     variants = (base, *(parse_variant(text, base) for text in args.variants))
     urdfs, names = _urdfs(args.objects)
     spec = SegmentSpec(
@@ -137,18 +127,9 @@ def run(args: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     """Stand-alone entry (``python -m skelgrasp.sim.segment_cli``)."""
-    import sys
+    from .cli import standalone
 
-    from ..errors import InputError
-
-    parser = argparse.ArgumentParser(prog="skelgrasp bench segment")
-    add_arguments(parser)
-    args = parser.parse_args(argv)
-    try:
-        return run(args)
-    except InputError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    return standalone("skelgrasp bench segment", add_arguments, run, argv)
 
 
 if __name__ == "__main__":
