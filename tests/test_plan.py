@@ -28,7 +28,15 @@ from skelgrasp.camera import project_points
 from skelgrasp.cli import main
 from skelgrasp.config import PlanConfig, SupportConfig, parse_workspace
 from skelgrasp.errors import InputError
-from skelgrasp.plan import _fill_holes, build_heightmap, find_support, hidden_heights
+from skelgrasp.plan import (
+    _best_level,
+    _fill_holes,
+    _on_patch,
+    _surface_normal,
+    build_heightmap,
+    find_support,
+    hidden_heights,
+)
 
 INTR = Intrinsics(220.0, 220.0, 99.5, 74.5, 200, 150)
 TABLE = (-0.6, 0.6, -0.6, 0.6, -0.05, 0.0)  # a box: xmin, xmax, ymin, ymax, zmin, zmax
@@ -355,6 +363,70 @@ def test_a_wide_box_top_is_not_taken_for_a_bin_floor():
         (0.155, 0.17, -0.13, 0.13, 0.0, 0.14), (-0.17, 0.17, -0.13, -0.115, 0.0, 0.14),
         (-0.17, 0.17, 0.115, 0.13, 0.0, 0.14)], pose), INTR, cam_to_base=pose)  # fmt: skip
     assert walled.support.walled and walled.support.model == "plane"
+
+
+BIN_WALLS = [  # 12 cm walls of a 31 x 23 cm bin at the origin
+    (-0.17, -0.155, -0.13, 0.13, 0.0, 0.12),
+    (0.155, 0.17, -0.13, 0.13, 0.0, 0.12),
+    (-0.17, 0.17, -0.13, -0.115, 0.0, 0.12),
+    (-0.17, 0.17, 0.115, 0.13, 0.0, 0.12),
+]
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_a_noisy_bin_floor_a_centimetre_above_the_table_is_the_support(seed):
+    """A bin whose floor stands 1 cm above the table, five boxes on it, seen through
+    Kinect-like noise and 2 mm depth steps. A plane bridging the two surfaces, or one
+    tilted by the table's noise tails, would lose the walls; the support is the floor."""
+    rng = np.random.default_rng(seed)
+    boxes = [TABLE, (-0.17, 0.17, -0.13, 0.13, 0.0, 0.01), *BIN_WALLS]
+    for _ in range(5):
+        x, y, h = rng.uniform(-0.11, 0.11), rng.uniform(-0.08, 0.08), rng.uniform(0.02, 0.06)
+        boxes.append((x - 0.04, x + 0.04, y - 0.03, y + 0.03, 0.01, 0.01 + h))
+    pose = look_down(distance_m=0.8)
+    depth = render(boxes, pose)
+    noisy = depth + rng.normal(0.0, 0.0015, depth.shape)
+    noisy = np.where(depth > 0, np.round(noisy / 0.002) * 0.002, 0.0).astype(np.float32)
+    support = detect(noisy, INTR, cam_to_base=pose).support
+    assert support.walled and support.model == "plane"
+    assert abs(support.offset_m) == pytest.approx(0.79, abs=1.5e-3)
+    assert math.degrees(math.acos(-support.normal_cam[2])) < 0.3
+
+
+def test_best_level_takes_the_most_populated_of_two_parallel_planes():
+    rng = np.random.default_rng(0)
+    xy = rng.uniform(-0.2, 0.2, (500, 2))
+    z = np.where(np.arange(500) < 300, 0.80, 0.79)  # 300 on the table, 200 a cm above
+    points = np.column_stack([xy, z])
+    normal = np.array([0.0, 0.0, -1.0])
+    offset, inliers = _best_level(points, normal, SupportConfig())
+    assert offset == pytest.approx(0.80, abs=1e-12)
+    np.testing.assert_array_equal(inliers, np.arange(500) < 300)
+    offset, inliers = _best_level(points[300:], normal, SupportConfig())
+    assert offset == pytest.approx(0.79, abs=1e-12) and inliers.all()
+
+
+@pytest.mark.parametrize("tilt_deg", [0.0, 10.0, 25.0])
+def test_surface_normal_of_an_exact_plane_is_its_normal(tilt_deg):
+    pose = look_down(math.radians(tilt_deg))
+    depth = render([TABLE], pose)
+    pixels = np.flatnonzero(depth > 0)[::97]
+    true = -pose[:3, :3].T @ np.array([0.0, 0.0, 1.0])  # world z up, in the camera frame
+    true = true if true[2] < 0 else -true
+    start = np.array([0.0, 0.0, -1.0])
+    np.testing.assert_allclose(_surface_normal(depth, INTR, pixels, start), true, atol=1e-4)
+
+
+def test_on_patch_drops_inliers_where_most_points_are_not():
+    # Cell (0, 0): four inliers. Cell (1, 0): one inlier of four (a noise tail).
+    local = np.array(
+        [[0.001, 0.001, 0], [0.01, 0.01, 0], [0.02, 0.02, 0], [0.005, 0.02, 0],
+         [0.04, 0.001, 0], [0.045, 0.01, 0], [0.05, 0.02, 0], [0.055, 0.005, 0]]
+    )  # fmt: skip
+    on = np.array([True, True, True, True, True, False, False, False])
+    np.testing.assert_array_equal(_on_patch(local, on), [True, True, True, True] + [False] * 4)
+    half = np.array([True, True, True, True, True, True, False, False])  # 2 of 4: kept
+    np.testing.assert_array_equal(_on_patch(local, half), half)
 
 
 @given(st.integers(0, 10_000), st.floats(0.0005, 0.0035))

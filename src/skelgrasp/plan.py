@@ -220,6 +220,101 @@ def ransac_plane(
     return normal, offset, np.abs(sample @ normal + offset) <= config.inlier_m
 
 
+_NORMAL_STEP_PX = 6  # pixel step of the local normals
+_NORMAL_CONE_RAD = np.radians(30.0)  # local normals this far from the plane's are dropped
+_LEVEL_PEAKS = 8  # levels tried along the normal: the most populated bins
+_BRIDGE_RAD = np.radians(1.0)  # a plane this far from its inliers' surface normal bridges two
+
+
+def _surface_normal(
+    depth: np.ndarray, intrinsics: Intrinsics, pixels: np.ndarray, normal: np.ndarray
+) -> np.ndarray:
+    """The surface normal at the flat pixel indices ``pixels``, towards the camera.
+
+    A plane through a table and a bin's floor a centimetre above it (tilted by a degree
+    or two) can hold more points than either alone, where both are partly hidden; its
+    inliers still lie on the two surfaces, whose own normal is the table's. Each local
+    normal is the cross product of the steps ``_NORMAL_STEP_PX`` pixels along the rows
+    and columns; those farther than ``_NORMAL_CONE_RAD`` from ``normal`` (edges, invalid
+    neighbours) are dropped, and ``normal`` is kept when too few remain. The result is
+    the component-wise median of the rest, normalised: near an edge a local normal is
+    tilted, and the median ignores those.
+    """
+    h, w = depth.shape
+    rows, cols = np.divmod(pixels, w)
+    s = _NORMAL_STEP_PX
+    ok = (rows >= s) & (rows < h - s) & (cols >= s) & (cols < w - s)
+    rows, cols = rows[ok], cols[ok]
+
+    def point(r: np.ndarray, c: np.ndarray) -> np.ndarray:
+        z = depth[r, c].astype(np.float64)
+        return np.stack(
+            [(c - intrinsics.cx) / intrinsics.fx * z, (r - intrinsics.cy) / intrinsics.fy * z, z],
+            axis=1,
+        )
+
+    du = point(rows, cols + s) - point(rows, cols - s)
+    dv = point(rows + s, cols) - point(rows - s, cols)
+    local = np.cross(du, dv)
+    valid = (
+        (depth[rows, cols + s] > 0) & (depth[rows, cols - s] > 0)
+        & (depth[rows + s, cols] > 0) & (depth[rows - s, cols] > 0)
+    )  # fmt: skip
+    norm = np.linalg.norm(local, axis=1)
+    valid &= norm > 0
+    local = local[valid] / norm[valid, None]
+    local *= np.where(local @ normal < 0, -1.0, 1.0)[:, None]
+    local = local[local @ normal >= np.cos(_NORMAL_CONE_RAD)]
+    if len(local) < 3:
+        return normal
+    middle = np.median(local, axis=0)  # robust to the normals of edges and corners
+    return middle / np.linalg.norm(middle)
+
+
+def _best_level(
+    points: np.ndarray, normal: np.ndarray, config: SupportConfig
+) -> tuple[float, np.ndarray]:
+    """The plane of the given ``normal`` that best fits ``points (N, 3)``: ``(offset,
+    inliers)`` with ``normal . p + offset = 0``.
+
+    MSAC over the centres of the ``_LEVEL_PEAKS`` most populated bins (half the inlier
+    band wide) of the points' heights along the normal, then the offset is the mean of
+    the inliers' (twice). Deterministic: ties go to the lower bin.
+    """
+    along = points @ normal
+    band = config.inlier_m
+    lo = float(along.min())
+    bins = np.floor((along - lo) / (band / 2)).astype(np.int64)
+    counts = np.bincount(bins)
+    peaks = np.sort(np.argsort(-counts, kind="stable")[:_LEVEL_PEAKS])
+    levels = lo + (peaks + 0.5) * (band / 2)
+    normals = np.repeat(normal[None, :], len(levels), axis=0)
+    cost = _msac_costs(np.ascontiguousarray(points), normals, levels, float(band**2))
+    level = float(levels[int(np.argmin(cost))])
+    for _ in range(2):
+        near = np.abs(along - level) <= band
+        if near.any():
+            level = float(along[near].mean())
+    return -level, np.abs(along - level) <= band
+
+
+def _refit_on_patch(
+    points: np.ndarray, normal: np.ndarray, level: tuple[float, np.ndarray], config: SupportConfig
+) -> tuple[np.ndarray, float, np.ndarray]:
+    """Least squares on the inliers of the plane ``(normal, level)`` that form its own
+    patch (:func:`_on_patch`): ``(normal, offset, inliers of points)``."""
+    offset, on = level
+    frame = _frame_from_plane(normal, offset)
+    keep = _on_patch(points @ frame[:3, :3].T + frame[:3, 3], on)
+    if keep.sum() < 3:
+        return normal, offset, on
+    centre = points[keep].mean(axis=0)
+    _, _, vt = np.linalg.svd(points[keep] - centre, full_matrices=False)
+    refit = vt[2] if vt[2][2] <= 0 else -vt[2]
+    refit_offset = float(-refit @ centre)
+    return refit, refit_offset, np.abs(points @ refit + refit_offset) <= config.inlier_m
+
+
 def _frame_from_plane(normal: np.ndarray, offset: float) -> np.ndarray:
     """``cam_to_support`` for the plane ``normal . p + offset = 0`` (normal towards the
     camera): z = normal, x = the camera's x projected onto the plane, origin = the foot
@@ -259,7 +354,7 @@ def find_support(
     """
     # The middle of the view for the fit; the whole view, where a bin's walls may
     # stand; the middle part the grid spans.
-    (sample, _), (view, view_px), (seen, _) = _valid_samples(
+    (sample, sample_px), (view, view_px), (seen, _) = _valid_samples(
         depth, intrinsics, support.sample_points, (plan.fit_region, 1.0, plan.view_region)
     )
     if cam_to_base is not None and plan.table_z_m is not None:
@@ -282,11 +377,24 @@ def find_support(
                 "(--plan-in camera)"
             )
         normal, offset, on_plane = fit
-        floor = _bin_floor(sample, view, normal, offset, support, plan)
+        surface = _surface_normal(depth, intrinsics, sample_px[on_plane], normal)
+        if float(surface @ normal) < np.cos(_BRIDGE_RAD):
+            # The plane bridges two parallel surfaces (a table and a bin's floor a
+            # centimetre above it): the best level of their own normal instead.
+            level = _best_level(sample, surface, support)
+            normal, offset, on_plane = _refit_on_patch(sample, surface, level, support)
+        # Walls around the plane: it is a bin's floor, seen from inside the bin, and
+        # its own patch fits it best (the table's noise tails may tilt the plane of
+        # all the inliers). Otherwise a bin may stand on it (the table), floor above.
+        patch = _refit_on_patch(sample, normal, (offset, on_plane), support)
+        walled = _walls_around(view, patch[0], patch[1], support.inlier_m)
+        if walled:
+            normal, offset, on_plane = patch
+        floor = None if walled else _bin_floor(sample, view, normal, offset, support, plan)
         if floor is not None:  # a bin stands on the table: its floor is the support
             normal, offset, on_plane = floor
-            fraction = float(np.mean(on_plane))
-        walled = floor is not None or _walls_around(view, normal, offset, support.inlier_m)
+            walled = True
+        fraction = float(np.mean(on_plane))
         model, cam_to_support = "plane", _frame_from_plane(normal, offset)
     # The grid covers the support seen in the middle of the view (the view pose looks
     # at the workspace; the table's far edges and the room beyond are not in it), or
@@ -311,6 +419,7 @@ _WALL_RING_M = 0.04  # and stands within this of the floor's edge
 _BIN_CELL_M = 0.01  # grid of the wall test
 _BIN_MAX_M = 3.0  # larger floors are not a bin's
 _PATCH_GAP_M = 0.05  # pieces of the support closer than this (along x or y) are one
+_PATCH_CELL_M = 0.03  # cells of the test for where a plane's inliers form its own patch
 
 
 def _bin_floor(
@@ -321,18 +430,17 @@ def _bin_floor(
     support: SupportConfig,
     plan: PlanConfig,
 ) -> tuple[np.ndarray, float, np.ndarray] | None:
-    """A bin's floor standing on the fitted table: the second plane among the sampled
-    points above the table (parallel to it, at most ``extent_band_m`` above) with walls
-    around it in the whole ``view``'s sample (:func:`_walls_around`), or None."""
+    """A bin's floor standing on the fitted table: the second level of the table's
+    normal among the sampled points above the table (at most ``extent_band_m`` above)
+    with walls around it in the whole ``view``'s sample (:func:`_walls_around`), or
+    None."""
     above = sample @ normal + offset
     cand = (above > support.inlier_m) & (above < plan.extent_band_m)
     if cand.sum() < plan.min_plane_fraction * len(sample):
         return None
-    fit = ransac_plane(sample[cand], support)
-    if fit is None:
-        return None
-    n2, d2, _ = fit
-    on2 = np.abs(sample @ n2 + d2) <= support.inlier_m
+    d2, _ = _best_level(sample[cand], normal, support)
+    level = (d2, np.abs(sample @ normal + d2) <= support.inlier_m)
+    n2, d2, on2 = _refit_on_patch(sample, normal, level, support)
     parallel = float(n2 @ normal) > np.cos(np.radians(5.0))
     if not parallel or on2.sum() < plan.min_plane_fraction * len(sample):
         return None
@@ -345,7 +453,7 @@ def _walls_around(sample: np.ndarray, normal: np.ndarray, offset: float, inlier_
     large box's top has the lower table all around it instead."""
     frame = _frame_from_plane(normal, offset)
     local = sample @ frame[:3, :3].T + frame[:3, 3]
-    on = np.abs(local[:, 2]) <= inlier_m
+    on = _on_patch(local, np.abs(local[:, 2]) <= inlier_m)
     if on.sum() < 3:
         return False
     lo = local[on, :2].min(axis=0) - 2 * _WALL_RING_M
@@ -373,6 +481,24 @@ def _walls_around(sample: np.ndarray, normal: np.ndarray, offset: float, inlier_
     walled = np.zeros(8, dtype=bool)
     walled[np.clip(sector[high], 0, 7)] = True
     return int(walled.sum()) >= 6
+
+
+def _on_patch(local: np.ndarray, on: np.ndarray) -> np.ndarray:
+    """The plane's inliers ``on`` that lie where most sampled points are inliers.
+
+    A bin's floor stands about a centimetre above the table: the tails of the table's
+    depth noise reach into the floor's inlier band, and those scattered table points
+    would stretch the floor's hull over the whole table, walls included. On a grid of
+    ``_PATCH_CELL_M`` cells (in the plane's own x, y) a cell belongs to the plane's
+    patch when at least half of its sampled points are inliers.
+    """
+    if on.sum() < 3:
+        return on
+    cells = np.floor((local[:, :2] - local[:, :2].min(axis=0)) / _PATCH_CELL_M).astype(np.int64)
+    key = cells[:, 0] * (int(cells[:, 1].max()) + 1) + cells[:, 1]
+    _, cell_of, count = np.unique(key, return_inverse=True, return_counts=True)
+    inliers = np.bincount(cell_of, weights=on, minlength=len(count))
+    return on & (2 * inliers[cell_of] >= count[cell_of])
 
 
 @dataclass(frozen=True, eq=False)
