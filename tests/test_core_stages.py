@@ -24,7 +24,12 @@ from skelgrasp.cleanup import clean_boundary
 from skelgrasp.config import CandidateConfig, CleanupConfig, GripperConfig, SelectionConfig
 from skelgrasp.region import loop_region, region_centroid
 from skelgrasp.result import rectangle_corners
-from skelgrasp.selection import REASONS, evaluate_candidates
+from skelgrasp.selection import (
+    REASONS,
+    _palm_blocked,
+    _palm_blocked_reference,
+    evaluate_candidates,
+)
 from skelgrasp.skeleton import morphological_skeleton, thin
 
 
@@ -265,6 +270,25 @@ class TestSelection:
         paper = evaluate_candidates(centre, np.zeros(1), config=fixed, **kwargs)
         assert REASONS[paper.reason[0]] == "finger_collision"
 
+    def test_a_wall_under_the_hand_body_blocks_it(self):
+        # Fingertips 3 cm below the bar's top (z 0.93), the palm 6 cm above them (0.87);
+        # the palm reaches 0.07 m = 38.9 px along the closing line, past the fingers
+        # (at most 55 px), to the wall at cols 62-65.
+        far = slice(62, 66)
+        assert REASONS[self.evaluate([0.0], 0.86, far).reason[0]] == "palm_collision"
+        assert REASONS[self.evaluate([0.0], 0.88, far).reason[0]] == ""  # below the palm
+        assert REASONS[self.evaluate([0.0], 0.86, far, palm_check=False).reason[0]] == ""
+        # Across the closing line the palm reaches 0.025 m = 13.9 px. The bar itself rises
+        # to 14 cm on rows 20-39: a grasp on row 5 is clear of that part, one on row 12
+        # (rows 5-19 between its fingers) would hit it with the palm.
+        region, depth = self.scene()
+        depth[20:40, 36:44] = 0.86
+        c = evaluate_candidates(
+            np.array([[40.0, 5.0], [40.0, 12.0]]), np.zeros(2), region=region, depth=depth,
+            intrinsics=self.intr, centroid_uv=region_centroid(region), gripper=GripperConfig(),
+        )  # fmt: skip
+        assert [REASONS[r] for r in c.reason] == ["", "palm_collision"]
+
     def test_degenerate_fit_and_ranking(self):
         c = self.evaluate([np.nan, 0.0, 0.0])
         assert REASONS[c.reason[0]] == "degenerate_fit"
@@ -337,3 +361,17 @@ def test_spur_pruning_matches_its_array_reference(seed, length_px):
     skel = thin(mask)
     fast = prune_spurs(skel, length_px)
     np.testing.assert_array_equal(fast, _prune_spurs_reference(skel, length_px))
+
+
+@given(st.integers(0, 10_000), st.integers(1, 12))
+def test_palm_kernel_matches_the_reference(seed, n):
+    rng = np.random.default_rng(seed)
+    level = rng.uniform(0.5, 1.0, (40, 50)).astype(np.float32)
+    level[rng.random((40, 50)) < 0.2] = 0.0  # unknown cells never block
+    centres = rng.uniform(-5, 55, (n, 2))
+    angles = rng.uniform(-math.pi / 2, math.pi / 2, n)
+    half_len, half_wid = rng.uniform(0, 20, n), rng.uniform(0, 8, n)
+    palm_level = rng.uniform(0.45, 0.7, n)
+    candidates = np.flatnonzero(rng.random(n) < 0.7)
+    args = (centres, angles, candidates, half_len, half_wid, palm_level, level)
+    np.testing.assert_array_equal(_palm_blocked(*args), _palm_blocked_reference(*args))

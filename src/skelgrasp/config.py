@@ -95,14 +95,27 @@ class GripperConfig:
     finger_thickness_m : float
         Finger thickness along the closing direction: the depth of each finger region
         at the rectangle's ends. Ours; the paper draws the regions without a size.
+    finger_length_m : float
+        Finger length along the approach, from the fingertips to the hand's body
+        (the palm). Ours, as the next two: the palm test
+        (``SelectionConfig.palm_check``).
+    palm_length_m, palm_width_m : float
+        The hand body's footprint, along the closing direction and across it, centred
+        on the grasp: a WSG-50's housing is about 0.146 x 0.05 m.
     """
 
     max_opening_m: float = 0.10
     finger_width_m: float = 0.025
     finger_thickness_m: float = 0.012
+    finger_length_m: float = 0.06
+    palm_length_m: float = 0.14
+    palm_width_m: float = 0.05
 
     def __post_init__(self) -> None:
-        _check_positive(self, "max_opening_m", "finger_width_m", "finger_thickness_m", most=1.0)
+        _check_positive(
+            self, "max_opening_m", "finger_width_m", "finger_thickness_m", "finger_length_m",
+            "palm_length_m", "palm_width_m", most=1.0,
+        )  # fmt: skip
         if 2 * self.finger_thickness_m >= self.max_opening_m:
             raise InputError(
                 f"finger_thickness_m={self.finger_thickness_m} leaves no room inside "
@@ -365,6 +378,13 @@ class SelectionConfig:
         Ranking: a candidate's cost is its distance to the centroid plus this times its
         needed opening (both px). 0 is the paper's nearest-the-centroid rule; a positive
         weight prefers narrow grasps, which pinch less and slip less.
+    palm_check : bool
+        Ours: a valid candidate is rejected (``palm_collision``) when anything under the
+        hand body's footprint (``GripperConfig.palm_length_m`` x ``palm_width_m``,
+        centred on the grasp) stands higher than the palm's bottom, which is
+        ``GripperConfig.finger_length_m`` above the fingertips at the grasp depth: a
+        bin's wall beside the object, or a taller neighbour. Unknown cells count at
+        their hidden height. The paper tests the finger regions only.
     clearance_along : {"camera", "support"}
         ``camera`` (default) measures clearance in depth along the optical axis, which is
         the approach direction the grasps report. ``support`` measures it as height above
@@ -380,6 +400,7 @@ class SelectionConfig:
     clearance_reference: Literal["surface", "centroid"] = "surface"
     finger_placement: Literal["adaptive", "max_opening"] = "adaptive"
     finger_margin_m: float = 0.01
+    palm_check: bool = True
 
     def __post_init__(self) -> None:
         _check_positive(self, "finger_clearance_m", "finger_margin_m", "min_finger_clearance_m")
@@ -704,8 +725,8 @@ class DetectorConfig:
     def paper(cls, strategy: str = "skeleton") -> DetectorConfig:
         """The method as printed: exact score everywhere, no cleanup, no support stage,
         flood fill, morphological skeleton, eq. (10) literally, fingers at the maximum
-        opening, a fixed 3 cm clearance from the centroid, planned in the camera image,
-        no crease or colour edges."""
+        opening, a fixed 3 cm clearance from the centroid, no palm test, planned in the
+        camera image, no crease or colour edges."""
         return cls(
             strategy=strategy,
             plan_in="camera",
@@ -720,6 +741,7 @@ class DetectorConfig:
                 clearance_reference="centroid",
                 finger_placement="max_opening",
                 min_finger_clearance_m=0.03,
+                palm_check=False,
             ),
             ranking=RankingConfig(method="paper"),
         )

@@ -9,7 +9,10 @@ splits into the object part and two finger regions. A candidate is valid when
    more than the clearance (the fingers can descend there). The paper's clearance is a
    fixed ``finger_clearance_m``; by default it shrinks, down to ``min_finger_clearance_m``,
    to what the floor under the fingers allows, so that objects lower than 3 cm stay
-   graspable while a neighbour between the fingers' floor and the top still blocks.
+   graspable while a neighbour between the fingers' floor and the top still blocks;
+3. (ours, ``palm_check``) nothing under the hand body's footprint stands higher than the
+   palm's bottom, ``finger_length_m`` above the fingertips at that clearance: a bin's
+   wall beside the object, or a taller neighbour, would stop the hand on its way down.
 
 Where the paper measures clearance from the centroid's depth, the default measures it
 from the object's top between the fingers (the fingers descend that far below the top):
@@ -43,6 +46,7 @@ REASONS = (
     "finger_collision",
     "outside_image",
     "degenerate_fit",
+    "palm_collision",
 )
 
 
@@ -239,6 +243,14 @@ def evaluate_candidates(
         ri = np.clip(np.rint(centres[:, 1]).astype(np.int64), 0, h - 1)
         rj = np.clip(np.rint(centres[:, 0]).astype(np.int64), 0, w - 1)
         reason[(reason == 0) & ~region[ri, rj]] = REASONS.index("center_off_object")
+    if config.palm_check:
+        palm_test = _palm_blocked_reference if reference else _palm_blocked
+        palm = palm_test(
+            centres, angles, np.flatnonzero(reason == 0), gripper.palm_length_m / 2 * along,
+            gripper.palm_width_m / 2 * across, block - gripper.finger_length_m,
+            np.ascontiguousarray(level, np.float32),
+        )  # fmt: skip
+        reason[palm] = REASONS.index("palm_collision")
     with np.errstate(invalid="ignore"):
         if px_per_m is None:
             opening_m = needed_px * surface_z / focal_along(intrinsics, angles)
@@ -364,6 +376,54 @@ def _occupied(region, cu, cv, ca, sa, t, half_s, half_b):
         if 0 <= uu < w and 0 <= vv < h and region[vv, uu]:
             return True
     return False
+
+
+@nb.njit(cache=True)
+def _palm_blocked(centres, angles, candidates, half_len_px, half_wid_px, palm_level, level):
+    """Candidates whose hand body collides, as a mask over all candidates.
+
+    For each index in ``candidates``, the one-pixel grid of the rectangle ``half_len_px``
+    along the closing direction and ``half_wid_px`` across it, centred on the grasp, is
+    searched for a cell with ``0 < level < palm_level``: higher than the palm's bottom.
+    """
+    h, w = level.shape
+    blocked = np.zeros(centres.shape[0], dtype=np.bool_)
+    for k in range(candidates.shape[0]):
+        i = candidates[k]
+        ca, sa = np.cos(angles[i]), np.sin(angles[i])
+        cu, cv = centres[i, 0], centres[i, 1]
+        reach_t = int(np.floor(half_len_px[i]))
+        reach_s = int(np.floor(half_wid_px[i]))
+        for ti in range(-reach_t, reach_t + 1):
+            for si in range(-reach_s, reach_s + 1):
+                uu, vv = _sample_pixel(cu, cv, ca, sa, float(ti), si)
+                if 0 <= uu < w and 0 <= vv < h:
+                    z = level[vv, uu]
+                    if z > 0 and z < palm_level[i]:
+                        blocked[i] = True
+                        break
+            if blocked[i]:
+                break
+    return blocked
+
+
+def _palm_blocked_reference(
+    centres, angles, candidates, half_len_px, half_wid_px, palm_level, level
+):  # fmt: skip
+    """Plain numpy version of :func:`_palm_blocked`, for tests."""
+    h, w = level.shape
+    blocked = np.zeros(len(centres), dtype=bool)
+    for i in candidates:
+        t = np.arange(-np.floor(half_len_px[i]), np.floor(half_len_px[i]) + 1)
+        s = np.arange(-np.floor(half_wid_px[i]), np.floor(half_wid_px[i]) + 1)
+        tt, ss = np.meshgrid(t, s, indexing="ij")
+        ca, sa = np.cos(angles[i]), np.sin(angles[i])
+        u = np.rint(centres[i, 0] + tt * ca - ss * sa).astype(np.int64)
+        v = np.rint(centres[i, 1] + tt * sa + ss * ca).astype(np.int64)
+        inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+        z = level[v[inside], u[inside]]
+        blocked[i] = bool(np.any((z > 0) & (z < palm_level[i])))
+    return blocked
 
 
 _PARALLEL_MIN = 256  # candidates from which the rectangle test runs on every thread
