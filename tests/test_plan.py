@@ -393,6 +393,25 @@ def test_a_noisy_bin_floor_a_centimetre_above_the_table_is_the_support(seed):
     assert math.degrees(math.acos(-support.normal_cam[2])) < 0.3
 
 
+def test_a_block_against_a_bin_wall_is_grasped_along_the_wall():
+    """A 4 x 4 cm block touching a bin's wall: its skeleton closes towards the wall,
+    where a finger cannot go; the fallback's orientations close along the wall."""
+    floor = (-0.17, 0.17, -0.13, 0.13, 0.0, 0.01)
+    block = (-0.155, -0.115, -0.02, 0.02, 0.01, 0.06)
+    pose = look_down()
+    depth = render([TABLE, floor, *BIN_WALLS, block], pose)
+    config = DetectorConfig().with_options(
+        gripper__palm_width_m=0.03, candidates__with_principal_axis=False
+    )
+    det = detect(depth, INTR, cam_to_base=pose, config=config)
+    assert len(det.grasps) == 1
+    grasp = det.grasps[0]
+    np.testing.assert_allclose(grasp.position_base_m[:2], [-0.135, 0.0], atol=0.008)
+    assert abs(math.cos(grasp.yaw_base_rad)) < math.sin(math.radians(3))  # along y
+    without = config.with_options(candidates__every_angle_fallback=False)
+    assert detect(depth, INTR, cam_to_base=pose, config=without).grasps == ()
+
+
 def test_best_level_takes_the_most_populated_of_two_parallel_planes():
     rng = np.random.default_rng(0)
     xy = rng.uniform(-0.2, 0.2, (500, 2))

@@ -336,6 +336,11 @@ class CandidateConfig:
         across its principal axis at the centroid whenever that is valid. Measured in
         the simulator on four scenario/object sets (see ``docs/sim.md``): skeleton grasp
         success 83.0 % with, 81.8 % without, summed over the sets.
+    every_angle_fallback : bool
+        ``skeleton`` strategy, ours: an object none of whose skeleton (and axis)
+        candidates is valid also gets ``n_angles`` orientations at its skeleton pixel
+        nearest the centroid. A ball against a bin's wall has a short skeleton that
+        closes towards the wall; closing along the wall holds it.
     """
 
     fit_radius_px: float = 10.0
@@ -343,6 +348,7 @@ class CandidateConfig:
     n_angles: int = 16
     pca_step_px: float = 2.0
     with_principal_axis: bool = True
+    every_angle_fallback: bool = True
 
     def __post_init__(self) -> None:
         _check_positive(self, "fit_radius_px", "pca_step_px")
@@ -736,7 +742,9 @@ class DetectorConfig:
             support=SupportConfig(enabled=False),
             region=RegionConfig(method="flood", border_px=0),
             skeleton=SkeletonConfig(method="morphological"),
-            candidates=CandidateConfig(line_fit="paper", with_principal_axis=False),
+            candidates=CandidateConfig(
+                line_fit="paper", with_principal_axis=False, every_angle_fallback=False
+            ),
             selection=SelectionConfig(
                 clearance_reference="centroid",
                 finger_placement="max_opening",

@@ -23,6 +23,7 @@ import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import replace
+from functools import partial
 
 import cv2
 import numpy as np
@@ -583,18 +584,15 @@ def _object(
         centres, angles = _strategy_candidates(config, part, skeleton[win], (u, v))
         centres = centres + offset
     with timer.stage("selection"):
-        cands = evaluate_candidates(
-            centres,
-            angles,
-            region=region,
-            depth=depth,
-            intrinsics=intrinsics,
-            centroid_uv=centroid,
-            gripper=config.gripper,
-            config=config.selection,
-            level=level,
-            px_per_m=px_per_m,
-        )
+        evaluate = partial(
+            evaluate_candidates, region=region, depth=depth, intrinsics=intrinsics,
+            centroid_uv=centroid, gripper=config.gripper, config=config.selection,
+            level=level, px_per_m=px_per_m,
+        )  # fmt: skip
+        cands = evaluate(centres, angles)
+        if _wants_fallback(config, cands):
+            centres, angles = _every_angle(skeleton[win], (u, v), config)
+            cands = _joined(cands, evaluate(centres + offset, angles))
     with timer.stage("ranking"):
         terms = ranking_terms(
             cands, region=region, skeleton=skeleton, level=depth if level is None else level,
@@ -602,6 +600,32 @@ def _object(
             candidates=config.candidates, config=config.ranking,
         )  # fmt: skip
     return ObjectRegion(object_id, loop, region, centroid, skeleton, cands, terms)
+
+
+def _wants_fallback(config: DetectorConfig, cands: CandidateSet) -> bool:
+    return (
+        config.strategy == "skeleton"
+        and config.candidates.every_angle_fallback
+        and not cands.valid.any()
+    )
+
+
+def _every_angle(
+    skeleton: np.ndarray, centroid_uv: tuple[float, float], config: DetectorConfig
+) -> tuple[np.ndarray, np.ndarray]:
+    """``n_angles`` candidates at the skeleton pixel nearest the centroid (the centroid
+    itself when the skeleton is empty), in the skeleton's own coordinates."""
+    rows, cols = np.nonzero(skeleton)
+    centre = centroid_uv
+    if len(rows):
+        nearest = int(np.argmin((cols - centroid_uv[0]) ** 2 + (rows - centroid_uv[1]) ** 2))
+        centre = (float(cols[nearest]), float(rows[nearest]))
+    return centroid_candidates(centre, config.candidates)
+
+
+def _joined(first: CandidateSet, second: CandidateSet) -> CandidateSet:
+    """The candidates of ``first`` followed by those of ``second``."""
+    return CandidateSet(*(np.concatenate([a, b]) for a, b in zip(first, second)))
 
 
 def _border_components(mask: np.ndarray, border_px: int) -> np.ndarray | None:
