@@ -221,6 +221,7 @@ def ransac_plane(
 
 
 _NORMAL_STEP_PX = 6  # pixel step of the local normals
+_NORMAL_PIXELS = 1000  # about this many of them, evenly spaced
 _NORMAL_CONE_RAD = np.radians(30.0)  # local normals this far from the plane's are dropped
 _LEVEL_PEAKS = 8  # levels tried along the normal: the most populated bins
 _BRIDGE_RAD = np.radians(1.0)  # a plane this far from its inliers' surface normal bridges two
@@ -229,7 +230,8 @@ _BRIDGE_RAD = np.radians(1.0)  # a plane this far from its inliers' surface norm
 def _surface_normal(
     depth: np.ndarray, intrinsics: Intrinsics, pixels: np.ndarray, normal: np.ndarray
 ) -> np.ndarray:
-    """The surface normal at the flat pixel indices ``pixels``, towards the camera.
+    """The surface normal at the flat pixel indices ``pixels`` (about
+    ``_NORMAL_PIXELS`` of them, evenly spaced), towards the camera.
 
     A plane through a table and a bin's floor a centimetre above it (tilted by a degree
     or two) can hold more points than either alone, where both are partly hidden; its
@@ -241,6 +243,7 @@ def _surface_normal(
     tilted, and the median ignores those.
     """
     h, w = depth.shape
+    pixels = pixels[:: max(1, len(pixels) // _NORMAL_PIXELS)]
     rows, cols = np.divmod(pixels, w)
     s = _NORMAL_STEP_PX
     ok = (rows >= s) & (rows < h - s) & (cols >= s) & (cols < w - s)
@@ -496,9 +499,9 @@ def _on_patch(local: np.ndarray, on: np.ndarray) -> np.ndarray:
         return on
     cells = np.floor((local[:, :2] - local[:, :2].min(axis=0)) / _PATCH_CELL_M).astype(np.int64)
     key = cells[:, 0] * (int(cells[:, 1].max()) + 1) + cells[:, 1]
-    _, cell_of, count = np.unique(key, return_inverse=True, return_counts=True)
-    inliers = np.bincount(cell_of, weights=on, minlength=len(count))
-    return on & (2 * inliers[cell_of] >= count[cell_of])
+    count = np.bincount(key)
+    inliers = np.bincount(key[on], minlength=len(count))
+    return on & (2 * inliers[key] >= count[key])
 
 
 @dataclass(frozen=True, eq=False)
