@@ -102,6 +102,8 @@ def _bad_inputs(files, tmp_path):
         "bad colour": (["--depth", depth, *intr, "--color", str(corrupt)], "colour"),
         "bad opening": (["--depth", depth, *intr, "--gripper-opening-m", "0"], "opening"),
         "bad threshold": (["--depth", depth, *intr, "--threshold", "2"], "threshold"),
+        "one palm size": (["--depth", depth, *intr, "--palm-m", "0.1"], "LENGTH,WIDTH"),
+        "negative palm": (["--depth", depth, *intr, "--palm-m", "0.1,-1"], "palm-m"),
     }
 
 
@@ -109,7 +111,7 @@ def _bad_inputs(files, tmp_path):
     "missing file", "corrupt file", "wrong shape", "no valid pixel", "no intrinsics",
     "negative fx", "size mismatch", "unknown strategy", "bad transform", "bad colour",
     "bad opening", "bad threshold", "negative scale", "infinite opening", "binary intrinsics",
-    "bad PLY", "short PCD",
+    "bad PLY", "short PCD", "one palm size", "negative palm",
 ])  # fmt: skip
 def test_bad_input_is_one_error_line_and_no_output(case, files, tmp_path, capsys):
     argv, needle = _bad_inputs(files, tmp_path)[case]
@@ -149,3 +151,18 @@ def test_missing_output_folder_is_an_error(files, tmp_path, capsys):
 def test_unknown_command_is_an_error(capsys):
     assert main(["frobnicate"]) == 2
     _error_line(capsys)
+
+
+def test_hand_body_options_reach_the_detector():
+    from skelgrasp.cli import _build_parser, config_from_args
+
+    args = _build_parser().parse_args(
+        ["detect", "--depth", "d.npy", "--palm-m", "0.2,0.08", "--finger-length-m", "0.05"]
+    )
+    config = config_from_args(args)
+    assert (config.gripper.palm_length_m, config.gripper.palm_width_m) == (0.2, 0.08)
+    assert config.gripper.finger_length_m == 0.05 and config.selection.palm_check
+    off = config_from_args(
+        _build_parser().parse_args(["detect", "--depth", "d.npy", "--no-palm-check"])
+    )
+    assert not off.selection.palm_check

@@ -74,6 +74,14 @@ def positive_float(text: str) -> float:
     return value
 
 
+def _palm_size(text: str) -> tuple[float, float]:
+    parts = text.split(",")
+    if len(parts) != 2:
+        raise argparse.ArgumentTypeError(f"expected LENGTH,WIDTH in metres, got {text!r}")
+    length, width = (positive_float(part) for part in parts)
+    return length, width
+
+
 def add_detector_options(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("detector")
     g.add_argument("--strategy", choices=("skeleton", "centroid", "pca"), default="skeleton")
@@ -81,6 +89,13 @@ def add_detector_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--gripper-opening-m", type=positive_float, help="maximum opening (0.10)")
     g.add_argument("--finger-width-m", type=positive_float, help="finger width (0.025)")
     g.add_argument("--finger-clearance-m", type=positive_float, help="clearance (0.03)")
+    g.add_argument("--finger-length-m", type=positive_float,
+                   help="fingertips to the hand's body (0.06)")  # fmt: skip
+    g.add_argument("--palm-m", metavar="LENGTH,WIDTH", type=_palm_size,
+                   help="the hand body's footprint along and across the closing direction "
+                   "(0.14,0.05)")  # fmt: skip
+    g.add_argument("--no-palm-check", action="store_true",
+                   help="test the finger regions only, not the hand's body")  # fmt: skip
     g.add_argument("--radius-m", type=positive_float, help="boundary radius (0.02)")
     g.add_argument("--threshold", type=float, help="boundary threshold (0.35)")
     g.add_argument(
@@ -127,6 +142,10 @@ def config_from_args(args: argparse.Namespace):
         "gripper__max_opening_m": args.gripper_opening_m,
         "gripper__finger_width_m": args.finger_width_m,
         "selection__finger_clearance_m": args.finger_clearance_m,
+        "gripper__finger_length_m": args.finger_length_m,
+        "gripper__palm_length_m": None if args.palm_m is None else args.palm_m[0],
+        "gripper__palm_width_m": None if args.palm_m is None else args.palm_m[1],
+        "selection__palm_check": False if args.no_palm_check else None,
         "boundary__radius_m": args.radius_m,
         "boundary__threshold": args.threshold,
         "plan_in": args.plan_in,
