@@ -2,9 +2,11 @@
 
 :func:`stages_image` lays four panels side by side:
 
-1. boundary points (grey: removed by cleanup, yellow: kept) and closed loops (magenta);
+1. boundary points (grey: removed by cleanup, yellow: kept), the crease and colour edges
+   that cut the footprint (orange) and closed loops (magenta);
 2. object regions, centroids (red dots) and skeletons (white);
-3. every candidate rectangle, green when valid, red when rejected;
+3. every candidate rectangle, green when valid, orange when only the hand's body is
+   blocked, red when rejected otherwise;
 4. the chosen grasp of each object on the colour image (or the depth image), the first
    one thick.
 
@@ -24,6 +26,7 @@ import numpy as np
 
 from .errors import InputError
 from .result import Detection, rectangle_corners
+from .selection import REASONS
 
 __all__ = ["depth_to_bgr", "draw_grasp", "heightmap_to_bgr", "save_png", "stages_image"]
 
@@ -32,6 +35,7 @@ _GREEN = (60, 200, 60)
 _RED = (50, 50, 230)
 _YELLOW = (0, 220, 255)
 _CYAN = (255, 220, 0)
+_ORANGE = (0, 140, 255)
 
 
 def heightmap_to_bgr(height_m: np.ndarray, known: np.ndarray) -> np.ndarray:
@@ -114,8 +118,11 @@ def _chosen_label(det: Detection) -> str:
 
 
 def _label(img: np.ndarray, text: str) -> None:
+    """``text`` on a black band at the top, smaller where the panel is narrow."""
+    (width, _), _ = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, 0.5, 1)
+    scale = min(0.5, 0.5 * (img.shape[1] - 12) / max(width, 1))
     cv2.rectangle(img, (0, 0), (img.shape[1], 22), (0, 0, 0), -1)
-    cv2.putText(img, text, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1)
+    cv2.putText(img, text, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, scale, (255, 255, 255), 1)
 
 
 def stages_image(det: Detection, color: np.ndarray | None = None) -> np.ndarray:
@@ -125,13 +132,16 @@ def stages_image(det: Detection, color: np.ndarray | None = None) -> np.ndarray:
     p1 = (base // 2).copy()
     p1[det.boundary_raw & ~det.boundary] = (120, 120, 120)
     p1[det.boundary] = _YELLOW
+    if det.edges is not None:  # crease and colour edges that cut the footprint
+        p1[det.edges] = _ORANGE
     for obj in det.objects:
         pix = obj.loop.pixels_rc
         p1[pix[:, 0], pix[:, 1]] = _MAGENTA
     if hm is not None:
         _outline(p1, hm.workspace, _CYAN)
     unit = "px" if hm is None else "cells"
-    _label(p1, f"1 boundary ({int(det.boundary.sum())} {unit}) + {len(det.objects)} loops")
+    edges = "" if det.edges is None else f", {int(det.edges.sum())} on edges"
+    _label(p1, f"1 boundary ({int(det.boundary.sum())} {unit}{edges}) + {len(det.objects)} loops")
 
     p2 = (base // 3).copy()
     for obj in det.objects:
@@ -148,16 +158,19 @@ def stages_image(det: Detection, color: np.ndarray | None = None) -> np.ndarray:
     _label(p2, "2 regions, centroids, skeletons")
 
     p3 = (base // 2).copy()
-    n_valid = 0
+    n_valid = n_palm = 0
+    palm = REASONS.index("palm_collision")
     for obj in det.objects:
         c = obj.candidates
         for i in range(len(c.reason)):
             ok = c.reason[i] == 0
             n_valid += int(ok)
+            n_palm += int(c.reason[i] == palm)
             u, v = c.centres_uv[i]
-            draw_grasp(p3, u, v, c.angles_rad[i], c.length_px[i],
-                       c.breadth_px[i], _GREEN if ok else _RED)  # fmt: skip
-    _label(p3, f"3 candidates ({n_valid} valid)")
+            tone = _GREEN if ok else _ORANGE if c.reason[i] == palm else _RED
+            draw_grasp(p3, u, v, c.angles_rad[i], c.length_px[i], c.breadth_px[i], tone)
+    blocked = f", {n_palm} palm blocked" if n_palm else ""
+    _label(p3, f"3 candidates ({n_valid} valid{blocked})")
 
     p4 = color.copy() if color is not None else depth_to_bgr(det.depth)
     if p4.shape[:2] != det.depth.shape:
