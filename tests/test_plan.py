@@ -33,6 +33,7 @@ from skelgrasp.plan import (
     _fill_holes,
     _on_patch,
     _surface_normal,
+    _walls_around,
     build_heightmap,
     find_support,
     hidden_heights,
@@ -410,6 +411,25 @@ def test_a_block_against_a_bin_wall_is_grasped_along_the_wall():
     assert abs(math.cos(grasp.yaw_base_rad)) < math.sin(math.radians(3))  # along y
     without = config.with_options(candidates__every_angle_fallback=False)
     assert detect(depth, INTR, cam_to_base=pose, config=without).grasps == ()
+
+
+def test_walls_around_a_floor_but_not_around_a_surface_that_dips_inside_it():
+    """Points in the camera frame of a camera 0.8 m above a floor (normal towards the
+    camera): a 30 x 20 cm floor with 10 cm walls standing 2 cm outside it is walled. A
+    surface that dips 2 cm below the plane in the middle of its outline (as a curved
+    table that the plane crosses in a ring or a band) is not, with the same walls."""
+    grid = np.mgrid[-0.15:0.15:0.005, -0.10:0.10:0.005].reshape(2, -1).T
+    floor = np.column_stack([grid, np.zeros(len(grid))])
+    ring = np.mgrid[-0.2:0.2:0.005, -0.15:0.15:0.005].reshape(2, -1).T
+    outside = (np.abs(ring[:, 0]) > 0.17) | (np.abs(ring[:, 1]) > 0.12)
+    walls = np.column_stack([ring[outside], np.full(outside.sum(), 0.10)])
+    to_cam = lambda pts: np.column_stack([pts[:, 0], -pts[:, 1], 0.8 - pts[:, 2]])  # noqa: E731
+    normal, offset = np.array([0.0, 0.0, -1.0]), 0.8
+    assert _walls_around(to_cam(np.vstack([floor, walls])), normal, offset, 0.004)
+    dipped = floor.copy()
+    middle = (np.abs(dipped[:, 0]) < 0.06) & (np.abs(dipped[:, 1]) < 0.05)
+    dipped[middle, 2] = -0.02  # 20 % of the outline
+    assert not _walls_around(to_cam(np.vstack([dipped, walls])), normal, offset, 0.004)
 
 
 def test_best_level_takes_the_most_populated_of_two_parallel_planes():

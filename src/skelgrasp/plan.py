@@ -423,6 +423,7 @@ _BIN_CELL_M = 0.01  # grid of the wall test
 _BIN_MAX_M = 3.0  # larger floors are not a bin's
 _PATCH_GAP_M = 0.05  # pieces of the support closer than this (along x or y) are one
 _PATCH_CELL_M = 0.03  # cells of the test for where a plane's inliers form its own patch
+_DIP_MAX_FRACTION = 0.05  # a floor's outline holds at most this many points below it
 
 
 def _bin_floor(
@@ -475,6 +476,9 @@ def _walls_around(sample: np.ndarray, normal: np.ndarray, offset: float, inlier_
     inside = (cells[:, 0] >= 0) & (cells[:, 1] >= 0) & (cells[:, 0] < cols) & (cells[:, 1] < rows)
     c = np.where(inside[:, None], cells, 0)
     ring = inside & (grown[c[:, 1], c[:, 0]] > 0) & (hull[c[:, 1], c[:, 0]] == 0)
+    within = inside & (hull[c[:, 1], c[:, 0]] > 0)
+    if np.mean(local[within, 2] < -2 * inlier_m) > _DIP_MAX_FRACTION:
+        return False  # the surface dips below the plane inside its outline: curved, no floor
     # Walls on most sides: of eight sectors around the floor's centre, six hold a point
     # of the ring that stands high (a wall may be thin, with the table beyond it).
     centre = local[on, :2].mean(axis=0)
