@@ -153,6 +153,17 @@ def test_unknown_command_is_an_error(capsys):
     _error_line(capsys)
 
 
+def test_python_dash_m_runs_the_console_script():
+    import subprocess
+    import sys
+
+    done = subprocess.run(
+        [sys.executable, "-m", "skelgrasp", "frobnicate"], capture_output=True, text=True
+    )
+    assert done.returncode == 2
+    assert done.stderr.startswith("error:") and "invalid choice" in done.stderr
+
+
 def test_hand_body_options_reach_the_detector():
     from skelgrasp.cli import _build_parser, config_from_args
 
