@@ -30,7 +30,6 @@ from skelgrasp.config import PlanConfig, SupportConfig, parse_workspace
 from skelgrasp.errors import InputError
 from skelgrasp.plan import (
     _best_level,
-    _fill_holes,
     _on_patch,
     _surface_normal,
     _walls_around,
@@ -38,6 +37,7 @@ from skelgrasp.plan import (
     find_support,
     hidden_heights,
 )
+from skelgrasp.region import fill_holes
 
 INTR = Intrinsics(220.0, 220.0, 99.5, 74.5, 200, 150)
 TABLE = (-0.6, 0.6, -0.6, 0.6, -0.05, 0.0)  # a box: xmin, xmax, ymin, ymax, zmin, zmax
@@ -556,7 +556,35 @@ def test_fill_holes_matches_scipy(seed, density):
 
     rng = np.random.default_rng(seed)
     mask = rng.random((int(rng.integers(1, 40)), int(rng.integers(1, 40)))) < density
-    np.testing.assert_array_equal(_fill_holes(mask), ndimage.binary_fill_holes(mask))
+    np.testing.assert_array_equal(fill_holes(mask), ndimage.binary_fill_holes(mask))
+
+
+@given(st.integers(0, 10_000), st.integers(0, 12))
+def test_label_boxes_match_scipy_find_objects(seed, n):
+    from scipy import ndimage
+
+    from skelgrasp.contour import label_boxes
+
+    rng = np.random.default_rng(seed)
+    labels = rng.integers(0, n + 1, (int(rng.integers(1, 30)), int(rng.integers(1, 30))))
+    labels[rng.random(labels.shape) < 0.6] = 0  # some labels go missing
+    assert label_boxes(labels.astype(np.int32)) == ndimage.find_objects(labels)
+
+
+def test_the_depth_image_path_does_not_import_scipy():
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, numpy as np, skelgrasp\n"
+        "from skelgrasp.synthetic import demo_scene\n"
+        "s = demo_scene(0)\n"
+        "skelgrasp.detect(s.depth, s.intrinsics)\n"
+        "print(sorted(m for m in sys.modules if m.startswith(('scipy.ndimage', 'scipy.spatial'))))"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == "[]"
 
 
 @given(st.integers(0, 10_000))

@@ -23,7 +23,6 @@ from typing import NamedTuple
 import cv2
 import numba as nb
 import numpy as np
-from scipy import ndimage
 
 from .camera import pixels_for
 from .config import LoopConfig
@@ -126,10 +125,46 @@ def link_components(
     return _link_components(mask, points_cam, float(link_radius_m) ** 2)
 
 
+@nb.njit(cache=True)
+def _label_extents(labels, n):  # pragma: no cover
+    """Rows and columns spanned by each label 1..n: ``(r0, r1, c0, c1)``, r1/c1 past the
+    end; r0 = -1 for a label that does not occur."""
+    r0 = np.full(n + 1, -1, dtype=np.int64)
+    r1 = np.zeros(n + 1, dtype=np.int64)
+    c0 = np.zeros(n + 1, dtype=np.int64)
+    c1 = np.zeros(n + 1, dtype=np.int64)
+    rows, cols = labels.shape
+    for r in range(rows):
+        for c in range(cols):
+            k = labels[r, c]
+            if k <= 0:
+                continue
+            if r0[k] < 0:
+                r0[k], r1[k], c0[k], c1[k] = r, r + 1, c, c + 1
+            else:
+                r1[k] = r + 1
+                c0[k] = min(c0[k], c)
+                c1[k] = max(c1[k], c + 1)
+    return r0, r1, c0, c1
+
+
+def label_boxes(labels: np.ndarray) -> list[tuple[slice, slice] | None]:
+    """The bounding box of each label 1..max as ``(rows, cols)`` slices, None for a
+    missing label: ``scipy.ndimage.find_objects`` without scipy on the detection path."""
+    n = int(labels.max(initial=0))
+    if n <= 0:
+        return []
+    r0, r1, c0, c1 = _label_extents(np.ascontiguousarray(labels), n)
+    return [
+        None if r0[k] < 0 else (slice(int(r0[k]), int(r1[k])), slice(int(c0[k]), int(c1[k])))
+        for k in range(1, n + 1)
+    ]
+
+
 def thin_components(labels: np.ndarray) -> np.ndarray:
     """Thin every labelled component on its own, so touching layers are not merged."""
     curves = np.zeros(labels.shape, dtype=bool)
-    for label, window in enumerate(ndimage.find_objects(labels), start=1):
+    for label, window in enumerate(label_boxes(labels), start=1):
         if window is not None:
             curves[window] |= thin(labels[window] == label)
     return curves
@@ -378,7 +413,7 @@ def core_loops(
     # goes back to the nearest core, so that a region reaches its object's edge.
     grown = _grow_to_nearest(labels, footprint, _CORE_GROWTH_CELLS)
     out = []
-    for label, window in enumerate(ndimage.find_objects(grown), start=1):
+    for label, window in enumerate(label_boxes(grown), start=1):
         if window is None or not keep[label]:
             continue
         part = grown[window] == label

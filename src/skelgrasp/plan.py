@@ -45,6 +45,7 @@ import numpy as np
 from .camera import Intrinsics
 from .config import PlanConfig, SupportConfig
 from .errors import InputError
+from .region import fill_holes
 
 __all__ = [
     "HeightMap",
@@ -860,7 +861,7 @@ def build_heightmap(
     if workspace_mask_px is not None:
         flat_mask = workspace_mask_px.reshape(-1)
         workspace = np.where(source >= 0, flat_mask[np.maximum(source, 0)], False)
-        workspace = _fill_holes(workspace)
+        workspace = fill_holes(workspace)
     elif box is not None:
         workspace, z_limits = _box_cells(
             box, support, cam_to_base, x0, y1, plan.cell_m, (rows, cols)
@@ -940,7 +941,7 @@ def _inside_walls(height: np.ndarray, known: np.ndarray) -> np.ndarray | None:
     """What a closed ring of walls (cells ``_WALL_MIN_M`` above the floor) encloses, or
     None when the walls do not close (a bin cut by the view)."""
     walls = known & (height > _WALL_MIN_M)
-    inside = _fill_holes(walls) & ~walls
+    inside = fill_holes(walls) & ~walls
     return inside if inside.sum() > 0.05 * known.sum() else None
 
 
@@ -980,17 +981,6 @@ def _shrink(mask: np.ndarray, cells: float) -> np.ndarray:
         return mask
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * k + 1, 2 * k + 1))
     return cv2.erode(mask.astype(np.uint8), kernel, borderValue=0).astype(bool)
-
-
-def _fill_holes(mask: np.ndarray) -> np.ndarray:
-    """``mask`` with every hole filled: the cells that the outside cannot reach through
-    4-connected cells off the mask (as ``scipy.ndimage.binary_fill_holes``)."""
-    rows, cols = mask.shape
-    outside = np.zeros((rows + 2, cols + 2), dtype=np.uint8)
-    outside[1:-1, 1:-1] = mask
-    flood = np.zeros((rows + 4, cols + 4), dtype=np.uint8)
-    cv2.floodFill(outside, flood, (0, 0), 2, flags=4)
-    return outside[1:-1, 1:-1] != 2
 
 
 def _smooth_support(height: np.ndarray, known: np.ndarray, plan: PlanConfig) -> np.ndarray:

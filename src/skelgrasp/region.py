@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
-from scipy import ndimage
 
 from .config import RegionConfig
 
@@ -75,7 +74,7 @@ def loop_region(
         return region
     # Everything the loop encloses lies in its bounding box: fill there only.
     rows, cols = loop_window(loop_rc, shape)
-    inside = ndimage.binary_fill_holes(barrier[rows, cols].astype(bool))
+    inside = fill_holes(barrier[rows, cols].astype(bool))
     loop_depth = depth[loop_rc[:, 0], loop_rc[:, 1]]
     loop_depth = loop_depth[loop_depth > 0]
     if len(loop_depth):
@@ -93,3 +92,14 @@ def region_centroid(region: np.ndarray) -> tuple[float, float]:
     """Mean pixel of a region as ``(u, v)`` (column, row)."""
     rows, cols = np.nonzero(region)
     return float(cols.mean()), float(rows.mean())
+
+
+def fill_holes(mask: np.ndarray) -> np.ndarray:
+    """``mask`` with every hole filled: the cells that the outside cannot reach through
+    4-connected cells off the mask (as ``scipy.ndimage.binary_fill_holes``)."""
+    rows, cols = mask.shape
+    outside = np.zeros((rows + 2, cols + 2), dtype=np.uint8)
+    outside[1:-1, 1:-1] = mask
+    flood = np.zeros((rows + 4, cols + 4), dtype=np.uint8)
+    cv2.floodFill(outside, flood, (0, 0), 2, flags=4)
+    return outside[1:-1, 1:-1] != 2

@@ -11,7 +11,6 @@ import math
 
 import numba as nb
 import numpy as np
-from scipy.spatial import cKDTree
 
 from .camera import Intrinsics
 
@@ -22,6 +21,8 @@ def point_spacing_m(points: np.ndarray, sample: int = 2000) -> float:
     """Median nearest-neighbour distance of a cloud, from a deterministic sample."""
     step = max(1, len(points) // sample)
     probe = points[::step]
+    from scipy.spatial import cKDTree  # only for clouds: not on the depth-image path
+
     dist, _ = cKDTree(points).query(probe, k=2)
     return float(np.median(dist[:, 1]))
 
