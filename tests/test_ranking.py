@@ -23,7 +23,7 @@ from skelgrasp.config import (
     SkeletonConfig,
 )
 from skelgrasp.errors import InputError
-from skelgrasp.ranking import rank_order, ranking_terms
+from skelgrasp.ranking import object_order, rank_order, ranking_terms
 from skelgrasp.region import region_centroid
 from skelgrasp.selection import evaluate_candidates
 from skelgrasp.skeleton import skeletonize
@@ -282,6 +282,54 @@ def test_score_is_the_weighted_normalised_sum():
     assert terms.score[i] == pytest.approx(expected)
 
 
+# -- the object order ---------------------------------------------------------------------------
+
+
+def test_object_order_puts_confident_objects_first_each_group_nearest_first():
+    scores = np.array([0.3, 0.8, 0.5, 0.9, 0.6])
+    assert object_order(scores, confident_score=0.6).tolist() == [1, 3, 4, 0, 2]
+    assert object_order(scores, confident_score=0.0).tolist() == [0, 1, 2, 3, 4]
+    assert object_order(scores, confident_score=1.0).tolist() == [0, 1, 2, 3, 4]
+    # Float noise below the threshold does not defer an object; NaN (the paper's rule,
+    # no scores) keeps the given order.
+    assert object_order(np.array([0.6 - 1e-12, 0.9]), confident_score=0.6).tolist() == [0, 1]
+    assert object_order(np.full(3, np.nan), confident_score=0.6).tolist() == [0, 1, 2]
+    assert object_order(np.zeros(0), confident_score=0.6).tolist() == []
+
+
+@pytest.fixture(scope="module")
+def square_above_cube():
+    """A tall 8.5 cm square box, graspable only across a corner (low score), and a
+    lower 5 cm cube beside it with a square grasp."""
+    from skelgrasp.synthetic import NoiseModel, SceneObject, render_scene
+
+    objects = [
+        SceneObject("box", -0.06, 0.0, 0.4, (0.085, 0.085, 0.08)),
+        SceneObject("box", 0.10, 0.03, 0.0, (0.05, 0.05, 0.04)),
+    ]
+    return render_scene(objects, noise=NoiseModel(enabled=False))
+
+
+@pytest.mark.parametrize("plan_in", ["support", "camera"])
+def test_a_doubtful_top_object_goes_after_a_confident_lower_one(square_above_cube, plan_in):
+    from skelgrasp.detector import detect
+
+    scene = square_above_cube
+
+    def firsts(**options):
+        config = DetectorConfig(plan_in=plan_in).with_options(**options)
+        det = detect(scene.depth, scene.intrinsics, config=config, cam_to_base=scene.cam_to_world)
+        return [(round(float(g.position_base_m[2]), 2), g.ranking["score"]) for g in det.grasps]
+
+    nearest_first = firsts(ranking__confident_score=0.0)
+    assert [z for z, _ in nearest_first] == [0.08, 0.04]
+    assert nearest_first[0][1] < 0.6 <= nearest_first[1][1]
+    assert firsts(ranking__confident_score=0.6) == nearest_first[::-1]
+    # The paper's rule has no scores and keeps the nearest-first order.
+    paper = firsts(ranking__method="paper", ranking__confident_score=0.6)
+    assert [z for z, _ in paper] == [0.08, 0.04]
+
+
 # -- configuration and bad input --------------------------------------------------------------
 
 
@@ -308,6 +356,7 @@ def test_paper_config_uses_the_paper_rule():
         (dict(weights=dict.fromkeys(RANKING_TERMS, 0)), "all 0"),
         (dict(method="best"), "ranking method must be one of"),
         (dict(centroid_scale_m=0.0), "centroid_scale_m must be a positive"),
+        (dict(confident_score=1.5), r"confident_score must be in \[0, 1\], got 1.5"),
     ],
 )
 def test_bad_ranking_config(kwargs, message):

@@ -461,6 +461,11 @@ class RankingConfig:
         skeleton line at the nearest skeleton pixel) costs ``min(angle / scale, 1)``.
     normal_sigma_px : float
         Gaussian blur of the region mask whose gradient gives the outline normals.
+    confident_score : float
+        Object order (``"geometric"`` only): the objects whose best grasp scores at
+        least this come first, then the others, each group nearest (highest) object
+        first. 0 keeps the paper's nearest-first order; the default was chosen on
+        development sets (``docs/ranking.md``).
     """
 
     method: Literal["geometric", "paper"] = "geometric"
@@ -471,9 +476,12 @@ class RankingConfig:
     free_margin_scale_m: float = 0.02
     skeleton_scale_rad: float = math.pi / 2
     normal_sigma_px: float = 1.5
+    confident_score: float = 0.55
 
     def __post_init__(self) -> None:
         _check_choice("ranking method", self.method, ("geometric", "paper"))
+        if not 0 <= self.confident_score <= 1:
+            raise InputError(f"confident_score must be in [0, 1], got {self.confident_score!r}")
         _check_positive(
             self, "antipodality_scale_rad", "width_scale", "centroid_scale_m",
             "free_margin_scale_m", "skeleton_scale_rad", "normal_sigma_px",

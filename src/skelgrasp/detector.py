@@ -49,7 +49,7 @@ from .contour import Loop, core_loops, find_loops, footprint_loops
 from .edges import check_color, cut_image_footprint, heightmap_edges
 from .errors import InputError
 from .plan import HeightMap, Support, build_heightmap, find_support
-from .ranking import rank_order, ranking_record, ranking_terms
+from .ranking import object_order, rank_order, ranking_record, ranking_terms
 from .region import loop_region, loop_window, region_centroid
 from .result import Detection, Grasp, ObjectRegion
 from .selection import REASONS, CandidateSet, evaluate_candidates
@@ -108,8 +108,9 @@ def detect(
     Returns
     -------
     Detection
-        Ranked grasps, one per object, nearest (highest) object first, and all
-        intermediates.
+        Ranked grasps, one per object, nearest (highest) object first among those
+        whose grasp scores at least ``config.ranking.confident_score``, then the others
+        (:func:`~skelgrasp.ranking.object_order`), and all intermediates.
 
     Raises
     ------
@@ -275,13 +276,19 @@ def _detect_from_score(
 def _best_grasps(
     objects: list[ObjectRegion], config: DetectorConfig, make: Callable[[ObjectRegion, int], Grasp]
 ) -> list[Grasp]:
-    """The first-ranked valid candidate of every object that has one, as a grasp."""
-    grasps = []
+    """The first-ranked valid candidate of every object that has one, as a grasp; the
+    objects in :func:`~skelgrasp.ranking.object_order`."""
+    grasps, best = [], []
     for obj in objects:
         order = _ranked(obj, config)
         if len(order):
             grasps.append(_ranked_grasp(obj, int(order[0]), config, make))
-    return grasps
+            geometric = obj.ranking is not None and config.ranking.method == "geometric"
+            best.append(float(obj.ranking.score[order[0]]) if geometric else np.nan)
+    if not grasps:
+        return grasps
+    keep = object_order(np.array(best), confident_score=config.ranking.confident_score)
+    return [grasps[i] for i in keep]
 
 
 def _ranked(obj: ObjectRegion, config: DetectorConfig) -> np.ndarray:

@@ -36,6 +36,13 @@ nearer centroid, then to the narrower opening, then to the lower index.
 
 Pixels are converted to metres with the candidate's own scale, ``length_px /
 max_opening_m`` (the height map's cells, or ``f / z`` in the camera image).
+
+Which object goes first (:func:`object_order`): the paper starts with the object nearest
+the camera. In clutter that object is often one whose best grasp is poor (a T lying
+across a mug, a box graspable only across a corner), and such grasps slip. Objects whose
+best grasp scores at least ``RankingConfig.confident_score`` are offered first, the
+others after them, each group nearest first; the paper's rule keeps the nearest-first
+order.
 """
 
 from __future__ import annotations
@@ -50,7 +57,7 @@ import numpy as np
 from .config import RANKING_TERMS, CandidateConfig, GripperConfig, RankingConfig, SelectionConfig
 from .selection import CandidateSet
 
-__all__ = ["RankingTerms", "rank_order", "ranking_record", "ranking_terms"]
+__all__ = ["RankingTerms", "object_order", "rank_order", "ranking_record", "ranking_terms"]
 
 
 class RankingTerms(NamedTuple):
@@ -307,6 +314,29 @@ def rank_order(cands: CandidateSet, terms: RankingTerms | None, *, opening_weigh
     score = np.round(terms.score[idx], 9)
     keys = (idx, cands.opening_px[idx], np.round(cands.centroid_distance_px[idx], 9), -score)
     return idx[np.lexsort(keys)]
+
+
+def object_order(best_scores: np.ndarray, *, confident_score: float) -> np.ndarray:
+    """The order in which objects are offered, given their best grasps' scores.
+
+    Parameters
+    ----------
+    best_scores : (N,) float
+        Each object's best score, in the detector's object order (nearest the camera
+        first); NaN where it has none (the paper's rule).
+    confident_score : float
+        Objects scoring at least this come first, the others after them; each group
+        keeps the given order. 0 (or NaN scores) keeps the given order.
+
+    Returns
+    -------
+    (N,) int64
+        Indices into ``best_scores``.
+    """
+    scores = np.asarray(best_scores, dtype=np.float64)
+    # Rounded as rank_order rounds, so float noise cannot move an object across.
+    doubtful = np.round(scores, 9) < confident_score  # NaN compares False: stays first
+    return np.argsort(doubtful, kind="stable").astype(np.int64)
 
 
 def ranking_record(terms: RankingTerms, i: int, method: str) -> dict[str, Any]:

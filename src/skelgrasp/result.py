@@ -176,7 +176,9 @@ class Detection:
     Attributes
     ----------
     grasps : tuple of Grasp
-        The best grasp of every object that has one, nearest object first.
+        The best grasp of every object that has one: nearest object first among
+        those scoring at least ``RankingConfig.confident_score``, then the others
+        (:func:`~skelgrasp.ranking.object_order`; the paper's rule: nearest first).
     objects : tuple of ObjectRegion
         Every object, in the loop order (nearest the camera first). With
         ``plan_in="support"`` their regions, skeletons and candidates are in height-map
