@@ -200,3 +200,30 @@ def test_the_loops_ros_camera_source_reads_depth_and_intrinsics(ros_env, frame, 
     assert res["shape"] == [demo.intrinsics.height, demo.intrinsics.width]
     i = demo.intrinsics
     assert res["intrinsics"] == [i.fx, i.fy, i.cx, i.cy, i.width, i.height]
+
+
+def test_processes_generating_the_interfaces_at_once_each_get_a_whole_package(tmp_path):
+    """A node and its client start together and both generate the message classes into
+    the same cache: each must import a complete package (genpy writes files in place)."""
+    code = (
+        f"import sys; sys.path.append({DIST!r})\n"
+        "from pathlib import Path\n"
+        "from skelgrasp.service.ros_node import generate_interfaces\n"
+        f"home = generate_interfaces(Path({str(ROOT / 'ros' / 'skelgrasp_ros')!r}), "
+        f"Path({str(tmp_path / 'gen')!r}))\n"
+        "sys.path.insert(0, str(home))\n"
+        "import skelgrasp_ros.msg, skelgrasp_ros.srv\n"
+        "print(home)\n"
+    )
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        )
+        for _ in range(4)
+    ]
+    results = [p.communicate(timeout=120) for p in procs]
+    assert all(p.returncode == 0 for p in procs), [err[-2000:] for _, err in results]
+    homes = {out.strip() for out, _ in results}
+    assert len(homes) == 1  # one key for one set of definitions
+    home = Path(homes.pop())
+    assert not list(home.glob(".generating-*"))  # no scratch folder left behind

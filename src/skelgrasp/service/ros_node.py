@@ -19,9 +19,12 @@ what a plain Debian ROS install (no catkin workspace) needs.
 
 from __future__ import annotations
 
+import hashlib
 import importlib
 import os
+import shutil
 import sys
+import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -45,7 +48,36 @@ def _msg_dirs(package: str) -> list[str]:
 
 def generate_interfaces(package_dir: Path, out_dir: Path) -> Path:
     """Generate the Python classes of ``package_dir``'s msg/ and srv/ into
-    ``out_dir/skelgrasp_ros``; return ``out_dir`` (to put on ``sys.path``)."""
+    ``out_dir/KEY/skelgrasp_ros``, where KEY is a digest of the definitions; return
+    ``out_dir/KEY`` (to put on ``sys.path``).
+
+    The package is generated in a private folder and renamed into place, so that two
+    processes generating at once (a node and its client) never import a half-written
+    file: the first rename wins and the other process uses its package. Changed
+    definitions get a new KEY, so an old package is never taken for them.
+    """
+    digest = hashlib.sha1()
+    for path in sorted((package_dir / "msg").glob("*.msg")) + sorted(
+        (package_dir / "srv").glob("*.srv")
+    ):
+        digest.update(path.name.encode() + b"\0" + path.read_bytes() + b"\0")
+    home = out_dir / digest.hexdigest()[:16]
+    home.mkdir(parents=True, exist_ok=True)
+    scratch = Path(tempfile.mkdtemp(prefix=".generating-", dir=home))
+    try:
+        _generate_package(package_dir, scratch)
+        try:
+            os.rename(scratch / PACKAGE, home / PACKAGE)
+        except OSError:  # another process's complete package is there already
+            pass
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
+    importlib.invalidate_caches()
+    return home
+
+
+def _generate_package(package_dir: Path, out_dir: Path) -> None:
+    """genpy's classes of ``package_dir``'s msg/ and srv/ in ``out_dir/skelgrasp_ros``."""
     from genpy.generate_initpy import write_modules
     from genpy.generator import MsgGenerator, SrvGenerator
 
@@ -67,7 +99,6 @@ def generate_interfaces(package_dir: Path, out_dir: Path) -> Path:
             raise InputError(f"genpy could not generate the {kind} files of {package_dir}")
         write_modules(str(target))
     (root / "__init__.py").write_text("")
-    return out_dir
 
 
 def load_interfaces(package_dir: Path | None) -> tuple[Any, Any]:
