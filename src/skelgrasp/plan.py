@@ -165,11 +165,18 @@ def _valid_samples(
         step = max(1, count // max(n, 1))
         idx = _every_valid(valid, r0, h - r0, c0, w - c0, step, count)
         rows, cols = np.divmod(idx, w)
-        z = depth.reshape(-1)[idx].astype(np.float64)
-        x = (cols - intrinsics.cx) / intrinsics.fx * z
-        y = (rows - intrinsics.cy) / intrinsics.fy * z
-        samples.append((np.stack([x, y, z], axis=1), idx))
+        samples.append((_pixel_points(depth, intrinsics, rows, cols), idx))
     return samples
+
+
+def _pixel_points(
+    depth: np.ndarray, intrinsics: Intrinsics, rows: np.ndarray, cols: np.ndarray
+) -> np.ndarray:
+    """The camera-frame points ``(N, 3)`` (float64) of the pixels ``(rows, cols)``."""
+    z = depth[rows, cols].astype(np.float64)
+    x = (cols - intrinsics.cx) / intrinsics.fx * z
+    y = (rows - intrinsics.cy) / intrinsics.fy * z
+    return np.stack([x, y, z], axis=1)
 
 
 @nb.njit(cache=True, parallel=True)
@@ -250,15 +257,12 @@ def _surface_normal(
     ok = (rows >= s) & (rows < h - s) & (cols >= s) & (cols < w - s)
     rows, cols = rows[ok], cols[ok]
 
-    def point(r: np.ndarray, c: np.ndarray) -> np.ndarray:
-        z = depth[r, c].astype(np.float64)
-        return np.stack(
-            [(c - intrinsics.cx) / intrinsics.fx * z, (r - intrinsics.cy) / intrinsics.fy * z, z],
-            axis=1,
-        )
-
-    du = point(rows, cols + s) - point(rows, cols - s)
-    dv = point(rows + s, cols) - point(rows - s, cols)
+    du = _pixel_points(depth, intrinsics, rows, cols + s) - _pixel_points(
+        depth, intrinsics, rows, cols - s
+    )
+    dv = _pixel_points(depth, intrinsics, rows + s, cols) - _pixel_points(
+        depth, intrinsics, rows - s, cols
+    )
     local = np.cross(du, dv)
     valid = (
         (depth[rows, cols + s] > 0) & (depth[rows, cols - s] > 0)

@@ -226,11 +226,11 @@ def evaluate_candidates(
     clearance = np.array(
         [config.min_finger_clearance_m, config.finger_clearance_m, config.floor_margin_m]
     )
+    level32 = np.ascontiguousarray(level, np.float32)
     reason, run_lo, run_hi, surface_z, grasp_depth, block = test(
         centres, angles, reason, z0, length_px, breadth_px, thick_px, margin_px,
         np.ascontiguousarray(region, dtype=np.bool_), np.ascontiguousarray(depth, np.float32),
-        np.ascontiguousarray(level, np.float32),
-        config.finger_placement == "adaptive", clearance, centroid_z,
+        level32, config.finger_placement == "adaptive", clearance, centroid_z,
     )  # fmt: skip
 
     needed_px = np.minimum(run_hi - run_lo + 2 * margin_px, length_px)
@@ -247,8 +247,7 @@ def evaluate_candidates(
         palm_test = _palm_blocked_reference if reference else _palm_blocked
         palm = palm_test(
             centres, angles, np.flatnonzero(reason == 0), gripper.palm_length_m / 2 * along,
-            gripper.palm_width_m / 2 * across, block - gripper.finger_length_m,
-            np.ascontiguousarray(level, np.float32),
+            gripper.palm_width_m / 2 * across, block - gripper.finger_length_m, level32,
         )  # fmt: skip
         reason[palm] = REASONS.index("palm_collision")
     with np.errstate(invalid="ignore"):
