@@ -644,42 +644,61 @@ def _grid_points(
     """
     h, w = depth.shape
     parts = _GRID_PARTS
-    height = np.full((parts, rows, cols), -np.inf, dtype=np.float32)
-    source = np.full((parts, rows, cols), -1, dtype=np.int64)
-    border = np.zeros((parts, rows, cols), dtype=np.bool_)
+    n = rows * cols
+    height = np.full((parts, n), -np.inf, dtype=np.float32)
+    source = np.full((parts, n), -1, dtype=np.int64)
+    border = np.zeros((parts, n), dtype=np.bool_)
     inv = 1.0 / cell
     n_lines = (h + stride - 1) // stride
+    n_cols = (w + stride - 1) // stride
+    rx_cols = rx[::stride].copy()
     for part in nb.prange(parts):
+        part_height, part_source, part_border = height[part], source[part], border[part]
+        z_line = np.empty(n_cols, dtype=np.float64)
+        top = np.empty(n_cols, dtype=np.float64)
+        flat = np.empty(n_cols, dtype=np.int64)
         for line in range(part * n_lines // parts, (part + 1) * n_lines // parts):
             r = line * stride
-            for c in range(0, w, stride):
-                z = np.float64(depth[r, c])
-                if z <= 0:
-                    continue
-                px = rx[c] * z
+            for k in range(n_cols):
+                z_line[k] = depth[r, k * stride]
+            # The line's points, cells and heights in a loop without branches (the
+            # compiler vectorizes it), then each cell keeps its highest point.
+            for k in range(n_cols):
+                z = z_line[k]
+                px = rx_cols[k] * z
                 py = ry[r] * z
                 qx = rot[0, 0] * px + rot[0, 1] * py + rot[0, 2] * z + trans[0]
                 qy = rot[1, 0] * px + rot[1, 1] * py + rot[1, 2] * z + trans[1]
-                qz = rot[2, 0] * px + rot[2, 1] * py + rot[2, 2] * z + trans[2]
+                top[k] = rot[2, 0] * px + rot[2, 1] * py + rot[2, 2] * z + trans[2]
                 fj = (qx - x0) * inv
                 fi = (y1 - qy) * inv
-                if fj < 0 or fi < 0 or fj >= cols or fi >= rows:
+                inside = (z > 0) & (fj >= 0) & (fi >= 0) & (fj < cols) & (fi < rows)
+                fj = min(max(fj, 0.0), cols - 1.0)  # a defined conversion for any point
+                fi = min(max(fi, 0.0), rows - 1.0)
+                flat[k] = np.int64(fi) * cols + np.int64(fj) if inside else -1
+            edge_row = r < border_px or r >= h - border_px
+            for k in range(n_cols):
+                q = flat[k]
+                if q < 0:
                     continue
-                i = int(fi)
-                j = int(fj)
-                if qz > height[part, i, j]:
-                    height[part, i, j] = qz
-                    source[part, i, j] = r * w + c
-                if r < border_px or c < border_px or r >= h - border_px or c >= w - border_px:
-                    border[part, i, j] = True
+                c = k * stride
+                if top[k] > part_height[q]:
+                    part_height[q] = top[k]
+                    part_source[q] = r * w + c
+                if edge_row or c < border_px or c >= w - border_px:
+                    part_border[q] = True
     for part in range(1, parts):
-        for i in range(rows):
-            for j in range(cols):
-                if height[part, i, j] > height[0, i, j]:
-                    height[0, i, j] = height[part, i, j]
-                    source[0, i, j] = source[part, i, j]
-                border[0, i, j] |= border[part, i, j]
-    return height[0].copy(), source[0].copy(), border[0].copy()
+        for q in range(n):
+            if height[part, q] > height[0, q]:
+                height[0, q] = height[part, q]
+                source[0, q] = source[part, q]
+            border[0, q] |= border[part, q]
+    shape = (rows, cols)
+    return (
+        height[0].reshape(shape).copy(),
+        source[0].reshape(shape).copy(),
+        border[0].reshape(shape).copy(),
+    )
 
 
 @nb.njit(cache=True)
