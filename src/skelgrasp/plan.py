@@ -738,7 +738,11 @@ def _fill_pinholes(height, known):  # pragma: no cover
 def _hidden_heights(height, known, cam_u, cam_v, cam_h, top, max_steps):  # pragma: no cover
     rows, cols = height.shape
     out = height.copy()
-    for i in nb.prange(rows):
+    half = (rows + 1) // 2
+    for k in nb.prange(rows):
+        # Even rows, then odd ones: each thread's share of the rows spans the whole
+        # map, so a shadow on one side of it does not fall to one thread alone.
+        i = 2 * k if k < half else 2 * (k - half) + 1
         for j in range(cols):
             if known[i, j]:
                 continue
