@@ -5,11 +5,13 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import math
 
 import numpy as np
 import pytest
 
 from fakes.fake_wsg50 import FakeWSG50
+from skelgrasp.retry import NO_UNTRIED_GRASP, RetryRule
 from skelgrasp.robot.base import Arm
 from skelgrasp.robot.cameras import FilesCamera
 from skelgrasp.robot.config import parse_cell_config
@@ -122,6 +124,20 @@ def test_two_empty_grasps_in_a_row_end_the_loop(cell):
     assert result.end == "2 failed picks in a row"
     assert [p.reason for p in result.picks] == ["empty grasp", "empty grasp"]
     assert _names(arm, cfg) == ["view", *(["pick", "pick", "pick", "view"] * 2)]
+    # The same frame twice: the second pick does not repeat the grasp that failed.
+    first, second = ((np.array([p.x_m, p.y_m, p.z_m]), p.yaw_rad) for p in result.picks)
+    assert not cfg.retry.repeats(*second, first)
+
+
+def test_when_every_grasp_has_failed_the_loop_ends_on_no_grasp(cell, tmp_path):
+    cfg, camera = cell
+    # A rule wide enough that one failure covers every grasp of the frame.
+    cfg = dataclasses.replace(cfg, retry=RetryRule(distance_m=10.0, yaw_rad=math.pi))
+    arm = RecordingArm()
+    with FakeWSG50(part_width_mm=None) as fake, WSG50("127.0.0.1", fake.port) as gripper:
+        result = run_loop(cfg, arm, gripper, camera, log=lambda s: None)
+    assert result.end == f"no grasp: {NO_UNTRIED_GRASP}"
+    assert [p.reason for p in result.picks] == ["empty grasp"]
 
 
 @pytest.mark.parametrize(

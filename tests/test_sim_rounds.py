@@ -16,16 +16,24 @@ import pytest
 
 from skelgrasp import DetectorConfig, detect, grasps_of
 from skelgrasp.errors import InputError
+from skelgrasp.retry import RetryRule
 from skelgrasp.sim import protocol
 from skelgrasp.sim.config import SceneConfig, SimConfig
 from skelgrasp.sim.cycle import AttemptOutcome
 from skelgrasp.sim.protocol import AttemptRecord, ObjectSource, RoundResult, round_objects
-from skelgrasp.sim.retry import choose_grasp, same_grasp
 from skelgrasp.sim.runner import aggregate
 from skelgrasp.sim.urdf import load_urdf, urdf_names
 from skelgrasp.synthetic import NoiseModel, SceneObject, render_scene
 
 CFG = SimConfig()
+
+
+def same_grasp(position_m, yaw_rad, tried, cfg=CFG):
+    return cfg.retry.repeats(position_m, yaw_rad, tried)
+
+
+def choose_grasp(det, failed, *, detector, cam_to_world, cfg=CFG):
+    return cfg.retry.choose(det, failed, detector=detector, cam_to_base=cam_to_world)
 
 
 # ---- object names -----------------------------------------------------------------------
@@ -107,6 +115,9 @@ def test_same_grasp_thresholds_and_yaw_modulo_pi():
     assert same_grasp(np.array([0.1, 0.04, 0.05]), 0.2, tried, wide)
     with pytest.raises(InputError, match="same_grasp_yaw_rad"):
         SimConfig(same_grasp_yaw_rad=0.0)
+    for bad in (0.0, -0.01, math.nan, math.inf, True, "1"):
+        with pytest.raises(InputError, match="distance_m"):
+            RetryRule(distance_m=bad)
     with pytest.raises(InputError, match="max_consecutive_failures"):
         SimConfig(max_consecutive_failures=-1)
 

@@ -20,6 +20,7 @@ import numpy as np
 from ..camera import Intrinsics, load_intrinsics
 from ..config import DetectorConfig
 from ..errors import InputError
+from ..retry import RetryRule
 from ..transforms import check_transform
 from .poses import matrix_from_ur_pose, pose_from_xyz_rpy, top_down_pose
 
@@ -120,6 +121,7 @@ class CellConfig:
     detector: DetectorConfig = field(default_factory=DetectorConfig)
     csv: Path = Path("picks.csv")
     max_failures_in_row: int = 2
+    retry: RetryRule = field(default_factory=RetryRule)
     sim_seed: int = 0
     sim_objects: int = 5
     sim_noise: bool = True
@@ -299,7 +301,7 @@ def parse_cell_config(data: Any, folder: Path = Path(".")) -> CellConfig:
         data,
         "config",
         {"backend", "arm", "gripper", "camera", "hand_eye", "poses", "motion", "workspace",
-         "log", "detector", "sim", "max_failures_in_row"},
+         "log", "detector", "sim", "max_failures_in_row", "retry"},
         {"backend", "camera", "poses", "workspace"},
     )  # fmt: skip
     backend = _choice(top["backend"], "backend", BACKENDS)
@@ -368,6 +370,11 @@ def parse_cell_config(data: Any, folder: Path = Path(".")) -> CellConfig:
         if isinstance(v, bool) or not isinstance(v, int) or v < 1:
             raise InputError(f"max_failures_in_row must be an integer >= 1, got {v!r}")
         kw["max_failures_in_row"] = v
+    if "retry" in top:
+        r = _mapping(top["retry"], "retry", {"distance_m", "yaw_rad"})
+        kw["retry"] = RetryRule(**{
+            key: _number(v, f"retry.{key}", positive=True) for key, v in r.items()
+        })  # fmt: skip
     return CellConfig(backend, camera, gripper, view, tote, workspace, **kw)
 
 

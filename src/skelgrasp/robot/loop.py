@@ -2,7 +2,10 @@
 
 View pose -> detect -> pre-grasp -> descend -> close -> lift -> tote -> open -> view
 pose, until the workspace is empty, no grasp is found, ``max_failures_in_row`` picks in a
-row failed, the camera has no more frames, or ``max_picks`` were made.
+row failed, the camera has no more frames, or ``max_picks`` were made. A pick never
+repeats a grasp that failed before in the run (``CellConfig.retry``,
+:mod:`skelgrasp.retry`): it takes the next untried one, and the loop ends on "no grasp"
+when none is left.
 
 Safety rules of this loop:
 
@@ -32,6 +35,7 @@ import numpy as np
 from ..detector import detect
 from ..errors import InputError
 from ..result import Grasp
+from ..retry import NO_UNTRIED_GRASP, TriedGrasp, base_pose
 from .base import Arm, Gripper, GripperState
 from .config import CellConfig
 from .errors import RobotError
@@ -241,6 +245,7 @@ def run_loop(
     csv_log = _CsvLog(cfg.csv)
     go = _Motions(arm, gripper, cfg, log)
     picks: list[PickRecord] = []
+    failed: list[TriedGrasp] = []
     failures, end, error = 0, "", None
     try:
         go.linear("view", cfg.view_pose)
@@ -261,7 +266,10 @@ def run_loop(
             if not det.grasps:
                 end = f"no grasp: {det.reason}"
                 break
-            g = det.grasps[0]
+            g = cfg.retry.choose(det, failed, detector=cfg.detector, cam_to_base=frame_to_base)
+            if g is None:
+                end = f"no grasp: {NO_UNTRIED_GRASP}"
+                break
             plan = plan_pick(g, cfg)
             n = len(picks) + 1
             log(f"pick {n}: grasp at u={g.u_px:.1f} v={g.v_px:.1f} px, opening {g.opening_m:.4f} m")
@@ -291,6 +299,8 @@ def run_loop(
             if dry_run:
                 continue
             failures = 0 if success else failures + 1
+            if not success:
+                failed.append(base_pose(g))
             if failures >= cfg.max_failures_in_row:
                 end = f"{failures} failed picks in a row"
                 break

@@ -16,6 +16,7 @@ import numpy as np
 
 from ..camera import Intrinsics
 from ..errors import InputError
+from ..retry import RetryRule
 
 __all__ = [
     "SCENARIOS",
@@ -244,8 +245,8 @@ class SimConfig:
         The attempt budget of a round of K spawned objects (VGN: ``2 K + 2``).
     same_grasp_distance_m, same_grasp_yaw_rad : float
         A grasp within this distance (world position) and this yaw (modulo pi) of a grasp
-        that failed earlier in the round is not tried again (see
-        :mod:`skelgrasp.sim.retry`).
+        that failed earlier in the round is not tried again (:attr:`retry`,
+        :mod:`skelgrasp.retry`).
     """
 
     camera: CameraConfig = field(default_factory=CameraConfig)
@@ -264,6 +265,11 @@ class SimConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 0:
                 raise InputError(f"{name} must be a whole number >= 0, got {value!r}")
+
+    @property
+    def retry(self) -> RetryRule:
+        """The rule that keeps a round from trying a failed grasp again."""
+        return RetryRule(self.same_grasp_distance_m, self.same_grasp_yaw_rad)
 
     def to_dict(self) -> dict:
         return asdict(self)

@@ -4,8 +4,8 @@ A round spawns objects (one in ``isolated``, K dropped as a pile in ``clutter``,
 dropped as the same pile into a bin with seeded 10-15 cm walls in ``bin``) and repeats
 view -> detect -> pick-and-place until the table (or bin) is empty, no grasp is left
 (the detector finds none, or every valid one repeats a grasp that failed earlier in the
-round, see :mod:`.retry`), ``max_consecutive_failures`` attempts in a row failed, or the
-attempt budget is spent. Each attempt also
+round, see :mod:`skelgrasp.retry`), ``max_consecutive_failures`` attempts in a row
+failed, or the attempt budget is spent. Each attempt also
 records, from the simulator's geometry, what the chosen grasp's centre lies on
 (``AttemptRecord.grasp_on``: an object, a bin wall, the bin's floor, the table) and how
 well the detector's regions on its frame match the true objects (``AttemptRecord.seg_*``,
@@ -24,11 +24,11 @@ import numpy as np
 
 from .. import DetectorConfig, detect
 from ..eval.segmentation import score_segmentation
+from ..retry import NO_UNTRIED_GRASP, TriedGrasp, base_pose
 from .config import SceneConfig, SimConfig
 from .cycle import execute_grasp, sweep
 from .noise import kinect_noise
 from .objects import BUILTIN_KINDS, ObjectModel, builtin_object
-from .retry import TriedGrasp, choose_grasp, world_pose
 from .scene import Bin, Placement, SimScene, random_quat_yaw
 
 __all__ = [
@@ -154,10 +154,6 @@ class RoundResult:
 def noise_seed(seed: int, round_index: int, attempt: int) -> int:
     """The depth noise's seed of one attempt's frame."""
     return int(np.random.SeedSequence([seed, round_index, attempt, 7]).generate_state(1)[0])
-
-
-NO_UNTRIED_GRASP = "every valid grasp repeats one that failed"
-"""Why a round ended with ``no grasp`` when the detector found grasps, all tried before."""
 
 
 def _round_rng(seed: int, round_index: int) -> np.random.Generator:
@@ -311,11 +307,11 @@ def run_round(
         if not det.grasps:
             end = f"no grasp: {det.reason}"
             break
-        g = choose_grasp(det, failed, detector=detector, cam_to_world=cam.cam_to_world, cfg=cfg)
+        g = cfg.retry.choose(det, failed, detector=detector, cam_to_base=cam.cam_to_world)
         if g is None:
             end = f"no grasp: {NO_UNTRIED_GRASP}"
             break
-        position, yaw = world_pose(g)
+        position, yaw = base_pose(g)
         grasp_on = scene.grasp_on(position)  # before the hand moves anything
         outcome = execute_grasp(
             scene,
