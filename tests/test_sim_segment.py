@@ -115,6 +115,16 @@ def test_segment_resume_and_repeat_are_identical(segment_run, tmp_path):
                               "--resume"))  # fmt: skip
 
 
+def test_segment_workers_give_the_same_files(segment_run, tmp_path):
+    out = tmp_path / "two"
+    assert segment_cli.run(_args(out, *SMALL, "--workers", "2")) == 0
+    for name in ("results.json", "scenes.csv"):  # report.md says how long it took
+        assert (out / name).read_text() == (segment_run / name).read_text(), name
+    assert sorted(p.name for p in (out / "scenes").iterdir()) == sorted(
+        p.name for p in (segment_run / "scenes").iterdir()
+    )
+
+
 def test_variants_stack_on_the_base():
     base = Variant("base", "skeleton", (("plan_in", "camera"),))
     v = parse_variant("loose:boundary.threshold=0.5,strategy=paper", base)
@@ -136,6 +146,7 @@ def test_variants_stack_on_the_base():
         (("--variant", "a:plan_in=camera", "--variant", "a:plan_in=camera"), "must differ"),
         (("--set", "selection.no_such=1"), "no_such"),
         (("--min-visible-px", "0"), "--min-visible-px must be at least 1"),
+        (("--workers", "0"), "--workers must be at least 1"),
     ],
 )
 def test_bad_options_are_one_line_errors(tmp_path, capsys, extra, message):

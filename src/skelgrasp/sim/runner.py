@@ -18,7 +18,7 @@ import json
 import os
 import sys
 import time
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -179,15 +179,22 @@ def _execute(
 ) -> Iterator[dict]:
     if ray_address is not None:
         yield from _execute_ray(spec, tasks, ray_address)
-    elif workers <= 1:
-        for r, s in tasks:
-            yield run_task(spec, r, s)
     else:
-        import multiprocessing as mp
+        yield from map_unordered(_star, [(spec, r, s) for r, s in tasks], workers)
 
-        ctx = mp.get_context("spawn")
-        with ctx.Pool(workers) as pool:
-            yield from pool.imap_unordered(_star, [(spec, r, s) for r, s in tasks])
+
+def map_unordered(fn: Callable[[Any], Any], items: list, workers: int) -> Iterator[Any]:
+    """``fn`` of every item, in this process (``workers`` <= 1, in order) or in
+    ``workers`` spawned processes (in the order they finish). ``fn`` must be a module-level
+    function and the items picklable."""
+    if workers <= 1:
+        for item in items:
+            yield fn(item)
+        return
+    import multiprocessing as mp
+
+    with mp.get_context("spawn").Pool(workers) as pool:
+        yield from pool.imap_unordered(fn, items)
 
 
 def _execute_ray(spec: BenchSpec, tasks: list[tuple[int, str]], address: str) -> Iterator[dict]:

@@ -30,7 +30,7 @@ from ..errors import InputError
 from ..eval.segmentation import SegmentationConfig, score_segmentation
 from .config import SCENARIOS, SimConfig
 from .protocol import ObjectSource, build_round_scene, detector_config, noise_seed, with_workspace
-from .runner import STRATEGY_CHOICES, prepare_folder, progress_bar, write_atomic
+from .runner import STRATEGY_CHOICES, map_unordered, prepare_folder, progress_bar, write_atomic
 
 __all__ = [
     "SegmentSpec",
@@ -229,11 +229,24 @@ def scene_name(index: int) -> str:
     return f"s{index:04d}"
 
 
+def _scene_task(task: tuple[SegmentSpec, int]) -> tuple[int, dict, dict[str, np.ndarray]]:
+    spec, index = task
+    return (index, *run_scene(spec, index))
+
+
 def run_segment_bench(
-    spec: SegmentSpec, out: str | Path, *, resume: bool = False, progress: bool = True
+    spec: SegmentSpec,
+    out: str | Path,
+    *,
+    resume: bool = False,
+    progress: bool = True,
+    workers: int = 1,
 ) -> dict:
     """Score every scene not yet in ``out`` and write the outputs; return results.json's
-    document plus ``"run"`` (scenes computed now, wall seconds, seconds per scene)."""
+    document plus ``"run"`` (scenes computed now, wall seconds, seconds per scene).
+
+    ``workers`` processes score scenes at once; each scene's files are written as it
+    finishes, and the outputs are the same for any number of workers."""
     from .segment_report import load_scenes, write_outputs
 
     out = Path(out)
@@ -242,8 +255,7 @@ def run_segment_bench(
     todo = [i for i in range(spec.scenes) if scene_name(i) not in done]
     bar = progress_bar(spec.scenes, spec.scenes - len(todo), "scene") if progress else None
     start = time.perf_counter()
-    for i in todo:
-        row, arrays = run_scene(spec, i)
+    for i, row, arrays in map_unordered(_scene_task, [(spec, i) for i in todo], workers):
         write_npz(out / "scenes" / f"{scene_name(i)}.npz", arrays)
         write_atomic(out / "scenes" / f"{scene_name(i)}.json", json.dumps(row, sort_keys=True))
         if bar is not None:

@@ -72,6 +72,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-noise", action="store_true", help="exact depth, no Kinect noise")
     parser.add_argument("--out", default=None, metavar="DIR", help="output folder (required)")
     parser.add_argument("--resume", action="store_true", help="continue a run in --out")
+    parser.add_argument("--workers", default="1", metavar="W", help="local processes (1)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -85,6 +86,7 @@ def run(args: argparse.Namespace) -> int:
     k = _int(args, "objects_per_round", minimum=1)
     seed = _int(args, "seed", minimum=0)
     min_px = _int(args, "min_visible_px", minimum=1)
+    workers = _int(args, "workers", minimum=1)
     import_mujoco()
     from ..eval.segmentation import SegmentationConfig
     from .segment import (
@@ -111,7 +113,7 @@ def run(args: argparse.Namespace) -> int:
         scoring=SegmentationConfig(min_visible_px=min_px),
         urdf_names=names,
     )
-    doc = run_segment_bench(spec, out, resume=args.resume, progress=not args.quiet)
+    doc = run_segment_bench(spec, out, resume=args.resume, progress=not args.quiet, workers=workers)
     for name, g in doc["variants"].items():
         print(
             f"{name:12s} precision {100 * g['precision']:5.1f} %  recall "
