@@ -196,6 +196,12 @@ def test_heightmap_score_matches_the_kdtree_reference(seed):
     np.testing.assert_array_equal(got[clear], low[clear])
     np.testing.assert_allclose(score[r, c][clear], ref_score[clear], atol=2e-5)
     assert (score[~known] == 0).all()
+    # Scattered cells (gathered neighbours) score exactly as in full rows (read as runs).
+    sparse = rng.random(h.shape) > 0.7
+    part, part_count = boundary_score_heightmap(h, known, cell_m=cell, wanted=sparse)
+    np.testing.assert_array_equal(part[sparse], score[sparse])
+    np.testing.assert_array_equal(part_count[sparse], count[sparse])
+    assert (part[~sparse] == 0).all()
 
 
 # --- workspace ----------------------------------------------------------------------------

@@ -566,6 +566,45 @@ def boundary_score_kdtree(
 _UNKNOWN_HEIGHT = np.float32(-1e4)  # farther than any radius from every known height
 
 
+@nb.njit(cache=True, fastmath=_FASTMATH, error_model="numpy", inline="always")
+def _add_run(acc, flat, first, centre, off_flat, off_r, off_c, cell32, r2):  # pragma: no cover
+    """:func:`_add_gathered` for the ``_LANES`` consecutive cells from ``first``."""
+    for o in range(off_flat.shape[0]):
+        dx = np.float32(off_c[o]) * cell32
+        dy = np.float32(off_r[o]) * cell32
+        flat2 = dx * dx + dy * dy
+        start = first + off_flat[o]
+        for lane in range(_LANES):
+            dz = flat[start + lane] - centre[lane]
+            d2 = flat2 + dz * dz
+            inside = np.float32(d2 <= r2)
+            w = inside / np.sqrt(d2)
+            acc[0, lane] += dx * w
+            acc[1, lane] += dy * w
+            acc[2, lane] += dz * w
+            acc[3, lane] += inside
+
+
+@nb.njit(cache=True, fastmath=_FASTMATH, error_model="numpy", inline="always")
+def _add_gathered(acc, flat, idx, centre, off_flat, off_r, off_c, cell32, r2):  # pragma: no cover
+    """Add each offset's unit vector (and 1 to the count) of the cells ``idx``, one per
+    lane, for the neighbours within the radius."""
+    for o in range(off_flat.shape[0]):
+        dx = np.float32(off_c[o]) * cell32
+        dy = np.float32(off_r[o]) * cell32
+        flat2 = dx * dx + dy * dy
+        step = off_flat[o]
+        for lane in range(_LANES):
+            dz = flat[idx[lane] + step] - centre[lane]
+            d2 = flat2 + dz * dz
+            inside = np.float32(d2 <= r2)
+            w = inside / np.sqrt(d2)
+            acc[0, lane] += dx * w
+            acc[1, lane] += dy * w
+            acc[2, lane] += dz * w
+            acc[3, lane] += inside
+
+
 @nb.njit(cache=True, parallel=True, fastmath=_FASTMATH, error_model="numpy")
 def _score_cells(
     flat: np.ndarray,
@@ -604,20 +643,12 @@ def _score_cells(
             idx[lane] = cells[k]
             centre[lane] = centres[k]
         acc = np.zeros((4, lanes), dtype=np.float32)
-        for o in range(off_flat.shape[0]):
-            dx = np.float32(off_c[o]) * cell32
-            dy = np.float32(off_r[o]) * cell32
-            flat2 = dx * dx + dy * dy
-            step = off_flat[o]
-            for lane in range(lanes):
-                dz = flat[idx[lane] + step] - centre[lane]
-                d2 = flat2 + dz * dz
-                inside = np.float32(d2 <= r2)
-                w = inside / np.sqrt(d2)
-                acc[0, lane] += dx * w
-                acc[1, lane] += dy * w
-                acc[2, lane] += dz * w
-                acc[3, lane] += inside
+        if m == lanes and idx[lanes - 1] - idx[0] == lanes - 1:
+            # Consecutive cells (most blocks, where the boundary is dense): each
+            # offset's neighbours are one contiguous run, read without a gather.
+            _add_run(acc, flat, idx[0], centre, off_flat, off_r, off_c, cell32, r2)
+        else:
+            _add_gathered(acc, flat, idx, centre, off_flat, off_r, off_c, cell32, r2)
         for lane in range(m):
             k = acc[3, lane]
             if k > 0:
