@@ -568,7 +568,11 @@ _UNKNOWN_HEIGHT = np.float32(-1e4)  # farther than any radius from every known h
 
 @nb.njit(cache=True, fastmath=_FASTMATH, error_model="numpy", inline="always")
 def _add_run(acc, flat, first, centre, off_flat, off_r, off_c, cell32, r2):  # pragma: no cover
-    """:func:`_add_gathered` for the ``_LANES`` consecutive cells from ``first``."""
+    """:func:`_add_gathered` for the ``_LANES`` consecutive cells from ``first``.
+
+    The two loops differ only in how they read the neighbours; written apart (not
+    through a shared helper, which measured 9 % slower), the compiler vectorizes this
+    one's contiguous reads."""
     for o in range(off_flat.shape[0]):
         dx = np.float32(off_c[o]) * cell32
         dy = np.float32(off_r[o]) * cell32
