@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 
 import numpy as np
@@ -87,7 +88,14 @@ def test_run_writes_json(dataset, tmp_path, capsys):
     assert data["paths"] == ["support", "camera"]
     assert [f["path"] for f in data["frames"][:2]] == ["support", "camera"]
     assert data["frames"][0]["reference_ms"] is None
-    assert "single/depth_0" in capsys.readouterr().out
+    assert data["budget_ms"] == pytest.approx(1000 / 30)
+    for p in ("support", "camera"):
+        within = [f["median_ms"] <= 1000 / 30 for f in data["frames"] if f["path"] == p]
+        assert data["within_budget"][p] == sum(within)
+    assert data["environment"]["probe_ms"] > 0
+    printed = capsys.readouterr().out
+    assert "single/depth_0" in printed
+    assert f"support: {data['within_budget']['support']} of 2 frames within 33.3 ms" in printed
 
 
 def test_run_rejects_bad_repeat():
@@ -95,6 +103,9 @@ def test_run_rejects_bad_repeat():
     speed.add_arguments(parser)
     with pytest.raises(InputError, match="--repeat"):
         speed.run(parser.parse_args(["--repeat", "0"]))
+    for bad in ("0", "-5", "nan"):
+        with pytest.raises(InputError, match="--budget-ms must be > 0"):
+            speed.run(parser.parse_args(["--budget-ms", bad]))
 
 
 def test_time_cloud_on_a_coarse_voxel_grid():
@@ -177,6 +188,19 @@ def test_large_frame_reference_is_sampled_and_says_so(dataset, capsys):
 def _row(path: str, stages: dict) -> speed.FrameTiming:
     return speed.FrameTiming("f", path, 4, 3, 1.0, 1.0, stages, 0.0, 0.0, None, None,
                              1.0, True, 0.0)  # fmt: skip
+
+
+def test_budget_line_counts_the_frames_within_it_per_path():
+    rows = [
+        dataclasses.replace(_row("support", {}), median_ms=30.0),
+        dataclasses.replace(_row("camera", {}), median_ms=90.0),
+        dataclasses.replace(_row("support", {}), median_ms=33.4),
+        dataclasses.replace(_row("support", {}), median_ms=1000 / 30),
+    ]
+    assert speed.format_budget(rows, 1000 / 30).splitlines() == [
+        "support: 2 of 3 frames within 33.3 ms (medians 30.0-33.4 ms)",
+        "camera: 0 of 1 frames within 33.3 ms (medians 90.0-90.0 ms)",
+    ]
 
 
 def test_stage_table_shows_the_stages_each_path_reports():

@@ -25,6 +25,10 @@ compared with the exact kernel on those pixels; the command says so.
 
 ``speedup`` is the literal boundary step's time over the fast boundary stage's.
 Timings are wall-clock and honest about a shared machine: compare ratios within a run.
+Each path's line of ``--budget-ms`` counts the frames it detects within that time (a
+30 Hz camera's period by default), and ``environment.probe_ms`` times a fixed
+single-thread workload (:func:`machine_probe_ms`), so that runs made on other days or
+machines can be told apart from a change of the detector.
 """
 
 from __future__ import annotations
@@ -158,6 +162,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=0.005,
         metavar="V",
         help="also time the unorganized path on the demo frame voxelized at V m (0 skips)",
+    )
+    parser.add_argument(
+        "--budget-ms",
+        type=float,
+        default=1000 / 30,
+        metavar="MS",
+        help="count the frames each path detects within MS (33.3: a 30 Hz camera's period)",
     )
     parser.add_argument("--json", type=Path, metavar="OUT", help="write the results here")
 
@@ -560,6 +571,30 @@ def format_stages(rows: list[FrameTiming]) -> str:
     return "\n".join(lines)
 
 
+def format_budget(rows: list[FrameTiming], budget_ms: float) -> str:
+    """One line per path: how many frames' medians are within ``budget_ms``, and the
+    range of the medians."""
+    lines = []
+    for path in dict.fromkeys(r.path for r in rows):
+        medians = [r.median_ms for r in rows if r.path == path]
+        within = sum(m <= budget_ms for m in medians)
+        lines.append(
+            f"{path}: {within} of {len(medians)} frames within {budget_ms:.1f} ms "
+            f"(medians {min(medians):.1f}-{max(medians):.1f} ms)"
+        )
+    return "\n".join(lines)
+
+
+def machine_probe_ms(repeat: int = 5) -> float:
+    """Median ms of a fixed single-thread workload (sorting a seeded array of 2^18
+    floats): a yardstick of how fast this machine runs today, to tell a slower day from
+    a slower detector when runs made apart are compared."""
+    import numpy as np
+
+    data = np.random.default_rng(0).random(1 << 18)
+    return round(_quantile(_time_ms(lambda: np.sort(data), repeat), 0.5), 2)
+
+
 def voxel_cloud(voxel_m: float) -> tuple[np.ndarray, Intrinsics]:
     """The demo frame's points, one (the first) per ``voxel_m`` cube: an unorganized cloud."""
     import numpy as np
@@ -600,6 +635,7 @@ def _environment() -> dict[str, Any]:
     env: dict[str, Any] = {
         "cpu_count": os.cpu_count(),
         "numba_threads": numba.get_num_threads(),
+        "probe_ms": machine_probe_ms(),
     }
     try:
         env["load_average"] = [round(x, 2) for x in os.getloadavg()]
@@ -625,6 +661,8 @@ def run(args: argparse.Namespace) -> int:
             f"--repeat must be >= 1 and --warmup, --reference-repeat >= 0; got "
             f"{args.repeat}, {args.warmup}, {args.reference_repeat}"
         )
+    if not args.budget_ms > 0:
+        raise InputError(f"--budget-ms must be > 0, got {args.budget_ms}")
     if not args.reference_max_pairs >= 0 or args.reference_pixels < 1:
         raise InputError(
             f"--reference-max-pairs must be >= 0 and --reference-pixels >= 1; got "
@@ -650,6 +688,8 @@ def run(args: argparse.Namespace) -> int:
     print(format_table(rows))
     print()
     print(format_stages(rows))
+    print()
+    print(format_budget(rows, args.budget_ms))
     if cloud is not None:
         print(
             f"\nunorganized cloud ({cloud['points']} points, {cloud['voxel_m'] * 1e3:.0f} mm "
@@ -661,6 +701,10 @@ def run(args: argparse.Namespace) -> int:
     if args.json is not None:
         out = {
             "paths": paths,
+            "budget_ms": args.budget_ms,
+            "within_budget": {
+                p: sum(r.median_ms <= args.budget_ms for r in rows if r.path == p) for p in paths
+            },
             "frames": [asdict(r) for r in rows],
             "cloud": cloud,
             "environment": env,
