@@ -119,14 +119,17 @@ def test_successful_picks_follow_the_paper_cycle_and_log_each_pick(cell, tmp_pat
 def test_two_empty_grasps_in_a_row_end_the_loop(cell):
     cfg, camera = cell
     arm = RecordingArm()
+    lines: list[str] = []
     with FakeWSG50(part_width_mm=None) as fake, WSG50("127.0.0.1", fake.port) as gripper:
-        result = run_loop(cfg, arm, gripper, camera, log=lambda s: None)
+        result = run_loop(cfg, arm, gripper, camera, log=lines.append)
     assert result.end == "2 failed picks in a row"
     assert [p.reason for p in result.picks] == ["empty grasp", "empty grasp"]
     assert _names(arm, cfg) == ["view", *(["pick", "pick", "pick", "view"] * 2)]
     # The same frame twice: the second pick does not repeat the grasp that failed.
     first, second = ((np.array([p.x_m, p.y_m, p.z_m]), p.yaw_rad) for p in result.picks)
     assert not cfg.retry.repeats(*second, first)
+    said = [i for i, line in enumerate(lines) if "repeats one that failed" in line]
+    assert len(said) == 1 and lines[said[0] - 1].startswith("pick 2:")
 
 
 def test_when_every_grasp_has_failed_the_loop_ends_on_no_grasp(cell, tmp_path):

@@ -273,6 +273,8 @@ def run_loop(
             plan = plan_pick(g, cfg)
             n = len(picks) + 1
             log(f"pick {n}: grasp at u={g.u_px:.1f} v={g.v_px:.1f} px, opening {g.opening_m:.4f} m")
+            if g is not det.grasps[0]:
+                log("  (the detector's first grasp repeats one that failed: the next untried one)")
             reason = next(
                 (f"{name} pose: {why}" for name, pose in
                  (("pre-grasp", plan.pregrasp), ("grasp", plan.grasp), ("lift", plan.lift))
