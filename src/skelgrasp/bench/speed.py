@@ -571,13 +571,18 @@ def format_stages(rows: list[FrameTiming]) -> str:
     return "\n".join(lines)
 
 
+def within_budget(rows: list[FrameTiming], budget_ms: float) -> dict[str, int]:
+    """Per path, in the rows' order: how many frames' medians are within ``budget_ms``."""
+    paths = dict.fromkeys(r.path for r in rows)
+    return {p: sum(r.median_ms <= budget_ms for r in rows if r.path == p) for p in paths}
+
+
 def format_budget(rows: list[FrameTiming], budget_ms: float) -> str:
     """One line per path: how many frames' medians are within ``budget_ms``, and the
     range of the medians."""
     lines = []
-    for path in dict.fromkeys(r.path for r in rows):
+    for path, within in within_budget(rows, budget_ms).items():
         medians = [r.median_ms for r in rows if r.path == path]
-        within = sum(m <= budget_ms for m in medians)
         lines.append(
             f"{path}: {within} of {len(medians)} frames within {budget_ms:.1f} ms "
             f"(medians {min(medians):.1f}-{max(medians):.1f} ms)"
@@ -702,9 +707,7 @@ def run(args: argparse.Namespace) -> int:
         out = {
             "paths": paths,
             "budget_ms": args.budget_ms,
-            "within_budget": {
-                p: sum(r.median_ms <= args.budget_ms for r in rows if r.path == p) for p in paths
-            },
+            "within_budget": within_budget(rows, args.budget_ms),
             "frames": [asdict(r) for r in rows],
             "cloud": cloud,
             "environment": env,
