@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .candidates import wrap_angle
 from .config import DetectorConfig
 from .detector import grasps_of
 from .errors import InputError
@@ -31,11 +32,6 @@ NO_UNTRIED_GRASP = "every valid grasp repeats one that failed"
 
 TriedGrasp = tuple[np.ndarray, float]
 """A grasp that was tried: base-frame position ``(3,)`` in metres and yaw in radians."""
-
-
-def _yaw_gap_rad(a: float, b: float) -> float:
-    """Angle between two closing directions, modulo pi, in [0, pi/2]."""
-    return abs((a - b + math.pi / 2) % math.pi - math.pi / 2)
 
 
 @dataclass(frozen=True)
@@ -65,7 +61,8 @@ class RetryRule:
         """Whether a grasp at ``position_m`` with ``yaw_rad`` (base frame) repeats
         ``tried``."""
         near = float(np.linalg.norm(np.asarray(position_m) - tried[0])) <= self.distance_m
-        return near and _yaw_gap_rad(yaw_rad, tried[1]) <= self.yaw_rad
+        # The angle between the two closing directions, modulo pi, in [0, pi/2].
+        return near and abs(float(wrap_angle(yaw_rad - tried[1]))) <= self.yaw_rad
 
     def choose(
         self,
