@@ -31,6 +31,7 @@ from skelgrasp.errors import InputError
 from skelgrasp.plan import (
     _best_level,
     _on_patch,
+    _smooth_support,
     _surface_normal,
     _walls_around,
     build_heightmap,
@@ -259,6 +260,28 @@ def test_table_edge_with_the_floor_beyond_gives_objects_on_the_table_only():
     u, v = hm.support_to_cell(beyond[:2])
     inside = 0 <= int(round(v)) < hm.shape[0] and 0 <= int(round(u)) < hm.shape[1]
     assert not inside or not hm.workspace[int(round(v)), int(round(u))]
+
+
+def test_smooth_support_follows_a_table_that_curls_up_to_its_edge():
+    """A curved table rises 25 mm over the last 10 cm to its edge; beyond a strip the
+    camera did not see, a lower surface (the table's edge face) lies 40 mm below it,
+    within the plane's band. The smooth support must not be pulled down by that lower
+    piece: the rise is support, not an object, while a 20 mm box on the table stays one.
+    """
+    rows, cols, cell = 120, 200, 0.0025
+    col = np.arange(cols, dtype=np.float32)
+    edge = 160  # the table's last column
+    rise = np.clip((col - (edge - 40)) / 40, 0, 1) ** 2 * 0.025
+    height = np.repeat(rise[None, :], rows, axis=0).astype(np.float32)
+    known = np.ones((rows, cols), dtype=bool)
+    known[:, edge + 1 : edge + 13] = False  # not seen: the gap beyond the edge
+    height[:, edge + 13 :] = -0.04  # the edge face, lower than the table
+    height[50:70, 40:60] = 0.02  # a box on the flat part
+    surface = _smooth_support(height, known, PlanConfig(cell_m=cell))
+    table = known & (col[None, :] <= edge)
+    table[50:70, 40:60] = False
+    assert np.max(np.abs(height - surface)[table]) < 0.004
+    assert np.min((height - surface)[50:70, 40:60]) > 0.015
 
 
 def test_a_block_cut_by_the_image_border_is_not_an_object():

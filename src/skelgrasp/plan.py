@@ -1012,7 +1012,9 @@ def _shrink(mask: np.ndarray, cells: float) -> np.ndarray:
 
 def _smooth_support(height: np.ndarray, known: np.ndarray, plan: PlanConfig) -> np.ndarray:
     """A smooth support under everything: the grey opening of the height map over
-    ``smooth_window_m`` (min filter, then max filter), on a 4x subsampled grid."""
+    ``smooth_window_m`` (min filter, then max filter), on a 4x subsampled grid, without
+    the pieces of surface that lie below the support beside them
+    (:func:`_below_the_support`)."""
     step = 4
     big = np.float32(1e3)
     # What lies far below the plane (the floor beyond a table's edge) is not support.
@@ -1020,12 +1022,51 @@ def _smooth_support(height: np.ndarray, known: np.ndarray, plan: PlanConfig) -> 
     coarse = cv2.resize(filled, None, fx=1 / step, fy=1 / step, interpolation=cv2.INTER_NEAREST)
     size = max(3, int(round(plan.smooth_window_m / plan.cell_m / step))) | 1
     kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (size, size))
+    coarse = np.where(_below_the_support(coarse, big, kernel), big, coarse).astype(np.float32)
     low = cv2.erode(coarse, kernel)
     low = np.where(low >= big, 0, low).astype(np.float32)  # nothing seen in the window
     surface = cv2.dilate(low, kernel)
     return cv2.resize(
         surface, (height.shape[1], height.shape[0]), interpolation=cv2.INTER_LINEAR
     ).astype(np.float32)
+
+
+_SURFACE_STEP_M = 0.01  # neighbouring coarse cells this far apart lie on different surfaces
+
+
+def _below_the_support(coarse: np.ndarray, big: np.float32, kernel: np.ndarray) -> np.ndarray:
+    """Cells of the coarse height map (``big`` = nothing seen) on pieces of surface that
+    lie below the support beside them: the floor, or a table's edge face, seen beyond
+    the edge of a curved table (within ``extent_band_m`` of its plane). The grey opening
+    takes the lowest point in its window, so such a piece would pull the smooth support
+    down along the edge, and the table's own rise there would stand above it as an
+    object.
+
+    A cell more than ``_SURFACE_STEP_M`` above a neighbour is a piece's rim; the other
+    seen cells form 4-connected pieces, and the largest is the support. A piece lies
+    below it when most of its cells are more than that step below the highest support
+    cell within ``kernel`` (the opening's window); a rim cell is tested on its own.
+    """
+    seen = coarse < big
+    step = np.float32(_SURFACE_STEP_M)
+    rim = np.zeros(coarse.shape, dtype=bool)
+    for a, b in (
+        (np.s_[1:, :], np.s_[:-1, :]), (np.s_[:-1, :], np.s_[1:, :]),
+        (np.s_[:, 1:], np.s_[:, :-1]), (np.s_[:, :-1], np.s_[:, 1:]),
+    ):  # fmt: skip
+        rim[a] |= seen[b] & (coarse[a] - coarse[b] > step)
+    n, labels = cv2.connectedComponents((seen & ~rim).astype(np.uint8), connectivity=4)
+    if n == 1:  # no piece, only rims
+        return np.zeros(coarse.shape, dtype=bool)
+    count = np.bincount(labels.ravel(), minlength=n)
+    count[0] = 0  # rims and unseen cells
+    main = labels == int(np.argmax(count))
+    near = cv2.dilate(np.where(main, coarse, -big).astype(np.float32), kernel)
+    lower = seen & ~main & (coarse < near - step)
+    share = np.bincount(labels[lower], minlength=n) / np.maximum(count, 1)
+    below = share[labels] > 0.5
+    below[rim] = lower[rim]
+    return below
 
 
 def _box_extent(
