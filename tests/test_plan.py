@@ -29,6 +29,7 @@ from skelgrasp.cli import main
 from skelgrasp.config import PlanConfig, SupportConfig, parse_workspace
 from skelgrasp.errors import InputError
 from skelgrasp.plan import (
+    _below_the_support,
     _best_level,
     _on_patch,
     _smooth_support,
@@ -282,6 +283,20 @@ def test_smooth_support_follows_a_table_that_curls_up_to_its_edge():
     table[50:70, 40:60] = False
     assert np.max(np.abs(height - surface)[table]) < 0.004
     assert np.min((height - surface)[50:70, 40:60]) > 0.015
+
+
+def test_below_the_support_marks_lower_pieces_only():
+    big = np.float32(1e3)
+    coarse = np.zeros((6, 9), dtype=np.float32)  # the support, the largest piece
+    coarse[:, 5] = big  # not seen
+    coarse[:, 6:] = -0.04  # a lower piece beyond the gap
+    coarse[1:3, 1:3] = 0.03  # an object: higher, so kept
+    coarse[4, 3] = -0.002  # noise within the step: part of the support
+    # The window reaches the support from two of the piece's three columns: most of it.
+    kernel = np.ones((7, 7), np.uint8)
+    expected = np.zeros(coarse.shape, dtype=bool)
+    expected[:, 6:] = True
+    np.testing.assert_array_equal(_below_the_support(coarse, big, kernel), expected)
 
 
 def test_a_block_cut_by_the_image_border_is_not_an_object():
