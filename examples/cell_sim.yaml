@@ -16,7 +16,7 @@ motion:
   lift_height_m: 0.20
   grasp_depth_m: 0.03
   grasp_depth_fraction: 0.5
-  opening_margin_m: 0.01
+  opening_margin_m: 0.0    # the grasp's opening already leaves 1 cm per finger
 workspace:
   min_m: [-0.40, -0.40, 0.0]
   max_m: [0.95, 0.40, 0.60]

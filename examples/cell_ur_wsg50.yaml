@@ -31,7 +31,7 @@ motion:
   lift_height_m: 0.20
   grasp_depth_m: 0.03
   grasp_depth_fraction: 0.5
-  opening_margin_m: 0.01
+  opening_margin_m: 0.0    # the grasp's opening already leaves 1 cm per finger
   grip_clearance_m: 0.02
 workspace:                  # no TCP pose of the loop leaves this box
   min_m: [-0.10, -0.60, 0.0]

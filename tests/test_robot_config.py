@@ -82,6 +82,8 @@ CASES = [
     (lambda d: d["poses"]["view"].update(rpy_rad=[0, 0, 0]), "give exactly one of rpy_rad"),
     (lambda d: d["motion"].update(speed_m_s=-1), "motion.speed_m_s must be positive"),
     (lambda d: d["motion"].update(speed_m_s="fast"), "motion.speed_m_s must be a number"),
+    (lambda d: d["motion"].update(opening_margin_m=-0.01),
+     "motion.opening_margin_m must be at least 0"),
     (lambda d: d["workspace"].update(min_m=[0, 0]), "workspace.min_m must be a list of 3"),
     (lambda d: d["workspace"].update(max_m=[-1, 1, 1]),
      "must be below max_m [-1.0, 1.0, 1.0] on every axis"),

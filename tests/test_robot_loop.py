@@ -87,7 +87,10 @@ def test_plan_pick_exact_poses(tmp_path, demo_detection):
     np.testing.assert_allclose(plan.pregrasp[:3, 3], [0.1, 0.2, 0.15])
     np.testing.assert_allclose(plan.lift[:3, 3], [0.1, 0.2, 0.23])
     np.testing.assert_allclose(plan.grasp[:3, :3], g.pose_base[:3, :3])
-    assert (plan.open_m, plan.grip_width_m) == (pytest.approx(0.05), pytest.approx(0.02))
+    # Fingers open to the tested opening; a margin opens them wider.
+    assert (plan.open_m, plan.grip_width_m) == (pytest.approx(0.04), pytest.approx(0.02))
+    wider = dataclasses.replace(cfg, motion=dataclasses.replace(cfg.motion, opening_margin_m=0.01))
+    assert plan_pick(g, wider).open_m == pytest.approx(0.05)
     # A flat object: half its height above the floor, and never below the floor.
     flat = dataclasses.replace(g, pose_base=top_down_pose((0.1, 0.2, 0.009), 0.0))
     assert plan_pick(flat, cfg).grasp[2, 3] == pytest.approx(0.007)

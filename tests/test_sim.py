@@ -87,6 +87,27 @@ def test_weak_fingers_drop_a_heavy_box():
     assert out.reason == "slipped during lift"
 
 
+def test_fingers_open_to_the_tested_opening_not_wider():
+    """The detector's opening leaves 1 cm between each finger and the object, and it
+    tests the finger regions there. A neighbour 1 cm lower stands 2.5 mm beyond the
+    outer face of a finger at that opening: the hand clears it when it opens to the
+    opening (the default), and lands on it when it opens 1 cm wider."""
+    opening = BOX[0] + 0.02
+    thickness = CFG.hand.finger_thickness_m
+    near_face = opening / 2 + thickness + 0.0025
+    neighbour = (0.04, 0.06, BOX[2] - 0.01)
+    for margin, blocked in ((0.0, False), (0.01, True)):
+        cfg = replace(CFG, motion=replace(CFG.motion, opening_margin_m=margin))
+        scene = SimScene(
+            cfg, [box_object(BOX, mass_kg=0.1), box_object(neighbour, mass_kg=0.1)],
+            [Placement((0.0, 0.0, 0.0)), Placement((near_face + neighbour[0] / 2, 0.0, 0.0))],
+        )  # fmt: skip
+        scene.settle(0.5, 0.01)
+        out = execute_grasp(scene, np.array([0.0, 0.0, BOX[2]]), 0.0, opening, cfg)
+        assert (out.reason == "blocked on descent") == blocked, out
+        assert out.opening_m == pytest.approx(opening + margin)
+
+
 def test_grasp_depth_rule():
     assert grasp_tip_z(0.08, CFG) == pytest.approx(0.05)  # 3 cm below a tall top
     assert grasp_tip_z(0.02, CFG) == pytest.approx(0.01)  # half of a flat object

@@ -86,7 +86,7 @@ class MotionSettings:
     lift_height_m: float = 0.20
     grasp_depth_m: float = 0.03
     grasp_depth_fraction: float = 0.5
-    opening_margin_m: float = 0.01
+    opening_margin_m: float = 0.0
     grip_clearance_m: float = 0.02
 
 
@@ -279,7 +279,10 @@ def _gripper(value: Any, backend: str) -> GripperSettings:
 def _motion(value: Any) -> MotionSettings:
     names = set(MotionSettings.__dataclass_fields__)
     d = _mapping(value, "motion", names)
-    kw = {k: _number(v, f"motion.{k}", positive=True) for k, v in d.items()}
+    kw = {
+        k: _number(v, f"motion.{k}", positive=k != "opening_margin_m", minimum=0.0)
+        for k, v in d.items()
+    }
     if kw.get("grasp_depth_fraction", 0.5) > 1:
         raise InputError("motion.grasp_depth_fraction must be at most 1")
     return MotionSettings(**kw)

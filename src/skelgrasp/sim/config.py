@@ -131,6 +131,10 @@ class MotionConfig:
         Fingertips stay at least this high above the table.
     opening_margin_m : float
         Fingers open to the detector's opening plus this, capped at the hand's maximum.
+        The opening already leaves ``SelectionConfig.finger_margin_m`` between each
+        finger and the object, and the detector tests the fingers there: a positive
+        margin opens them wider than tested (0 by default; at 0.01 a finger landed on a
+        neighbour's top beside the tested region).
     lift_height_m : float
         Lift above the grasp height (the issue asks >= 0.15 m).
     held_rise_m : float
@@ -146,7 +150,7 @@ class MotionConfig:
     grasp_depth_m: float = 0.03
     grasp_depth_fraction: float = 0.5
     table_clearance_m: float = 0.004
-    opening_margin_m: float = 0.01
+    opening_margin_m: float = 0.0
     lift_height_m: float = 0.20
     held_rise_m: float = 0.15
     blocked_tolerance_m: float = 0.01
