@@ -62,7 +62,9 @@ class CandidateSet(NamedTuple):
     length_px, breadth_px : (N,) float64
         Gripper rectangle at full opening, projected at the surface depth.
     opening_px, opening_m : (N,) float64
-        Opening the grasp needs (object run plus margins), capped at the maximum.
+        Opening the grasp needs: the object run plus a margin each side, capped at the
+        maximum, with adaptive fingers; the full opening with fingers at the
+        rectangle's ends (``finger_placement="max_opening"``), where they were tested.
     surface_depth_m : (N,) float64
         z-depth of the grasp surface: the object's top between the fingers (its nearest
         valid pixel; flying pixels at edges lie deeper, so the minimum is robust).
@@ -233,7 +235,10 @@ def evaluate_candidates(
         level32, config.finger_placement == "adaptive", clearance, centroid_z,
     )  # fmt: skip
 
-    needed_px = np.minimum(run_hi - run_lo + 2 * margin_px, length_px)
+    if config.finger_placement == "adaptive":
+        needed_px = np.minimum(run_hi - run_lo + 2 * margin_px, length_px)
+    else:  # the fingers were tested at the rectangle's ends: the hand must open that far
+        needed_px = length_px.copy()
     if config.finger_placement == "adaptive":
         shift = (run_lo + run_hi) / 2
         run_lo, run_hi = run_lo - shift, run_hi - shift
