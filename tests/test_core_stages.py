@@ -256,6 +256,10 @@ class TestSelection:
         assert REASONS[self.evaluate([0.0], 0.92, near, **paper).reason[0]] == ""
         assert REASONS[self.evaluate([0.0], 0.92, far, **paper).reason[0]] == "finger_collision"
         assert REASONS[self.evaluate([0.0], 0.92, far).reason[0]] == ""
+        # The hand must open as far as the fingers were tested: the full opening.
+        c = self.evaluate([0.0], **paper)
+        assert math.isclose(c.opening_px[0], c.length_px[0])
+        assert math.isclose(c.opening_m[0], 0.10, rel_tol=1e-6)
 
     def test_low_object_needs_the_adaptive_clearance(self):
         region, depth = self.scene()
