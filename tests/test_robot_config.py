@@ -28,7 +28,7 @@ UR_CELL = {
     "motion": {"speed_m_s": 0.3, "pregrasp_height_m": 0.12},
     "workspace": {"min_m": [-0.2, -0.6, 0.0], "max_m": [0.8, 0.6, 0.7], "z_floor_m": 0.02},
     "log": {"csv": "picks.csv"},
-    "retry": {"distance_m": 0.02},
+    "retry": {"distance_m": 0.02, "object_m": 0.02},
 }  # fmt: skip
 
 
@@ -56,6 +56,7 @@ def test_a_good_file_parses_to_exact_values(folder):
     assert cfg.motion.lift_height_m == 0.20  # a default
     assert cfg.csv == folder / "picks.csv"
     assert (cfg.retry.distance_m, cfg.retry.yaw_rad) == (0.02, pytest.approx(np.radians(15)))
+    assert cfg.retry.object_m == 0.02
 
 
 def _broken(change):
@@ -95,6 +96,7 @@ CASES = [
     (lambda d: d.update(sim={"seed": 1}), "sim: only used with backend sim"),
     (lambda d: d.update(log={"csv": "no/such/folder/picks.csv"}), "log.csv: folder"),
     (lambda d: d["retry"].update(yaw_rad=0), "retry.yaw_rad must be positive"),
+    (lambda d: d["retry"].update(object_m=-0.01), "retry.object_m must be positive"),
     (lambda d: d["retry"].update(distance_m="near"), "retry.distance_m must be a number"),
     (lambda d: d["retry"].update(yaw_deg=15), "retry: unknown key 'yaw_deg'"),
 ]  # fmt: skip

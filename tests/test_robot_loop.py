@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 from fakes.fake_wsg50 import FakeWSG50
-from skelgrasp.retry import NO_UNTRIED_GRASP, RetryRule
+from skelgrasp import DetectorConfig
+from skelgrasp.retry import NO_UNTRIED_GRASP, RetryRule, base_pose, objects_near
 from skelgrasp.robot.base import Arm
 from skelgrasp.robot.cameras import FilesCamera
 from skelgrasp.robot.config import parse_cell_config
@@ -133,6 +134,27 @@ def test_two_empty_grasps_in_a_row_end_the_loop(cell):
     assert not cfg.retry.repeats(*second, first)
     said = [i for i, line in enumerate(lines) if "repeats one that failed" in line]
     assert len(said) == 1 and lines[said[0] - 1].startswith("pick 2:")
+
+
+@pytest.mark.parametrize("which", ["demo_detection", "demo_detection_camera"])
+def test_after_a_failure_the_object_that_failed_goes_last(which, request, demo):
+    det = request.getfixturevalue(which)
+    assert len(det.grasps) >= 2
+    first, second = det.grasps[0], det.grasps[1]
+    failed = base_pose(first)
+    # Its own grasp's centre lies on its region; 2 m away lies on nothing.
+    near = objects_near(det, failed[0], demo.cam_to_world, 0.01)
+    assert first.object_id in near and second.object_id not in near
+    assert objects_near(det, failed[0] + [2.0, 0, 0], demo.cam_to_world, 0.01) == set()
+    rule = RetryRule()
+    kw = dict(detector=DetectorConfig(plan_in=det.plan_in), cam_to_base=demo.cam_to_world)
+    assert rule.choose(det, [], **kw) is first
+    # Right after it failed 1.5 cm away (so the grasp is no repeat), the next object
+    # comes first.
+    moved = (failed[0] + [0.015, 0, 0], failed[1])
+    assert rule.choose(det, [moved], just_failed=moved, **kw) is second
+    # A failure two picks ago does not demote it.
+    assert rule.choose(det, [moved], **kw) is first
 
 
 def test_when_every_grasp_has_failed_the_loop_ends_on_no_grasp(cell, tmp_path):

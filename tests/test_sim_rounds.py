@@ -207,9 +207,13 @@ def test_a_round_never_retries_a_failed_grasp_and_ends_when_none_is_left(two_box
     res = run(cfg)
     tried = [(np.array([a.x_m, a.y_m, a.z_m]), a.yaw_rad) for a in res.attempts]
     assert len(tried) > 4
-    heights = [a.z_m for a in res.attempts]  # the long box (6 cm) first, then the cube
-    assert heights == sorted(heights, reverse=True)
-    assert {round(z, 2) for z in heights} == {0.06, 0.04}
+    # The long box (6 cm) first; after each failure the other box, while it has an
+    # untried grasp, then the rest of the box that has some left.
+    heights = [round(a.z_m, 2) for a in res.attempts]
+    assert set(heights) == {0.06, 0.04}
+    switch = next(i for i in range(1, len(heights)) if heights[i] == heights[i - 1])
+    assert heights[:switch] == [0.06, 0.04] * (switch // 2) + [0.06] * (switch % 2)
+    assert len(set(heights[switch - 1 :])) == 1
     for i, later in enumerate(tried):
         for earlier in tried[:i]:  # 0.1 mm less: the records are rounded to 0.1 mm
             assert not same_grasp(

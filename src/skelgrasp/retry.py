@@ -7,7 +7,11 @@ round after two failures in a row for that reason). Here a grasp within
 modulo pi: the parallel-jaw hand is symmetric) of a grasp that failed before is
 skipped: the pick takes the same object's next valid candidate in the detector's
 ranking (:func:`skelgrasp.grasps_of`), then the other objects' in the detector's object
-order. The simulated benchmark (:mod:`skelgrasp.sim.protocol`) and the robot loop
+order. Right after a failed pick, the object that failed (the region, seen from
+above, within :attr:`RetryRule.object_m` of the failed grasp's centre: the attempt may
+have moved the object a little) goes after the other objects, so a second, slightly
+shifted grasp on an object that just slipped is not the next pick while others remain.
+The simulated benchmark (:mod:`skelgrasp.sim.protocol`) and the robot loop
 (:mod:`skelgrasp.robot.loop`) both use it.
 """
 
@@ -25,7 +29,7 @@ from .detector import grasps_of
 from .errors import InputError
 from .result import Detection, Grasp
 
-__all__ = ["NO_UNTRIED_GRASP", "RetryRule", "TriedGrasp", "base_pose"]
+__all__ = ["NO_UNTRIED_GRASP", "RetryRule", "TriedGrasp", "base_pose", "objects_near"]
 
 NO_UNTRIED_GRASP = "every valid grasp repeats one that failed"
 """Why a run ends with ``no grasp`` when the detector found grasps, all tried before."""
@@ -44,13 +48,18 @@ class RetryRule:
         Largest distance between the two base-frame positions.
     yaw_rad : float
         Largest angle between the two closing directions, modulo pi.
+    object_m : float
+        Right after a failed pick, an object whose region (seen from above) comes
+        within this distance of the failed grasp's centre is taken for the object that
+        failed, and goes after the others.
     """
 
     distance_m: float = 0.01
     yaw_rad: float = math.radians(15.0)
+    object_m: float = 0.01
 
     def __post_init__(self) -> None:
-        for name in ("distance_m", "yaw_rad"):
+        for name in ("distance_m", "yaw_rad", "object_m"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int | float):
                 raise InputError(f"retry {name} must be a number, got {value!r}")
@@ -71,18 +80,27 @@ class RetryRule:
         *,
         detector: DetectorConfig,
         cam_to_base: np.ndarray,
+        just_failed: TriedGrasp | None = None,
     ) -> Grasp | None:
         """The best grasp of ``det`` that repeats none of ``failed``; None when none is
         left.
 
         Objects in the order of ``det.grasps``, each object's valid candidates in its
-        ranking. ``detector`` and ``cam_to_base`` must be what ``det`` was detected with.
+        ranking; with ``just_failed`` (the previous pick, which failed), the objects
+        whose region comes within :attr:`object_m` of its centre go last. ``detector``
+        and ``cam_to_base`` must be what ``det`` was detected with.
         """
 
         def untried(g: Grasp) -> bool:
             return not any(self.repeats(*base_pose(g), f) for f in failed)
 
-        for best in det.grasps:
+        order = list(det.grasps)
+        if just_failed is not None:
+            near = objects_near(det, just_failed[0], cam_to_base, self.object_m)
+            order = [g for g in order if g.object_id not in near] + [
+                g for g in order if g.object_id in near
+            ]
+        for best in order:
             if untried(best):  # the usual case: no need to build the alternatives
                 return best
             alternatives = grasps_of(det, best.object_id, config=detector, cam_to_base=cam_to_base)
@@ -90,6 +108,33 @@ class RetryRule:
             if g is not None:
                 return g
         return None
+
+
+def objects_near(
+    det: Detection, position_base_m: np.ndarray, cam_to_base: np.ndarray, reach_m: float
+) -> set[int]:
+    """The ids of the objects of ``det`` whose region, seen from above, comes within
+    ``reach_m`` of a base-frame point: on the height map's cells (support planning), or
+    in the camera image at the point's depth."""
+    base_to_cam = np.linalg.inv(cam_to_base)
+    point_cam = base_to_cam[:3, :3] @ np.asarray(position_base_m) + base_to_cam[:3, 3]
+    if det.heightmap is not None and det.support is not None:
+        to_support = det.support.cam_to_support
+        point = to_support[:3, :3] @ point_cam + to_support[:3, 3]
+        u, v = det.heightmap.support_to_cell(point[:2])
+        reach = reach_m / det.heightmap.cell_m
+    else:
+        if point_cam[2] <= 0:
+            return set()
+        intr = det.intrinsics
+        u = intr.fx * point_cam[0] / point_cam[2] + intr.cx
+        v = intr.fy * point_cam[1] / point_cam[2] + intr.cy
+        reach = reach_m * intr.fx / point_cam[2]
+    k = int(np.ceil(reach))
+    r, c = int(round(float(v))), int(round(float(u)))
+    rows = slice(max(r - k, 0), max(r + k + 1, 0))
+    cols = slice(max(c - k, 0), max(c + k + 1, 0))
+    return {obj.object_id for obj in det.objects if obj.region[rows, cols].any()}
 
 
 def base_pose(g: Grasp) -> TriedGrasp:

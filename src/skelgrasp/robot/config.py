@@ -374,7 +374,7 @@ def parse_cell_config(data: Any, folder: Path = Path(".")) -> CellConfig:
             raise InputError(f"max_failures_in_row must be an integer >= 1, got {v!r}")
         kw["max_failures_in_row"] = v
     if "retry" in top:
-        r = _mapping(top["retry"], "retry", {"distance_m", "yaw_rad"})
+        r = _mapping(top["retry"], "retry", {"distance_m", "yaw_rad", "object_m"})
         kw["retry"] = RetryRule(**{
             key: _number(v, f"retry.{key}", positive=True) for key, v in r.items()
         })  # fmt: skip

@@ -4,7 +4,8 @@ View pose -> detect -> pre-grasp -> descend -> close -> lift -> tote -> open -> 
 pose, until the workspace is empty, no grasp is found, ``max_failures_in_row`` picks in a
 row failed, the camera has no more frames, or ``max_picks`` were made. A pick never
 repeats a grasp that failed before in the run (``CellConfig.retry``,
-:mod:`skelgrasp.retry`): it takes the next untried one, and the loop ends on "no grasp"
+:mod:`skelgrasp.retry`): it takes the next untried one (after a failure, on another
+object first), and the loop ends on "no grasp"
 when none is left.
 
 Safety rules of this loop:
@@ -266,7 +267,10 @@ def run_loop(
             if not det.grasps:
                 end = f"no grasp: {det.reason}"
                 break
-            g = cfg.retry.choose(det, failed, detector=cfg.detector, cam_to_base=frame_to_base)
+            g = cfg.retry.choose(
+                det, failed, detector=cfg.detector, cam_to_base=frame_to_base,
+                just_failed=failed[-1] if failures else None,
+            )  # fmt: skip
             if g is None:
                 end = f"no grasp: {NO_UNTRIED_GRASP}"
                 break
@@ -274,7 +278,14 @@ def run_loop(
             n = len(picks) + 1
             log(f"pick {n}: grasp at u={g.u_px:.1f} v={g.v_px:.1f} px, opening {g.opening_m:.4f} m")
             if g is not det.grasps[0]:
-                log("  (the detector's first grasp repeats one that failed: the next untried one)")
+                first = base_pose(det.grasps[0])
+                repeated = any(cfg.retry.repeats(*first, f) for f in failed)
+                log(
+                    "  (the detector's first grasp repeats one that failed: the next untried one)"
+                    if repeated
+                    else "  (the detector's first grasp is on the object that just failed: "
+                    "another object first)"
+                )
             reason = next(
                 (f"{name} pose: {why}" for name, pose in
                  (("pre-grasp", plan.pregrasp), ("grasp", plan.grasp), ("lift", plan.lift))

@@ -307,7 +307,10 @@ def run_round(
         if not det.grasps:
             end = f"no grasp: {det.reason}"
             break
-        g = cfg.retry.choose(det, failed, detector=detector, cam_to_base=cam.cam_to_world)
+        g = cfg.retry.choose(
+            det, failed, detector=detector, cam_to_base=cam.cam_to_world,
+            just_failed=failed[-1] if consecutive else None,
+        )  # fmt: skip
         if g is None:
             end = f"no grasp: {NO_UNTRIED_GRASP}"
             break
