@@ -237,9 +237,6 @@ def evaluate_candidates(
 
     if config.finger_placement == "adaptive":
         needed_px = np.minimum(run_hi - run_lo + 2 * margin_px, length_px)
-    else:  # the fingers were tested at the rectangle's ends: the hand must open that far
-        needed_px = length_px.copy()
-    if config.finger_placement == "adaptive":
         shift = (run_lo + run_hi) / 2
         run_lo, run_hi = run_lo - shift, run_hi - shift
         centres = centres + shift[:, None] * np.stack([np.cos(angles), np.sin(angles)], axis=1)
@@ -248,6 +245,8 @@ def evaluate_candidates(
         ri = np.clip(np.rint(centres[:, 1]).astype(np.int64), 0, h - 1)
         rj = np.clip(np.rint(centres[:, 0]).astype(np.int64), 0, w - 1)
         reason[(reason == 0) & ~region[ri, rj]] = REASONS.index("center_off_object")
+    else:  # the fingers were tested at the rectangle's ends: the hand must open that far
+        needed_px = length_px.copy()
     if config.palm_check:
         palm_test = _palm_blocked_reference if reference else _palm_blocked
         palm = palm_test(
