@@ -202,5 +202,15 @@ def test_resume_with_other_settings_is_refused(tmp_path, capsys):
             "--out", str(tmp_path / "o"), "--quiet"]  # fmt: skip
     assert main(args) == 0
     assert main([*args, "--resume", "--strategy", "pca"]) == 2
-    assert "was started with other settings (config)" in capsys.readouterr().err
+    assert "was started with other settings (config.strategy)" in capsys.readouterr().err
     assert main([*args, "--resume"]) == 0  # nothing left to do: the same outputs again
+
+
+def test_changed_settings_names_the_differing_leaves():
+    from skelgrasp.eval.store import changed_settings
+
+    have = {"rounds": 20, "sim": {"motion": {"opening_margin_m": 0.01, "lift_m": 0.2}}, "a": 1}
+    wanted = {"rounds": 20, "sim": {"motion": {"opening_margin_m": 0.0, "lift_m": 0.2}}, "b": 1}
+    assert changed_settings(have, wanted) == ["a", "b", "sim.motion.opening_margin_m"]
+    assert changed_settings(have, have) == []
+    assert changed_settings({"x": [1, 2]}, {"x": {"y": 1}}) == ["x"]

@@ -59,6 +59,29 @@ class StoredResult:
         return dict(self._row)
 
 
+def changed_settings(have: Any, wanted: Any, name: str = "") -> list[str]:
+    """Dotted names of the settings that differ between two JSON documents: the
+    differing leaves, and the keys that only one of them has."""
+    if not (isinstance(have, dict) and isinstance(wanted, dict)):
+        return [] if have == wanted else [name]
+    out = []
+    for key in sorted(set(have) | set(wanted)):
+        inner = f"{name}.{key}" if name else str(key)
+        if key in have and key in wanted:
+            out += changed_settings(have[key], wanted[key], inner)
+        else:
+            out.append(inner)
+    return out
+
+
+def refuse_other_settings(out: Path, have: dict[str, Any], wanted: dict[str, Any]) -> None:
+    """The ``--resume`` check: an :class:`InputError` naming the settings in which the run
+    in ``out`` (``have``) differs from this one (``wanted``)."""
+    if have != wanted:
+        diff = ", ".join(changed_settings(have, wanted))
+        raise InputError(f"--resume: {str(out)!r} was started with other settings ({diff})")
+
+
 class SampleStore:
     """The ``samples/`` folder of one run; a fresh run empties it, ``resume`` reuses it."""
 
@@ -68,14 +91,7 @@ class SampleStore:
         self._ready = False  # the folder is set up at the first put: a run that fails
         config = self.folder / "config.json"  # before any sample leaves nothing behind
         if resume and config.is_file():
-            have = json.loads(config.read_text())
-            if have != self._wanted:
-                diff = sorted(
-                    k for k in set(have) | set(self._wanted) if have.get(k) != self._wanted.get(k)
-                )
-                raise InputError(
-                    f"--resume: {str(out)!r} was started with other settings ({', '.join(diff)})"
-                )
+            refuse_other_settings(out, json.loads(config.read_text()), self._wanted)
             for stale in self.folder.glob(".*.tmp"):  # writes a kill interrupted
                 stale.unlink()
             self._ready = True

@@ -25,6 +25,7 @@ from typing import Any
 
 from ..errors import InputError
 from ..eval.segmentation import summarize
+from ..eval.store import refuse_other_settings
 from .config import SCENARIOS, SimConfig
 from .protocol import ObjectSource, RoundResult
 
@@ -159,12 +160,7 @@ def prepare_folder(out: Path, config: dict, resume: bool, folders: tuple[str, ..
     if config_path.exists():
         if not resume:
             raise InputError(f"{str(out)!r} already holds a run; pass --resume or another --out")
-        have = json.loads(config_path.read_text())
-        if have != wanted:
-            diff = sorted(k for k in set(have) | set(wanted) if have.get(k) != wanted.get(k))
-            raise InputError(
-                f"--resume: {str(out)!r} was started with other settings ({', '.join(diff)})"
-            )  # noqa: E501
+        refuse_other_settings(out, json.loads(config_path.read_text()), wanted)
     for name in folders:
         (out / name).mkdir(parents=True, exist_ok=True)
     for folder in (out, *(out / name for name in folders)):
