@@ -22,6 +22,7 @@ horizontal one. The correct total-least-squares slope uses the sums of squares t
 
 from __future__ import annotations
 
+import cv2
 import numba as nb
 import numpy as np
 
@@ -44,12 +45,18 @@ def wrap_angle(angle_rad: np.ndarray | float) -> np.ndarray:
 
 @nb.njit(cache=True)
 def _moments_kernel(
-    skel: np.ndarray, rows: np.ndarray, cols: np.ndarray, radius_px: float
+    rows: np.ndarray, cols: np.ndarray, height: int, radius_px: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    h, w = skel.shape
+    """The moments of :func:`_local_moments`; ``rows, cols`` in raster order.
+
+    Each row's pixels are a sorted run of the list, so only the pixels of the rows
+    within reach are visited: the cost grows with the skeleton's length, not with the
+    disc's area.
+    """
     n = rows.shape[0]
     reach = int(np.floor(radius_px))
     r2 = radius_px * radius_px
+    row_start = np.searchsorted(rows, np.arange(height + 1))
     suu = np.zeros(n)
     svv = np.zeros(n)
     suv = np.zeros(n)
@@ -62,11 +69,15 @@ def _moments_kernel(
         quv = 0.0
         for dv in range(-reach, reach + 1):
             r = rows[i] + dv
-            if r < 0 or r >= h:
+            if r < 0 or r >= height:
                 continue
-            for du in range(-reach, reach + 1):
-                c = cols[i] + du
-                if c < 0 or c >= w or du * du + dv * dv > r2 or not skel[r, c]:
+            k, hi = row_start[r], row_start[r + 1]
+            while k < hi and cols[k] < cols[i] - reach:
+                k += 1
+            while k < hi and cols[k] <= cols[i] + reach:
+                du = cols[k] - cols[i]
+                k += 1
+                if du * du + dv * dv > r2:
                     continue
                 # Offsets from the centre keep the sums small and exact in float64.
                 cnt += 1.0
@@ -89,8 +100,9 @@ def _local_moments(skeleton: np.ndarray, radius_px: float) -> tuple[np.ndarray, 
     compare with.
     """
     rows, cols = np.nonzero(skeleton)
-    skel = np.ascontiguousarray(skeleton, dtype=np.bool_)
-    return _moments_kernel(skel, rows.astype(np.int64), cols.astype(np.int64), float(radius_px))
+    return _moments_kernel(
+        rows.astype(np.int64), cols.astype(np.int64), skeleton.shape[0], float(radius_px)
+    )
 
 
 def _local_moments_reference(
@@ -169,14 +181,11 @@ def centroid_candidates(
 
 def principal_axis(region: np.ndarray) -> tuple[tuple[float, float], float]:
     """Centroid ``(u, v)`` and major-axis angle (rad, in (u, v)) of a region's pixels."""
-    rows, cols = np.nonzero(region)
-    u = cols.astype(np.float64)
-    v = rows.astype(np.float64)
-    mu, mv = u.mean(), v.mean()
-    suu = np.sum((u - mu) ** 2)
-    svv = np.sum((v - mv) ** 2)
-    suv = np.sum((u - mu) * (v - mv))
-    return (float(mu), float(mv)), float(line_angle_tls(suu, svv, suv))
+    m = cv2.moments(np.ascontiguousarray(region, dtype=np.uint8), binaryImage=True)
+    if m["m00"] == 0:
+        return (np.nan, np.nan), np.nan
+    centroid = (m["m10"] / m["m00"], m["m01"] / m["m00"])
+    return centroid, float(line_angle_tls(m["mu20"], m["mu02"], m["mu11"]))
 
 
 def pca_candidates(

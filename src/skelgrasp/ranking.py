@@ -108,8 +108,20 @@ def _breadth_offsets(breadth_px: float) -> np.ndarray:
 def _outline_gradient(region: np.ndarray, sigma_px: float) -> tuple[np.ndarray, np.ndarray]:
     """``(d/du, d/dv)`` of the blurred region mask (points into the object)."""
     blurred = cv2.GaussianBlur(region.astype(np.float64), (0, 0), sigma_px)
-    gv, gu = np.gradient(blurred)
-    return np.ascontiguousarray(gu), np.ascontiguousarray(gv)
+    return _gradient(blurred, axis=1), _gradient(blurred, axis=0)
+
+
+def _gradient(image: np.ndarray, axis: int) -> np.ndarray:
+    """``np.gradient(image, axis=axis)`` (central differences, one-sided at the ends),
+    without its general-case overhead; ``image`` has at least 2 samples along ``axis``."""
+    f, g = image, np.empty_like(image)
+    if axis == 0:
+        g[1:-1] = (f[2:] - f[:-2]) / 2.0
+        g[0], g[-1] = f[1] - f[0], f[-1] - f[-2]
+    else:
+        g[:, 1:-1] = (f[:, 2:] - f[:, :-2]) / 2.0
+        g[:, 0], g[:, -1] = f[:, 1] - f[:, 0], f[:, -1] - f[:, -2]
+    return g
 
 
 def _crop_box(region: np.ndarray, skeleton: np.ndarray, pad: int) -> tuple[int, int, int, int]:
@@ -280,16 +292,25 @@ def _terms_kernel(
         if p == 0:
             continue
         ku, kv = cu - c0, cv - r0
+        # The skeleton's pixels are in raster order: search outwards from the centre's
+        # row, each way until the row alone is farther than the nearest pixel so far.
         nearest = np.inf
-        for j in range(p):
-            nearest = min(nearest, math.hypot(skel_cols[j] - ku, skel_rows[j] - kv))
+        start = np.searchsorted(skel_rows, kv)
+        for step in (1, -1):
+            j = start if step == 1 else start - 1
+            while 0 <= j < p and abs(skel_rows[j] - kv) <= nearest:
+                nearest = min(nearest, math.hypot(skel_cols[j] - ku, skel_rows[j] - kv))
+                j += step
         # Central sums of squares in one pass, as candidates._moments_kernel forms them
-        # (offsets from the centre keep the sums small).
+        # (offsets from the centre keep the sums small), over the rows within reach.
+        reach_fit = nearest + fit_radius
+        first = np.searchsorted(skel_rows, kv - reach_fit)
+        last = np.searchsorted(skel_rows, kv + reach_fit, side="right")
         cnt = su = sv = quu = qvv = quv = 0.0
-        for j in range(p):
+        for j in range(first, last):
             a = skel_cols[j] - ku
             b = skel_rows[j] - kv
-            if math.hypot(a, b) <= nearest + fit_radius:
+            if math.hypot(a, b) <= reach_fit:
                 cnt += 1.0
                 su += a
                 sv += b

@@ -90,8 +90,10 @@ def loop_region(
 
 def region_centroid(region: np.ndarray) -> tuple[float, float]:
     """Mean pixel of a region as ``(u, v)`` (column, row)."""
-    rows, cols = np.nonzero(region)
-    return float(cols.mean()), float(rows.mean())
+    m = cv2.moments(np.ascontiguousarray(region, dtype=np.uint8), binaryImage=True)
+    if m["m00"] == 0:
+        return np.nan, np.nan
+    return m["m10"] / m["m00"], m["m01"] / m["m00"]
 
 
 def fill_holes(mask: np.ndarray) -> np.ndarray:

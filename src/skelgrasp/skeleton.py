@@ -117,27 +117,36 @@ def prune_spurs(skeleton: np.ndarray, length_px: int) -> np.ndarray:
 def _prune_spurs(skeleton, length_px):  # pragma: no cover
     h, w = skeleton.shape
     skel = skeleton.copy()
-    ends = np.empty((h * w, 2), dtype=np.int64)
+    on = np.empty((h * w, 2), dtype=np.int64)  # the set pixels, in raster order
+    n_on = 0
+    for r in range(h):
+        for c in range(w):
+            if skel[r, c]:
+                on[n_on, 0] = r
+                on[n_on, 1] = c
+                n_on += 1
+    is_end = np.zeros(n_on, dtype=np.bool_)
     for _ in range(length_px):
         n_ends = 0
-        n_on = 0
-        for r in range(h):
-            for c in range(w):
-                if skel[r, c] == 0:
-                    continue
-                n_on += 1
-                count = 0
-                for rr in range(max(r - 1, 0), min(r + 2, h)):
-                    for cc in range(max(c - 1, 0), min(c + 2, w)):
-                        count += skel[rr, cc]
-                if count <= 2:  # itself plus at most one neighbour
-                    ends[n_ends, 0] = r
-                    ends[n_ends, 1] = c
-                    n_ends += 1
+        for k in range(n_on):
+            r, c = on[k, 0], on[k, 1]
+            count = 0
+            for rr in range(max(r - 1, 0), min(r + 2, h)):
+                for cc in range(max(c - 1, 0), min(c + 2, w)):
+                    count += skel[rr, cc]
+            is_end[k] = count <= 2  # itself plus at most one neighbour
+            n_ends += is_end[k]
         if n_ends == 0 or n_ends == n_on:
             break
-        for k in range(n_ends):
-            skel[ends[k, 0], ends[k, 1]] = 0
+        kept = 0
+        for k in range(n_on):
+            if is_end[k]:
+                skel[on[k, 0], on[k, 1]] = 0
+            else:
+                on[kept, 0] = on[k, 0]
+                on[kept, 1] = on[k, 1]
+                kept += 1
+        n_on = kept
     return skel
 
 
