@@ -119,7 +119,9 @@ def _local_moments_reference(
     return tuple(np.array(col) for col in zip(*out))  # type: ignore[return-value]
 
 
-def line_angle_tls(suu: np.ndarray, svv: np.ndarray, suv: np.ndarray) -> np.ndarray:
+def line_angle_tls(
+    suu: np.ndarray | float, svv: np.ndarray | float, suv: np.ndarray | float
+) -> np.ndarray:
     """Angle of the total-least-squares line from central sums of squares, in (u, v).
 
     The principal axis of ``[[suu, suv], [suv, svv]]``; 0 for an isotropic spread.

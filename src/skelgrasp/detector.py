@@ -19,11 +19,12 @@ looks straight down.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from dataclasses import replace
 from functools import partial
+from typing import Any
 
 import cv2
 import numpy as np
@@ -41,7 +42,6 @@ from .camera import (
     check_depth,
     pixels_for,
     points_from_depth,
-    project_points,
 )
 from .candidates import centroid_candidates, pca_candidates, skeleton_candidates
 from .cleanup import clean_boundary, inside_view
@@ -49,7 +49,7 @@ from .config import DetectorConfig
 from .contour import Loop, core_loops, find_loops, footprint_loops
 from .edges import check_color, cut_image_footprint, heightmap_edges
 from .errors import InputError
-from .plan import HeightMap, Support, build_heightmap, find_support
+from .plan import HeightMap, build_heightmap, find_support
 from .ranking import object_order, rank_order, ranking_record, ranking_terms
 from .region import loop_region, loop_window, region_centroid
 from .result import Detection, Grasp, ObjectRegion
@@ -64,6 +64,10 @@ __all__ = ["detect", "detect_cloud", "grasps_of"]
 
 _LEVEL_TOP_M = 10.0  # any height above the support stays below this
 _TOP_M = _LEVEL_TOP_M  # height of the height map's virtual orthographic camera
+
+
+# Builds candidate i of an object as a grasp, with its ranking record.
+_GraspMaker = Callable[[ObjectRegion, int, "dict[str, Any] | None"], Grasp]
 
 
 class _Timer:
@@ -255,7 +259,7 @@ def _detect_from_score(
     ]
 
     grasps = _best_grasps(
-        objects, config, lambda obj, i: _make_grasp(obj, i, intrinsics, cam_to_base)
+        objects, config, lambda obj, i, rank: _make_grasp(obj, i, intrinsics, cam_to_base, rank)
     )
     timer.ms["total"] = (time.perf_counter() - start) * 1e3
     return Detection(
@@ -275,7 +279,7 @@ def _detect_from_score(
 
 
 def _best_grasps(
-    objects: list[ObjectRegion], config: DetectorConfig, make: Callable[[ObjectRegion, int], Grasp]
+    objects: list[ObjectRegion], config: DetectorConfig, make: _GraspMaker
 ) -> list[Grasp]:
     """The first-ranked valid candidate of every object that has one, as a grasp; the
     objects in :func:`~skelgrasp.ranking.object_order`."""
@@ -302,13 +306,13 @@ def _ranked_grasp(
     obj: ObjectRegion,
     index: int,
     config: DetectorConfig,
-    make: Callable[[ObjectRegion, int], Grasp],
+    make: _GraspMaker,
 ) -> Grasp:
     """Candidate ``index`` of ``obj`` as a grasp, with its ranking record."""
     record = None if obj.ranking is None else ranking_record(
         obj.ranking, index, config.ranking.method
     )  # fmt: skip
-    return replace(make(obj, index), ranking=record)
+    return make(obj, index, record)
 
 
 def _check_workspace_mask(mask: object, shape: tuple[int, ...]) -> np.ndarray | None:
@@ -414,10 +418,14 @@ def _detect_on_support(
         _object(i, loop, region, win, depth_g, intrinsics, config, level, timer, 1.0 / cell)
         for i, (loop, region, win) in enumerate(accepted)
     ]
-    grasps = _best_grasps(
-        objects, config,
-        lambda obj, i: _make_grasp_on_support(obj, i, hm, support, intrinsics, cam_to_base, config),
-    )  # fmt: skip
+    support_to_cam = support.support_to_cam
+
+    def make(obj: ObjectRegion, i: int, rank: dict[str, Any] | None) -> Grasp:
+        return _make_grasp_on_support(
+            obj, i, hm, support_to_cam, intrinsics, cam_to_base, config, rank
+        )
+
+    grasps = _best_grasps(objects, config, make)
     timer.ms["total"] = (time.perf_counter() - start) * 1e3
     if grasps:
         reason = None
@@ -678,7 +686,11 @@ def _deproject(u: float, v: float, z: float, intr: Intrinsics) -> np.ndarray:
 
 
 def _make_grasp(
-    obj: ObjectRegion, i: int, intr: Intrinsics, cam_to_base: np.ndarray | None
+    obj: ObjectRegion,
+    i: int,
+    intr: Intrinsics,
+    cam_to_base: np.ndarray | None,
+    ranking: dict[str, Any] | None = None,
 ) -> Grasp:
     c: CandidateSet = obj.candidates
     u, v = (float(x) for x in c.centres_uv[i])
@@ -713,6 +725,7 @@ def _make_grasp(
         object_id=obj.object_id,
         centroid_distance_px=float(c.centroid_distance_px[i]),
         pose_cam=pose_cam,
+        ranking=ranking,
         **extra,  # type: ignore[arg-type]
     )
 
@@ -721,10 +734,11 @@ def _make_grasp_on_support(
     obj: ObjectRegion,
     i: int,
     hm: HeightMap,
-    support: Support,
+    support_to_cam: np.ndarray,
     intr: Intrinsics,
     cam_to_base: np.ndarray | None,
     config: DetectorConfig,
+    ranking: dict[str, Any] | None = None,
 ) -> Grasp:
     """A grasp from height-map cell coordinates: the pose in the support frame (approach
     down the normal), then the camera and base frames, and its rectangle projected back
@@ -732,61 +746,67 @@ def _make_grasp_on_support(
     c: CandidateSet = obj.candidates
     gu, gv = (float(x) for x in c.centres_uv[i])
     angle_g = float(c.angles_rad[i])
-    x, y = hm.cell_to_support(np.array(gu), np.array(gv))
+    # The cell's centre in the support frame (HeightMap.cell_to_support).
+    x, y = hm.x0_m + (gu + 0.5) * hm.cell_m, hm.y1_m - (gv + 0.5) * hm.cell_m
     top = _TOP_M - float(c.surface_depth_m[i])
     position_s = np.array([x, y, top])
-    closing_s = np.array([np.cos(angle_g), -np.sin(angle_g), 0.0])  # rows run along -y
+    cos_g, sin_g = math.cos(angle_g), math.sin(angle_g)
+    closing_s = np.array([cos_g, -sin_g, 0.0])  # rows run along -y
     approach_s = np.array([0.0, 0.0, -1.0])
     pose_s = gripper_pose(position_s, closing_s, approach_s)
-    support_to_cam = support.support_to_cam
     pose_cam = support_to_cam @ pose_s
     position = pose_cam[:3, 3].copy()
     closing = pose_cam[:3, 0].copy()
     approach = pose_cam[:3, 2].copy()
     # The rectangle in the image: project its centre and the ends of its axes.
-    across_s = np.array([np.sin(angle_g), np.cos(angle_g), 0.0])
+    across_s = np.array([sin_g, cos_g, 0.0])
     half_len = config.gripper.max_opening_m / 2
     half_open = float(c.opening_m[i]) / 2
     half_b = config.gripper.finger_width_m / 2
-    ends_s = position_s + np.array(
-        [closing_s * half_len, -closing_s * half_len, closing_s * half_open,
-         -closing_s * half_open, across_s * half_b, -across_s * half_b]
-    )  # fmt: skip
+    reach = np.array([half_len, -half_len, half_open, -half_open, half_b, -half_b])
+    axes = np.array([closing_s, closing_s, closing_s, closing_s, across_s, across_s])
+    ends_s = position_s + reach[:, None] * axes
     ends_cam = ends_s @ support_to_cam[:3, :3].T + support_to_cam[:3, 3]
-    uv = project_points(np.vstack([position[None], ends_cam]), intr)
+    pts = np.vstack([position[None], ends_cam])
+    uv = np.stack(
+        [intr.fx * pts[:, 0] / pts[:, 2] + intr.cx, intr.fy * pts[:, 1] / pts[:, 2] + intr.cy],
+        axis=1,
+    )  # project_points
     centre_uv = uv[0]
     dir_uv = uv[1] - uv[2]
-    angle = float(np.arctan2(dir_uv[1], dir_uv[0]))
-    angle = (angle + np.pi / 2) % np.pi - np.pi / 2  # [-pi/2, pi/2)
+    angle = math.atan2(dir_uv[1], dir_uv[0])
+    angle = (angle + math.pi / 2) % math.pi - math.pi / 2  # [-pi/2, pi/2)
     extra: dict[str, object] = {}
     if cam_to_base is not None:
         pose_base = cam_to_base @ pose_cam
         extra = {
             "pose_base": pose_base,
             "position_base_m": pose_base[:3, 3].copy(),
-            "yaw_base_rad": float(np.arctan2(pose_base[1, 0], pose_base[0, 0])),
+            "yaw_base_rad": math.atan2(pose_base[1, 0], pose_base[0, 0]),
             "approach_base": pose_base[:3, 2].copy(),
         }
-    cu, cv = hm.cell_to_support(np.array(obj.centroid_uv[0]), np.array(obj.centroid_uv[1]))
+    cu = hm.x0_m + (obj.centroid_uv[0] + 0.5) * hm.cell_m
+    cv = hm.y1_m - (obj.centroid_uv[1] + 0.5) * hm.cell_m
     return Grasp(
         u_px=float(centre_uv[0]),
         v_px=float(centre_uv[1]),
         angle_rad=angle,
-        length_px=float(np.linalg.norm(dir_uv)),
-        breadth_px=float(np.linalg.norm(uv[5] - uv[6])),
-        opening_px=float(np.linalg.norm(uv[3] - uv[4])),
+        length_px=math.hypot(dir_uv[0], dir_uv[1]),
+        breadth_px=math.hypot(uv[5, 0] - uv[6, 0], uv[5, 1] - uv[6, 1]),
+        opening_px=math.hypot(uv[3, 0] - uv[4, 0], uv[3, 1] - uv[4, 1]),
         opening_m=float(c.opening_m[i]),
         position_cam_m=position,
         grasp_depth_m=float(c.grasp_depth_m[i]),
         closing_cam=closing,
         approach_cam=approach,
-        yaw_cam_rad=float(np.arctan2(closing[1], closing[0])),
+        yaw_cam_rad=math.atan2(closing[1], closing[0]),
         object_id=obj.object_id,
         centroid_distance_px=float(c.centroid_distance_px[i]),
         pose_cam=pose_cam,
         position_support_m=position_s,
-        yaw_support_rad=float(np.arctan2(closing_s[1], closing_s[0])),
-        centroid_distance_m=float(np.hypot(x - cu, y - cv)),
+        yaw_support_rad=math.atan2(closing_s[1], closing_s[0]),
+        centroid_distance_m=math.hypot(x - cu, y - cv),
+        ranking=ranking,
         **extra,  # type: ignore[arg-type]
     )
 
@@ -833,13 +853,15 @@ def grasps_of(
     cam_to_base = None if cam_to_base is None else check_transform(cam_to_base, "cam_to_base")
     obj = det.objects[object_id]
     if det.plan_in == "support":
-        hm, support = det.heightmap, det.support
+        hm, support_to_cam = det.heightmap, det.support.support_to_cam
 
-        def make(o: ObjectRegion, i: int) -> Grasp:
-            return _make_grasp_on_support(o, i, hm, support, det.intrinsics, cam_to_base, config)
+        def make(o: ObjectRegion, i: int, rank: dict[str, Any] | None) -> Grasp:
+            return _make_grasp_on_support(
+                o, i, hm, support_to_cam, det.intrinsics, cam_to_base, config, rank
+            )
     else:
 
-        def make(o: ObjectRegion, i: int) -> Grasp:
-            return _make_grasp(o, i, det.intrinsics, cam_to_base)
+        def make(o: ObjectRegion, i: int, rank: dict[str, Any] | None) -> Grasp:
+            return _make_grasp(o, i, det.intrinsics, cam_to_base, rank)
 
     return (_ranked_grasp(obj, int(i), config, make) for i in _ranked(obj, config))
