@@ -128,6 +128,14 @@ def _run_lengths(occupied: np.ndarray, centre: int) -> tuple[np.ndarray, np.ndar
     return n_left, n_right
 
 
+def _nearest_pixels(centres_uv: np.ndarray, h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(row, col)`` indices of the pixels nearest ``centres_uv (N, 2)``, clipped to
+    an ``(h, w)`` image."""
+    rows = np.minimum(np.maximum(np.rint(centres_uv[:, 1]), 0), h - 1).astype(np.int64)
+    cols = np.minimum(np.maximum(np.rint(centres_uv[:, 0]), 0), w - 1).astype(np.int64)
+    return rows, cols
+
+
 def evaluate_candidates(
     centres_uv: np.ndarray,
     angles_rad: np.ndarray,
@@ -182,8 +190,7 @@ def evaluate_candidates(
     reason[degenerate] = REASONS.index("degenerate_fit")
 
     fallback_z = np.nan
-    ci = np.clip(np.rint(centres[:, 1]).astype(np.int64), 0, h - 1)
-    cj = np.clip(np.rint(centres[:, 0]).astype(np.int64), 0, w - 1)
+    ci, cj = _nearest_pixels(centres, h, w)
     z0 = depth[ci, cj].astype(np.float64)
     if not (z0 > 0).all():  # some centres lack depth: use the region's median
         region_depth = depth[region & (depth > 0)]
@@ -239,12 +246,11 @@ def evaluate_candidates(
         needed_px = np.minimum(run_hi - run_lo + 2 * margin_px, length_px)
         shift = (run_lo + run_hi) / 2
         run_lo, run_hi = run_lo - shift, run_hi - shift
-        centres = centres + shift[:, None] * np.stack([np.cos(angles), np.sin(angles)], axis=1)
+        centres = centres + shift[:, None] * np.column_stack([np.cos(angles), np.sin(angles)])
         # Re-centred across a gap (the two arms of a U): the fingers would close on
         # nothing in the middle. The centre must stay on the object.
-        ri = np.clip(np.rint(centres[:, 1]).astype(np.int64), 0, h - 1)
-        rj = np.clip(np.rint(centres[:, 0]).astype(np.int64), 0, w - 1)
-        reason[(reason == 0) & ~region[ri, rj]] = REASONS.index("center_off_object")
+        ri, rj = _nearest_pixels(centres, h, w)
+        reason[(reason == 0) & ~region[ri, rj]] = _CENTER_OFF
     else:  # the fingers were tested at the rectangle's ends: the hand must open that far
         needed_px = length_px.copy()
     if config.palm_check:
