@@ -87,12 +87,11 @@ def _zhang_suen(img: np.ndarray) -> np.ndarray:
 def thin(mask: np.ndarray) -> np.ndarray:
     """Zhang-Suen thinning of a boolean ``(H, W)`` mask; returns a boolean mask."""
     mask = np.asarray(mask, dtype=bool)
-    if not mask.any():
+    c0, r0, w, h = cv2.boundingRect(np.ascontiguousarray(mask).view(np.uint8))
+    if w == 0:
         return mask.copy()
-    rows, cols = np.nonzero(mask)
-    r0, r1 = rows.min(), rows.max() + 1
-    c0, c1 = cols.min(), cols.max() + 1
-    crop = np.zeros((r1 - r0 + 2, c1 - c0 + 2), dtype=np.uint8)
+    r1, c1 = r0 + h, c0 + w
+    crop = np.zeros((h + 2, w + 2), dtype=np.uint8)
     crop[1:-1, 1:-1] = mask[r0:r1, c0:c1]
     thinned = _zhang_suen(crop)[1:-1, 1:-1].astype(bool)
     out = np.zeros_like(mask)
@@ -169,10 +168,10 @@ def skeletonize(mask: np.ndarray, config: SkeletonConfig = SkeletonConfig()) -> 
         return morphological_skeleton(mask)
     mask = np.asarray(mask, dtype=bool)
     out = np.zeros_like(mask)
-    rows, cols = np.nonzero(mask)
-    if len(rows) == 0:
+    c0, r0, w, h = cv2.boundingRect(np.ascontiguousarray(mask).view(np.uint8))
+    if w == 0:
         return out
-    win = (slice(rows.min(), rows.max() + 1), slice(cols.min(), cols.max() + 1))
+    win = (slice(r0, r0 + h), slice(c0, c0 + w))
     skel = thin(mask[win])
     out[win] = prune_spurs(skel, config.prune_px) if config.prune_px else skel
     return out
