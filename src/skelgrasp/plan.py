@@ -42,6 +42,7 @@ import cv2
 import numba as nb
 import numpy as np
 
+from ._columns import column_max, column_mean, column_min
 from .camera import Intrinsics
 from .config import PlanConfig, SupportConfig
 from .errors import InputError
@@ -221,7 +222,7 @@ def ransac_plane(
                        float(config.inlier_m**2))  # fmt: skip
     best = int(np.argmin(cost))  # first best: deterministic
     inliers = np.abs(pts @ normals[best] - normals[best] @ origins[best]) <= config.inlier_m
-    centre = sample[inliers].mean(axis=0)
+    centre = column_mean(sample[inliers])
     _, _, vt = np.linalg.svd(sample[inliers] - centre, full_matrices=False)
     normal = vt[2] if vt[2][2] <= 0 else -vt[2]
     offset = float(-normal @ centre)
@@ -275,7 +276,8 @@ def _surface_normal(
     local = local[local @ normal >= np.cos(_NORMAL_CONE_RAD)]
     if len(local) < 3:
         return normal
-    middle = np.median(local, axis=0)  # robust to the normals of edges and corners
+    # The median of each component: robust to the normals of edges and corners.
+    middle = np.array([np.median(local[:, k]) for k in range(3)])
     return middle / np.linalg.norm(middle)
 
 
@@ -316,7 +318,7 @@ def _refit_on_patch(
     keep = _on_patch(points @ frame[:3, :3].T + frame[:3, 3], on)
     if keep.sum() < 3:
         return normal, offset, on
-    centre = points[keep].mean(axis=0)
+    centre = column_mean(points[keep])
     _, _, vt = np.linalg.svd(points[keep] - centre, full_matrices=False)
     refit = vt[2] if vt[2][2] <= 0 else -vt[2]
     refit_offset = float(-refit @ centre)
@@ -416,7 +418,7 @@ def find_support(
     if len(pts) == 0:
         pts = view  # nothing near the plane: every point
     xy = pts @ cam_to_support[:2, :3].T + cam_to_support[:2, 3]
-    extent = np.stack([xy.min(axis=0), xy.max(axis=0)])
+    extent = np.stack([column_min(xy), column_max(xy)])
     return Support(
         model, cam_to_support, normal, offset, fraction, 0.0, len(sample), extent, walled
     )
@@ -465,15 +467,17 @@ def _walls_around(sample: np.ndarray, normal: np.ndarray, offset: float, inlier_
     on = _on_patch(local, np.abs(local[:, 2]) <= inlier_m)
     if on.sum() < 3:
         return False
-    lo = local[on, :2].min(axis=0) - 2 * _WALL_RING_M
-    if np.any(local[on, :2].max(axis=0) - lo > _BIN_MAX_M):
+    lo = column_min(local[on, :2]) - 2 * _WALL_RING_M
+    if np.any(column_max(local[on, :2]) - lo > _BIN_MAX_M):
         return False  # no bin is this large
-    near = np.all(np.abs(local[:, :2] - lo) < 2 * _BIN_MAX_M, axis=1)
+    near = (np.abs(local[:, 0] - lo[0]) < 2 * _BIN_MAX_M) & (
+        np.abs(local[:, 1] - lo[1]) < 2 * _BIN_MAX_M
+    )
     local = local[near]
     on = on[near]
     cells = np.floor((local[:, :2] - lo) / _BIN_CELL_M).astype(np.int64)
     pad = int(4 * _WALL_RING_M / _BIN_CELL_M)
-    cols, rows = (int(v) + 1 + pad for v in cells[on].max(axis=0))
+    cols, rows = (int(v) + 1 + pad for v in column_max(cells[on]))
     hull = np.zeros((rows, cols), dtype=np.uint8)
     cv2.fillConvexPoly(hull, cv2.convexHull(cells[on].astype(np.int32)), 1)
     k = int(round(_WALL_RING_M / _BIN_CELL_M))
@@ -486,7 +490,7 @@ def _walls_around(sample: np.ndarray, normal: np.ndarray, offset: float, inlier_
         return False  # the surface dips below the plane inside its outline: curved, no floor
     # Walls on most sides: of eight sectors around the floor's centre, six hold a point
     # of the ring that stands high (a wall may be thin, with the table beyond it).
-    centre = local[on, :2].mean(axis=0)
+    centre = column_mean(local[on, :2])
     offsets = local[ring, :2] - centre
     sector = ((np.arctan2(offsets[:, 1], offsets[:, 0]) + np.pi) / (2 * np.pi) * 8).astype(int)
     high = local[ring, 2] > _WALL_MIN_M
@@ -506,7 +510,7 @@ def _on_patch(local: np.ndarray, on: np.ndarray) -> np.ndarray:
     """
     if on.sum() < 3:
         return on
-    cells = np.floor((local[:, :2] - local[:, :2].min(axis=0)) / _PATCH_CELL_M).astype(np.int64)
+    cells = np.floor((local[:, :2] - column_min(local[:, :2])) / _PATCH_CELL_M).astype(np.int64)
     key = cells[:, 0] * (int(cells[:, 1].max()) + 1) + cells[:, 1]
     count = np.bincount(key)
     inliers = np.bincount(key[on], minlength=len(count))
@@ -1078,7 +1082,7 @@ def _box_extent(
     if cam_to_base is not None:
         b2s = support.cam_to_support @ _invert(cam_to_base)
         corners = corners @ b2s[:3, :3].T + b2s[:3, 3]
-    return corners[:, :2].min(axis=0), corners[:, :2].max(axis=0)
+    return column_min(corners[:, :2]), column_max(corners[:, :2])
 
 
 def _box_cells(

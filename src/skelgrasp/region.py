@@ -14,6 +14,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from ._columns import column_max, column_mean, column_min
 from .config import RegionConfig
 
 __all__ = ["loop_region", "loop_window", "region_centroid"]
@@ -21,8 +22,8 @@ __all__ = ["loop_region", "loop_window", "region_centroid"]
 
 def loop_window(loop_rc: np.ndarray, shape: tuple[int, int]) -> tuple[slice, slice]:
     """The bounding box of a loop, one pixel larger on every side, as ``(rows, cols)``."""
-    r0, c0 = np.maximum(loop_rc.min(axis=0) - 1, 0)
-    r1, c1 = np.minimum(loop_rc.max(axis=0) + 2, shape)
+    r0, c0 = np.maximum(column_min(loop_rc) - 1, 0)
+    r1, c1 = np.minimum(column_max(loop_rc) + 2, shape)
     return slice(int(r0), int(r1)), slice(int(c0), int(c1))
 
 
@@ -64,7 +65,7 @@ def loop_region(
     shape = depth.shape
     barrier = _draw_loop(loop_rc, shape)
     if config.method == "flood":
-        seed_r, seed_c = np.round(loop_rc.mean(axis=0)).astype(int)
+        seed_r, seed_c = np.round(column_mean(loop_rc)).astype(int)
         filled = barrier.copy()
         flood_mask = np.zeros((shape[0] + 2, shape[1] + 2), dtype=np.uint8)
         cv2.floodFill(filled, flood_mask, (int(seed_c), int(seed_r)), 2, 0, 0, 4)
