@@ -25,6 +25,7 @@ import numba as nb
 import numpy as np
 
 from .camera import pixels_for
+from .cleanup import component_areas
 from .config import LoopConfig
 from .skeleton import thin
 
@@ -395,8 +396,9 @@ def core_loops(
     higher = cv2.dilate(top, np.ones((5, 5), np.uint8)) > top + jump_m
     uncut = footprint & ~higher
     cores = (uncut if cut is None else uncut & ~cut).astype(np.uint8)
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(cores, connectivity=4)
-    keep = stats[:, cv2.CC_STAT_AREA] >= min_core_px
+    labels, area = component_areas(cores, connectivity=4)
+    n = len(area)
+    keep = area >= min_core_px
     keep[0] = False
     if not keep.any():
         return []

@@ -44,6 +44,7 @@ import numpy as np
 
 from ._columns import column_max, column_mean, column_min
 from .camera import Intrinsics
+from .cleanup import component_areas
 from .config import PlanConfig, SupportConfig
 from .errors import InputError
 from .region import fill_holes
@@ -334,8 +335,8 @@ def _frame_from_plane(normal: np.ndarray, offset: float) -> np.ndarray:
     if np.linalg.norm(x) < 1e-6:  # the camera's x axis is along the normal
         x = np.array([0.0, 1.0, 0.0]) - z * z[1]
     x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    rot = np.stack([x, y, z])  # rows: support axes in camera coordinates
+    y = np.array([z[1] * x[2] - z[2] * x[1], z[2] * x[0] - z[0] * x[2], z[0] * x[1] - z[1] * x[0]])
+    rot = np.array([x, y, z])  # rows: support axes in camera coordinates
     origin = -offset * z
     pose = np.eye(4)
     pose[:3, :3] = rot
@@ -475,17 +476,20 @@ def _walls_around(sample: np.ndarray, normal: np.ndarray, offset: float, inlier_
     )
     local = local[near]
     on = on[near]
-    cells = np.floor((local[:, :2] - lo) / _BIN_CELL_M).astype(np.int64)
+    cx = np.floor((local[:, 0] - lo[0]) / _BIN_CELL_M).astype(np.int64)
+    cy = np.floor((local[:, 1] - lo[1]) / _BIN_CELL_M).astype(np.int64)
     pad = int(4 * _WALL_RING_M / _BIN_CELL_M)
-    cols, rows = (int(v) + 1 + pad for v in column_max(cells[on]))
+    cols, rows = int(cx[on].max()) + 1 + pad, int(cy[on].max()) + 1 + pad
     hull = np.zeros((rows, cols), dtype=np.uint8)
-    cv2.fillConvexPoly(hull, cv2.convexHull(cells[on].astype(np.int32)), 1)
+    floor_cells = np.column_stack([cx[on], cy[on]]).astype(np.int32)
+    cv2.fillConvexPoly(hull, cv2.convexHull(floor_cells), 1)
     k = int(round(_WALL_RING_M / _BIN_CELL_M))
     grown = cv2.dilate(hull, np.ones((2 * k + 1, 2 * k + 1), np.uint8))
-    inside = (cells[:, 0] >= 0) & (cells[:, 1] >= 0) & (cells[:, 0] < cols) & (cells[:, 1] < rows)
-    c = np.where(inside[:, None], cells, 0)
-    ring = inside & (grown[c[:, 1], c[:, 0]] > 0) & (hull[c[:, 1], c[:, 0]] == 0)
-    within = inside & (hull[c[:, 1], c[:, 0]] > 0)
+    inside = (cx >= 0) & (cy >= 0) & (cx < cols) & (cy < rows)
+    ci, cj = np.where(inside, cy, 0), np.where(inside, cx, 0)
+    in_hull = hull[ci, cj] > 0
+    ring = inside & (grown[ci, cj] > 0) & ~in_hull
+    within = inside & in_hull
     if np.mean(local[within, 2] < -2 * inlier_m) > _DIP_MAX_FRACTION:
         return False  # the surface dips below the plane inside its outline: curved, no floor
     # Walls on most sides: of eight sectors around the floor's centre, six hold a point
@@ -510,8 +514,10 @@ def _on_patch(local: np.ndarray, on: np.ndarray) -> np.ndarray:
     """
     if on.sum() < 3:
         return on
-    cells = np.floor((local[:, :2] - column_min(local[:, :2])) / _PATCH_CELL_M).astype(np.int64)
-    key = cells[:, 0] * (int(cells[:, 1].max()) + 1) + cells[:, 1]
+    # Column by column: NumPy's element-wise loops over (N, 2) views are slow too.
+    cx = np.floor((local[:, 0] - local[:, 0].min()) / _PATCH_CELL_M).astype(np.int64)
+    cy = np.floor((local[:, 1] - local[:, 1].min()) / _PATCH_CELL_M).astype(np.int64)
+    key = cx * (int(cy.max()) + 1) + cy
     count = np.bincount(key)
     inliers = np.bincount(key[on], minlength=len(count))
     return on & (2 * inliers[key] >= count[key])
@@ -995,8 +1001,8 @@ def _support_hull(
     # A square (separable, fast): pieces within the gap along either axis join.
     kernel = np.ones((2 * k + 1, 2 * k + 1), np.uint8)
     joined = cv2.morphologyEx(on, cv2.MORPH_CLOSE, kernel)
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(joined, connectivity=8)
-    area = stats[:, cv2.CC_STAT_AREA].astype(np.float64)
+    labels, counts = component_areas(joined, connectivity=8)
+    area = counts.astype(np.float64)
     area[0] = 0
     keep = area >= max(20.0, 0.25 * area.max())
     pieces = (keep[labels] & (on > 0)).astype(np.uint8)
