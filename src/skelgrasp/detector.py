@@ -480,13 +480,17 @@ def _reach_the_edges(
     out = []
     for loop, region, _ in accepted:
         # Grow the region in its bounding box, ``band`` cells larger.
-        c, r, w, h = cv2.boundingRect(region.astype(np.uint8))
+        c, r, w, h = cv2.boundingRect(region.view(np.uint8))
         near = (slice(max(r - band, 0), min(r + h + band, rows)),
                 slice(max(c - band, 0), min(c + w + band, cols)))  # fmt: skip
         grown = region.copy()
-        grown[near] |= (cv2.dilate(region[near].astype(np.uint8), kernel) > 0) & free[near]
-        corner = np.array([near[0].start, near[1].start])
-        out.append((loop, grown, loop_window(np.argwhere(grown[near]) + corner, grown.shape)))
+        grown[near] |= (cv2.dilate(region[near].view(np.uint8), kernel) > 0) & free[near]
+        # Its window: the grown cells' box, one cell larger (as loop_window).
+        gc, gr, gw, gh = cv2.boundingRect(np.ascontiguousarray(grown[near]).view(np.uint8))
+        top, left = near[0].start + gr, near[1].start + gc
+        window = (slice(max(top - 1, 0), min(top + gh + 1, rows)),
+                  slice(max(left - 1, 0), min(left + gw + 1, cols)))  # fmt: skip
+        out.append((loop, grown, window))
     return out
 
 
