@@ -197,12 +197,13 @@ def evaluate_candidates(
         fallback_z = float(np.median(region_depth)) if len(region_depth) else np.nan
         z0 = np.where(z0 > 0, z0, fallback_z)
 
-    with np.errstate(invalid="ignore", over="ignore"):
-        if px_per_m is None:
+    if px_per_m is None:
+        with np.errstate(invalid="ignore", over="ignore"):
             along = focal_along(intrinsics, angles) / z0  # px per metre at each candidate
             across = focal_along(intrinsics, angles + np.pi / 2) / z0
-        else:
-            along = across = np.where(np.isfinite(z0), px_per_m, np.nan)
+    else:
+        along = across = np.where(np.isfinite(z0), px_per_m, np.nan)
+    with np.errstate(over="ignore"):
         length_px = gripper.max_opening_m * along
         breadth_px = gripper.finger_width_m * across
         thick_px = gripper.finger_thickness_m * along
@@ -214,11 +215,12 @@ def evaluate_candidates(
         np.minimum(x, cap) for x in (length_px, breadth_px, thick_px, margin_px)
     )
     no_depth = ~np.isfinite(z0)
-    reason[(reason == 0) & no_depth] = REASONS.index("no_depth")
-    length_px = np.where(no_depth, 0.0, length_px)
-    breadth_px = np.where(no_depth, 0.0, breadth_px)
-    thick_px = np.where(no_depth, 0.0, thick_px)
-    margin_px = np.where(no_depth, 0.0, margin_px)
+    if no_depth.any():
+        reason[(reason == 0) & no_depth] = REASONS.index("no_depth")
+        length_px = np.where(no_depth, 0.0, length_px)
+        breadth_px = np.where(no_depth, 0.0, breadth_px)
+        thick_px = np.where(no_depth, 0.0, thick_px)
+        margin_px = np.where(no_depth, 0.0, margin_px)
 
     level = depth if level is None else level
     if config.clearance_reference == "centroid":
@@ -246,7 +248,10 @@ def evaluate_candidates(
         needed_px = np.minimum(run_hi - run_lo + 2 * margin_px, length_px)
         shift = (run_lo + run_hi) / 2
         run_lo, run_hi = run_lo - shift, run_hi - shift
-        centres = centres + shift[:, None] * np.column_stack([np.cos(angles), np.sin(angles)])
+        # Column by column: NumPy's loops over (N, 2) arrays are slow.
+        centres = np.column_stack(
+            [centres[:, 0] + shift * np.cos(angles), centres[:, 1] + shift * np.sin(angles)]
+        )
         # Re-centred across a gap (the two arms of a U): the fingers would close on
         # nothing in the middle. The centre must stay on the object.
         ri, rj = _nearest_pixels(centres, h, w)
@@ -260,11 +265,11 @@ def evaluate_candidates(
             gripper.palm_width_m / 2 * across, block - gripper.finger_length_m, level32,
         )  # fmt: skip
         reason[palm] = REASONS.index("palm_collision")
-    with np.errstate(invalid="ignore"):
-        if px_per_m is None:
+    if px_per_m is None:
+        with np.errstate(invalid="ignore"):
             opening_m = needed_px * surface_z / focal_along(intrinsics, angles)
-        else:
-            opening_m = needed_px / px_per_m
+    else:
+        opening_m = needed_px / px_per_m
     dist = np.hypot(centres[:, 0] - centroid_uv[0], centres[:, 1] - centroid_uv[1])
     return CandidateSet(
         centres_uv=centres,
@@ -510,7 +515,7 @@ def _test_rectangles(
         right_in = False
         floor_l = -np.inf
         floor_r = -np.inf
-        hit = False
+        lowest = np.inf  # the smallest level of a finger sample: the one nearest a collision
         ref = centroid_z
         t_first = max(-half_t, int(np.floor(min(outer_lo, lo))))
         t_last = min(half_t, int(np.ceil(max(outer_hi, hi))))
@@ -541,6 +546,8 @@ def _test_rectangles(
                         right_in = True
                         if z > 0:
                             floor_r = max(floor_r, z)
+                    if z > 0:
+                        lowest = min(lowest, z)
         if np.isfinite(top):
             surface_z[i] = top
         if np.isnan(ref):
@@ -557,24 +564,7 @@ def _test_rectangles(
         )
         used[i] = clear
         block[i] = ref + clear
-        for ti in range(
-            max(-half_t, int(np.floor(outer_lo))), min(half_t, int(np.ceil(outer_hi))) + 1
-        ):
-            t = float(ti)
-            if not ((outer_lo <= t < inner_lo) or (inner_hi < t <= outer_hi)):
-                continue
-            for si in range(-half_s, half_s + 1):
-                if abs(si) > breadth_px[i] / 2:
-                    continue
-                uu, vv = _sample_pixel(cu, cv, ca, sa, t, si)
-                if 0 <= uu < w and 0 <= vv < h:
-                    z = level[vv, uu]
-                    if z > 0 and z <= ref + clear:
-                        hit = True
-                        break
-            if hit:
-                break  # one occupied sample rejects the candidate
-        if hit:
+        if lowest <= ref + clear:  # a finger sample is occupied at the fingers' depth
             reason[i] = collision
     return reason, run_lo, run_hi, surface_z, used, block
 
