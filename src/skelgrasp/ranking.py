@@ -93,8 +93,12 @@ def _costs(terms: dict[str, np.ndarray], config: RankingConfig) -> dict[str, np.
 def score_terms(terms: dict[str, np.ndarray], config: RankingConfig) -> np.ndarray:
     """``1 - sum_k w_k c_k / sum_k w_k`` of the normalised costs ``c_k``."""
     costs = _costs(terms, config)
-    total = sum(config.weight(t) for t in RANKING_TERMS)
-    weighted = np.sum([config.weight(t) * costs[t] for t in RANKING_TERMS], axis=0)
+    weights = dict(config.weights)
+    total = sum(weights[t] for t in RANKING_TERMS)
+    first, *rest = RANKING_TERMS
+    weighted = weights[first] * costs[first]
+    for t in rest:  # in order, as np.sum over the stacked terms adds them
+        weighted = weighted + weights[t] * costs[t]
     return np.asarray(1.0 - weighted / total, dtype=np.float64)
 
 
