@@ -951,25 +951,21 @@ def _view_edge(
     dirs = rays @ rot.T  # in the support frame, from the camera at ``origin``
     with np.errstate(divide="ignore", invalid="ignore"):
         t = -origin[2] / dirs[:, 2]
-    hits = origin[None, :2] + t[:, None] * dirs[:, :2]
     ok = np.isfinite(t) & (t > 0)
     edge = np.zeros(shape, dtype=np.uint8)
-    cols = (hits[:, 0] - x0) / cell - 0.5
-    rows = (y1 - hits[:, 1]) / cell - 0.5
-    pts = np.stack([cols, rows], 1)
-    # Runs of consecutive hits in front of the camera form the edge (within int32).
-    ok &= np.all(np.abs(pts) < 4 * max(shape), axis=1)
-    runs, run = [], []
-    for k in range(len(pts) + 1):
-        if k < len(pts) and ok[k]:
-            run.append(pts[k])
-        elif len(run) >= 2:
-            runs.append(np.round(np.array(run)).astype(np.int32))
-            run = []
-        else:
-            run = []
-    if ok.all():  # the whole ring: close it
+    cols = (origin[0] + t * dirs[:, 0] - x0) / cell - 0.5
+    rows = (y1 - (origin[1] + t * dirs[:, 1])) / cell - 0.5
+    pts = np.column_stack([cols, rows])
+    # Runs of two or more consecutive hits in front of the camera form the edge (within
+    # int32); the whole ring is closed.
+    far = 4 * max(shape)
+    ok &= (np.abs(cols) < far) & (np.abs(rows) < far)
+    if ok.all():
         runs = [np.round(pts).astype(np.int32)]
+    else:
+        step_in = np.diff(np.concatenate([[0], ok.astype(np.int8), [0]]))
+        starts, ends = np.flatnonzero(step_in == 1), np.flatnonzero(step_in == -1)
+        runs = [np.round(pts[a:b]).astype(np.int32) for a, b in zip(starts, ends) if b - a >= 2]
     cv2.polylines(edge, runs, bool(ok.all()), 1, 2 * width_cells + 1)
     return edge.astype(bool)
 
