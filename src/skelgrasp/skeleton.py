@@ -30,9 +30,33 @@ def morphological_skeleton(mask: np.ndarray) -> np.ndarray:
     return skel > 0
 
 
+def _zhang_suen_tables() -> np.ndarray:
+    """Whether Zhang & Suen remove a set pixel, by sub-iteration and neighbourhood:
+    ``(2, 256)`` bool, indexed by the bits ``p2 .. p9`` (bit 0 = p2, the pixel above,
+    then clockwise)."""
+    tables = np.zeros((2, 256), dtype=np.bool_)
+    for code in range(256):
+        p2, p3, p4, p5, p6, p7, p8, p9 = ((code >> k) & 1 for k in range(8))
+        ring = (p2, p3, p4, p5, p6, p7, p8, p9, p2)
+        b = sum(ring[:8])
+        a = sum(ring[k] == 0 and ring[k + 1] == 1 for k in range(8))
+        if not 2 <= b <= 6 or a != 1:
+            continue
+        tables[0, code] = p2 * p4 * p6 == 0 and p4 * p6 * p8 == 0
+        tables[1, code] = p2 * p4 * p8 == 0 and p2 * p6 * p8 == 0
+    return tables
+
+
+_ZHANG_SUEN_TABLES = _zhang_suen_tables()
+
+
 @nb.njit(cache=True)
 def _zhang_suen(img: np.ndarray) -> np.ndarray:
-    """Zhang & Suen (1984) thinning of a 0/1 uint8 image padded by one pixel of zeros."""
+    """Zhang & Suen (1984) thinning of a 0/1 uint8 image padded by one pixel of zeros.
+
+    Each set pixel's eight neighbours form a byte that looks up whether the current
+    sub-iteration removes it (:data:`_ZHANG_SUEN_TABLES`)."""
+    tables = _ZHANG_SUEN_TABLES
     h, w = img.shape
     out = img.copy()
     marks = np.empty((h * w, 2), dtype=np.int64)
@@ -45,38 +69,20 @@ def _zhang_suen(img: np.ndarray) -> np.ndarray:
                 for c in range(1, w - 1):
                     if out[r, c] == 0:
                         continue
-                    p2 = out[r - 1, c]
-                    p3 = out[r - 1, c + 1]
-                    p4 = out[r, c + 1]
-                    p5 = out[r + 1, c + 1]
-                    p6 = out[r + 1, c]
-                    p7 = out[r + 1, c - 1]
-                    p8 = out[r, c - 1]
-                    p9 = out[r - 1, c - 1]
-                    b = p2 + p3 + p4 + p5 + p6 + p7 + p8 + p9
-                    if b < 2 or b > 6:
-                        continue
-                    a = (
-                        (p2 == 0 and p3 == 1)
-                        + (p3 == 0 and p4 == 1)
-                        + (p4 == 0 and p5 == 1)
-                        + (p5 == 0 and p6 == 1)
-                        + (p6 == 0 and p7 == 1)
-                        + (p7 == 0 and p8 == 1)
-                        + (p8 == 0 and p9 == 1)
-                        + (p9 == 0 and p2 == 1)
+                    code = (
+                        out[r - 1, c]
+                        | (out[r - 1, c + 1] << 1)
+                        | (out[r, c + 1] << 2)
+                        | (out[r + 1, c + 1] << 3)
+                        | (out[r + 1, c] << 4)
+                        | (out[r + 1, c - 1] << 5)
+                        | (out[r, c - 1] << 6)
+                        | (out[r - 1, c - 1] << 7)
                     )
-                    if a != 1:
-                        continue
-                    if step == 0:
-                        if p2 * p4 * p6 != 0 or p4 * p6 * p8 != 0:
-                            continue
-                    else:
-                        if p2 * p4 * p8 != 0 or p2 * p6 * p8 != 0:
-                            continue
-                    marks[n_marks, 0] = r
-                    marks[n_marks, 1] = c
-                    n_marks += 1
+                    if tables[step, code]:
+                        marks[n_marks, 0] = r
+                        marks[n_marks, 1] = c
+                        n_marks += 1
             for i in range(n_marks):
                 out[marks[i, 0], marks[i, 1]] = 0
             if n_marks > 0:
