@@ -200,14 +200,29 @@ def pca_candidates(
     (mu, mv), major = principal_axis(region)
     h, w = region.shape
     n = int(np.ceil(np.hypot(h, w) / config.pca_step_px))
-    t = config.pca_step_px * np.arange(-n, n + 1)  # symmetric: one candidate at the centroid
-    u = mu + t * np.cos(major)
-    v = mv + t * np.sin(major)
-    ui = np.rint(u).astype(np.int64)
-    vi = np.rint(v).astype(np.int64)
-    inside = (ui >= 0) & (ui < w) & (vi >= 0) & (vi < h)
-    keep = np.zeros_like(inside)
-    keep[inside] = region[vi[inside], ui[inside]]
-    centres = np.stack([u[keep], v[keep]], axis=1)
+    centres = _axis_points(
+        np.ascontiguousarray(region, dtype=np.bool_), float(mu), float(mv),
+        float(np.cos(major)), float(np.sin(major)), float(config.pca_step_px), n,
+    )  # fmt: skip
     angles = np.full(len(centres), float(wrap_angle(major + np.pi / 2)))
     return centres, angles
+
+
+@nb.njit(cache=True)
+def _axis_points(region, mu, mv, cos_a, sin_a, step, n):  # pragma: no cover
+    """The points ``(mu, mv) + step k (cos_a, sin_a)``, k = -n..n (symmetric: one at the
+    centroid), whose nearest pixel is in ``region``: ``(M, 2)`` as ``(u, v)``."""
+    h, w = region.shape
+    out = np.empty((2 * n + 1, 2))
+    m = 0
+    for k in range(-n, n + 1):
+        t = step * k
+        u = mu + t * cos_a
+        v = mv + t * sin_a
+        ui = int(np.rint(u))
+        vi = int(np.rint(v))
+        if 0 <= ui < w and 0 <= vi < h and region[vi, ui]:
+            out[m, 0] = u
+            out[m, 1] = v
+            m += 1
+    return out[:m]
