@@ -433,7 +433,7 @@ def core_loops(
 _CORE_GROWTH_CELLS = 3  # a core takes back the cut cells this near to it
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, parallel=True)
 def _grow_to_nearest(labels, mask, reach):  # pragma: no cover
     """Each ``mask`` cell without a label takes the label of the nearest labelled cell
     within Euclidean distance ``reach`` (ties: the first in raster order of the
@@ -441,7 +441,9 @@ def _grow_to_nearest(labels, mask, reach):  # pragma: no cover
     rows, cols = labels.shape
     out = np.zeros_like(labels)
     r2 = reach * reach
-    for i in range(rows):
+    half = (rows + 1) // 2
+    for k in nb.prange(rows):  # each cell on its own; even rows, then odd ones
+        i = 2 * k if k < half else 2 * (k - half) + 1
         for j in range(cols):
             if not mask[i, j]:
                 continue

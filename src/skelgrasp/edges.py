@@ -165,13 +165,16 @@ def _angle(normals: np.ndarray, r0: int, c0: int, r1: int, c1: int) -> float:
     return math.acos(min(1.0, max(-1.0, dot)))
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, parallel=True)
 def _jump_kernel(
     normals: np.ndarray, valid: np.ndarray, wanted: np.ndarray, step: int, dirs: np.ndarray
 ) -> np.ndarray:
     h, w = valid.shape
     out = np.zeros((h, w), dtype=np.float32)
-    for r in range(h):
+    half = (h + 1) // 2
+    for k in nb.prange(h):  # each cell on its own: rows on every thread
+        # Even rows, then odd ones: each thread's share spans the whole footprint.
+        r = 2 * k if k < half else 2 * (k - half) + 1
         for c in range(w):
             if not wanted[r, c]:
                 continue
