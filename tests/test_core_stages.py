@@ -11,16 +11,18 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from skelgrasp import Intrinsics
+from skelgrasp._columns import column_max, column_mean, column_min
 from skelgrasp.boundary import boundary_score
 from skelgrasp.candidates import (
     _local_moments,
     _local_moments_reference,
     line_angle_paper,
     line_angle_tls,
+    pca_candidates,
     skeleton_candidates,
     wrap_angle,
 )
-from skelgrasp.cleanup import clean_boundary
+from skelgrasp.cleanup import clean_boundary, component_areas
 from skelgrasp.config import CandidateConfig, CleanupConfig, GripperConfig, SelectionConfig
 from skelgrasp.region import loop_region, region_centroid
 from skelgrasp.result import rectangle_corners
@@ -379,3 +381,76 @@ def test_palm_kernel_matches_the_reference(seed, n):
     candidates = np.flatnonzero(rng.random(n) < 0.7)
     args = (centres, angles, candidates, half_len, half_wid, palm_level, level)
     np.testing.assert_array_equal(_palm_blocked(*args), _palm_blocked_reference(*args))
+
+
+@given(st.integers(0, 10_000), st.floats(0.05, 0.95))
+def test_thinning_matches_reference_on_sparse_noise(seed, density):
+    # Boundary-like masks: scattered pixels and thin bands, where most of the box is empty.
+    rng = np.random.default_rng(seed)
+    mask = rng.random((int(rng.integers(3, 40)), int(rng.integers(3, 40)))) < density
+    np.testing.assert_array_equal(thin(mask), _zhang_suen_reference(mask))
+
+
+def _pca_candidates_reference(region, config=CandidateConfig()):
+    """Candidates along the major axis with plain array operations."""
+    rows, cols = np.nonzero(region)
+    u, v = cols.astype(np.float64), rows.astype(np.float64)
+    mu, mv = u.mean(), v.mean()
+    major = float(line_angle_tls(((u - mu) ** 2).sum(), ((v - mv) ** 2).sum(),
+                                 ((u - mu) * (v - mv)).sum()))  # fmt: skip
+    h, w = region.shape
+    n = int(np.ceil(np.hypot(h, w) / config.pca_step_px))
+    t = config.pca_step_px * np.arange(-n, n + 1)
+    cu, cv = mu + t * np.cos(major), mv + t * np.sin(major)
+    ui, vi = np.rint(cu).astype(np.int64), np.rint(cv).astype(np.int64)
+    inside = (ui >= 0) & (ui < w) & (vi >= 0) & (vi < h)
+    keep = np.zeros_like(inside)
+    keep[inside] = region[vi[inside], ui[inside]]
+    return np.stack([cu[keep], cv[keep]], axis=1), wrap_angle(major + np.pi / 2)
+
+
+@given(st.integers(0, 10_000))
+def test_principal_axis_candidates_match_the_reference(seed):
+    rng = np.random.default_rng(seed)
+    img = np.zeros((int(rng.integers(5, 60)), int(rng.integers(5, 60))), np.uint8)
+    centre = (int(rng.integers(0, img.shape[1])), int(rng.integers(0, img.shape[0])))
+    axes = (int(rng.integers(1, 25)), int(rng.integers(1, 25)))
+    cv2.ellipse(img, centre, axes, float(rng.uniform(0, 180)), 0, 360, 1, -1)
+    region = img.astype(bool)
+    centres, angles = pca_candidates(region)
+    ref_centres, ref_angle = _pca_candidates_reference(region)
+    # The axis from OpenCV's moments may differ from the sums' in the last bits.
+    np.testing.assert_allclose(centres, ref_centres, atol=1e-9)
+    np.testing.assert_allclose(angles, ref_angle, atol=1e-12)
+    for u, v in centres:
+        assert region[int(np.rint(v)), int(np.rint(u))]
+
+
+def test_column_reductions_equal_numpy_axis_zero():
+    rng = np.random.default_rng(5)
+    for a in (rng.random((1, 3)), rng.random((200, 2)), rng.integers(-9, 9, (50, 3))):
+        np.testing.assert_array_equal(column_min(a), a.min(axis=0))
+        np.testing.assert_array_equal(column_max(a), a.max(axis=0))
+        np.testing.assert_allclose(column_mean(a), a.mean(axis=0), rtol=1e-15)
+    pixels = np.array([[3, 7], [1, 9], [4, 2]])  # (row, col)
+    assert column_min(pixels).tolist() == [1, 2] and column_max(pixels).tolist() == [4, 9]
+
+
+@pytest.mark.parametrize("connectivity", [4, 8])
+def test_component_areas_count_each_label(connectivity):
+    mask = np.array(
+        [[1, 1, 0, 0],
+         [0, 0, 1, 0],
+         [0, 0, 0, 0],
+         [1, 0, 1, 1]], dtype=bool,
+    )  # fmt: skip
+    labels, area = component_areas(mask, connectivity)
+    # 4-connected: {two top-left}, {the middle one}, {bottom-left}, {two bottom-right};
+    # 8-connected, the middle one joins the top-left pair.
+    expected = [10, 2, 1, 1, 2] if connectivity == 4 else [10, 3, 1, 2]
+    assert area.tolist() == expected
+    assert area.sum() == mask.size
+    _, _, stats, _ = cv2.connectedComponentsWithStats(
+        mask.astype(np.uint8), connectivity=connectivity
+    )
+    np.testing.assert_array_equal(area, stats[:, cv2.CC_STAT_AREA])

@@ -394,3 +394,13 @@ def test_detect_json_records_the_ranking(demo):
         demo.depth, demo.intrinsics, config=DetectorConfig(ranking=RankingConfig("paper"))
     )
     assert paper.grasps[0].to_dict()["ranking"]["method"] == "paper"
+
+
+@given(st.integers(0, 10_000), st.integers(2, 30), st.integers(2, 30))
+def test_outline_gradient_is_numpys_gradient(seed, rows, cols):
+    from skelgrasp.ranking import _gradient
+
+    image = np.random.default_rng(seed).random((rows, cols))
+    along_rows, along_cols = np.gradient(image)
+    np.testing.assert_array_equal(_gradient(image, axis=0), along_rows)
+    np.testing.assert_array_equal(_gradient(image, axis=1), along_cols)
