@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 from typing import NoReturn
 
+from ._memory import keep_freed_memory
 from ._version import __version__
 from .errors import InputError
 
@@ -370,6 +371,7 @@ def _run_stream(args: argparse.Namespace, config, cam_to_base) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``skelgrasp`` console script; returns the exit code."""
+    keep_freed_memory()  # each frame's arrays reuse the last one's pages (see _memory)
     try:
         args = _build_parser().parse_args(argv)
         if args.command == "demo":
