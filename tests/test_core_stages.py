@@ -419,9 +419,8 @@ def test_principal_axis_candidates_match_the_reference(seed):
     region = img.astype(bool)
     centres, angles = pca_candidates(region)
     ref_centres, ref_angle = _pca_candidates_reference(region)
-    # The axis from OpenCV's moments may differ from the sums' in the last bits.
-    np.testing.assert_allclose(centres, ref_centres, atol=1e-9)
-    np.testing.assert_allclose(angles, ref_angle, atol=1e-12)
+    np.testing.assert_array_equal(centres, ref_centres)
+    np.testing.assert_array_equal(angles, np.full(len(centres), ref_angle))
     for u, v in centres:
         assert region[int(np.rint(v)), int(np.rint(u))]
 
@@ -431,7 +430,7 @@ def test_column_reductions_equal_numpy_axis_zero():
     for a in (rng.random((1, 3)), rng.random((200, 2)), rng.integers(-9, 9, (50, 3))):
         np.testing.assert_array_equal(column_min(a), a.min(axis=0))
         np.testing.assert_array_equal(column_max(a), a.max(axis=0))
-        np.testing.assert_allclose(column_mean(a), a.mean(axis=0), rtol=1e-15)
+        np.testing.assert_array_equal(column_mean(a), a.mean(axis=0))
     pixels = np.array([[3, 7], [1, 9], [4, 2]])  # (row, col)
     assert column_min(pixels).tolist() == [1, 2] and column_max(pixels).tolist() == [4, 9]
 

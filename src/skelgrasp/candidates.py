@@ -22,7 +22,6 @@ horizontal one. The correct total-least-squares slope uses the sums of squares t
 
 from __future__ import annotations
 
-import cv2
 import numba as nb
 import numpy as np
 
@@ -185,11 +184,14 @@ def centroid_candidates(
 
 def principal_axis(region: np.ndarray) -> tuple[tuple[float, float], float]:
     """Centroid ``(u, v)`` and major-axis angle (rad, in (u, v)) of a region's pixels."""
-    m = cv2.moments(np.ascontiguousarray(region, dtype=np.uint8), binaryImage=True)
-    if m["m00"] == 0:
-        return (np.nan, np.nan), np.nan
-    centroid = (m["m10"] / m["m00"], m["m01"] / m["m00"])
-    return centroid, float(line_angle_tls(m["mu20"], m["mu02"], m["mu11"]))
+    rows, cols = np.nonzero(region)
+    u = cols.astype(np.float64)
+    v = rows.astype(np.float64)
+    mu, mv = u.mean(), v.mean()
+    suu = np.sum((u - mu) ** 2)
+    svv = np.sum((v - mv) ** 2)
+    suv = np.sum((u - mu) * (v - mv))
+    return (float(mu), float(mv)), float(line_angle_tls(suu, svv, suv))
 
 
 def pca_candidates(

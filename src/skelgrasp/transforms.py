@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from .errors import InputError
@@ -38,16 +36,12 @@ def check_transform(matrix: object, name: str = "transform") -> np.ndarray:
 
 def gripper_pose(position: np.ndarray, closing: np.ndarray, approach: np.ndarray) -> np.ndarray:
     """4x4 gripper pose with x = closing, z = approach, y = z cross x, at ``position``."""
-    x0, x1, x2 = (float(c) for c in closing)
-    z0, z1, z2 = (float(a) for a in approach)
-    along = x0 * z0 + x1 * z1 + x2 * z2
-    x0, x1, x2 = x0 - z0 * along, x1 - z1 * along, x2 - z2 * along
-    norm = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
-    x0, x1, x2 = x0 / norm, x1 / norm, x2 / norm
-    p0, p1, p2 = (float(p) for p in position)
-    return np.array(
-        [[x0, z1 * x2 - z2 * x1, z0, p0],
-         [x1, z2 * x0 - z0 * x2, z1, p1],
-         [x2, z0 * x1 - z1 * x0, z2, p2],
-         [0.0, 0.0, 0.0, 1.0]]
-    )  # fmt: skip
+    x = np.asarray(closing, dtype=np.float64)
+    z = np.asarray(approach, dtype=np.float64)
+    x = x - z * (x @ z)
+    x /= np.linalg.norm(x)
+    # z cross x, written out: np.cross gives the same bits at several times the cost.
+    y = np.array([z[1] * x[2] - z[2] * x[1], z[2] * x[0] - z[0] * x[2], z[0] * x[1] - z[1] * x[0]])
+    pose = np.eye(4)
+    pose[:3, 0], pose[:3, 1], pose[:3, 2], pose[:3, 3] = x, y, z, position
+    return pose
