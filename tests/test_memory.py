@@ -45,6 +45,16 @@ def test_freed_blocks_are_reused_without_page_faults():
     assert _faults_per_round("keep") < 10
 
 
+@glibc
+def test_bench_speed_says_whether_freed_memory_is_kept():
+    from skelgrasp._memory import keep_freed_memory, keeps_freed_memory
+    from skelgrasp.bench.speed import _environment
+
+    assert keep_freed_memory() is True
+    assert keeps_freed_memory() is True
+    assert _environment()["keeps_freed_memory"] is True
+
+
 def test_the_cli_keeps_freed_memory(monkeypatch):
     from skelgrasp import cli
 

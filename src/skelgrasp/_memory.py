@@ -17,12 +17,13 @@ import ctypes
 import ctypes.util
 import sys
 
-__all__ = ["keep_freed_memory"]
+__all__ = ["keep_freed_memory", "keeps_freed_memory"]
 
 _M_TRIM_THRESHOLD = -1  # glibc's mallopt parameters (malloc.h)
 _M_MMAP_THRESHOLD = -3
 _TRIM_BYTES = 512 << 20
 _MMAP_BYTES = 256 << 20
+_kept = False  # whether this process has set them
 
 
 def keep_freed_memory() -> bool:
@@ -39,6 +40,13 @@ def keep_freed_memory() -> bool:
         return False
     mallopt.argtypes = [ctypes.c_int, ctypes.c_int]
     mallopt.restype = ctypes.c_int
-    return bool(mallopt(_M_TRIM_THRESHOLD, _TRIM_BYTES)) and bool(
+    global _kept
+    _kept = bool(mallopt(_M_TRIM_THRESHOLD, _TRIM_BYTES)) and bool(
         mallopt(_M_MMAP_THRESHOLD, _MMAP_BYTES)
     )
+    return _kept
+
+
+def keeps_freed_memory() -> bool:
+    """Whether :func:`keep_freed_memory` has set the thresholds in this process."""
+    return _kept

@@ -43,6 +43,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, NamedTuple
 
+from .._memory import keeps_freed_memory
 from ..errors import InputError
 
 if TYPE_CHECKING:
@@ -641,6 +642,9 @@ def _environment() -> dict[str, Any]:
         "cpu_count": os.cpu_count(),
         "numba_threads": numba.get_num_threads(),
         "probe_ms": machine_probe_ms(),
+        # The command-line tools keep freed memory (skelgrasp._memory); a program that
+        # calls detect() itself pays the page faults unless it does the same.
+        "keeps_freed_memory": keeps_freed_memory(),
     }
     try:
         env["load_average"] = [round(x, 2) for x in os.getloadavg()]
