@@ -63,3 +63,14 @@ def test_the_cli_keeps_freed_memory(monkeypatch):
     with pytest.raises(SystemExit):
         cli.main(["--version"])
     assert calls == [True]
+
+
+def test_the_ros_node_keeps_freed_memory(monkeypatch, capsys):
+    from skelgrasp.service import ros_node
+
+    calls = []
+    monkeypatch.setattr(ros_node, "keep_freed_memory", lambda: calls.append(True) or True)
+    monkeypatch.setitem(sys.modules, "rospy", None)  # import fails: the node stops early
+    assert ros_node.main([]) == 2
+    assert calls == [True]
+    assert "error: the ROS node needs rospy" in capsys.readouterr().err

@@ -5,9 +5,9 @@ trimming the top of the heap), and the next frame's arrays of the same size then
 take a page fault on every 4 KiB page when first written. On the benchmark machine a
 fault costs about 3 us, and a 640x480 frame's detection took about 550 of them: 1 to
 1.5 ms of a 22 ms detection. The command-line tools (``detect``, ``run``, ``serve``,
-``bench``) raise the trim and mmap thresholds once at start so that freed blocks are
-reused; a program that calls :func:`skelgrasp.detect` itself can do the same with the
-environment variables ``MALLOC_TRIM_THRESHOLD_=536870912`` and
+``bench``) and the ROS node raise the trim and mmap thresholds once at start so that
+freed blocks are reused; a program that calls :func:`skelgrasp.detect` itself can do
+the same with the environment variables ``MALLOC_TRIM_THRESHOLD_=536870912`` and
 ``MALLOC_MMAP_THRESHOLD_=268435456``. The process then keeps its peak heap.
 """
 

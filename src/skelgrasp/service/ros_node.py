@@ -29,6 +29,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from .._memory import keep_freed_memory
 from ..errors import InputError
 from .ros_msgs import depth_from_image, intrinsics_from_camera_info, pose_fields_from_matrix
 
@@ -218,6 +219,7 @@ class GraspNode:
 
 def main(argv: list[str] | None = None, *, package_dir: Path | None = None) -> int:
     """Run the node (``rosrun skelgrasp_ros skelgrasp_node``); blocks until shutdown."""
+    keep_freed_memory()  # each frame's arrays reuse the last one's pages (see _memory)
     try:
         import rospy
     except ImportError:
