@@ -12,9 +12,10 @@
 from __future__ import annotations
 
 import cv2
+import numba as nb
 import numpy as np
 
-from ._columns import column_max, column_mean, column_min
+from ._columns import column_mean
 from .config import RegionConfig
 
 __all__ = ["loop_region", "loop_window", "region_centroid"]
@@ -22,9 +23,23 @@ __all__ = ["loop_region", "loop_window", "region_centroid"]
 
 def loop_window(loop_rc: np.ndarray, shape: tuple[int, int]) -> tuple[slice, slice]:
     """The bounding box of a loop, one pixel larger on every side, as ``(rows, cols)``."""
-    r0, c0 = np.maximum(column_min(loop_rc) - 1, 0)
-    r1, c1 = np.minimum(column_max(loop_rc) + 2, shape)
-    return slice(int(r0), int(r1)), slice(int(c0), int(c1))
+    r0, r1, c0, c1 = _box_of(np.asarray(loop_rc, dtype=np.int64))
+    return (
+        slice(max(r0 - 1, 0), min(r1 + 2, shape[0])),
+        slice(max(c0 - 1, 0), min(c1 + 2, shape[1])),
+    )
+
+
+@nb.njit(cache=True)
+def _box_of(pixels_rc):  # pragma: no cover
+    """``(min row, max row, min col, max col)`` of ``(N, 2)`` pixels, N >= 1."""
+    r0 = r1 = pixels_rc[0, 0]
+    c0 = c1 = pixels_rc[0, 1]
+    for k in range(1, pixels_rc.shape[0]):
+        r, c = pixels_rc[k, 0], pixels_rc[k, 1]
+        r0, r1 = min(r0, r), max(r1, r)
+        c0, c1 = min(c0, c), max(c1, c)
+    return r0, r1, c0, c1
 
 
 def _draw_loop(loop_rc: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
