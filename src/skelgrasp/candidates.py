@@ -165,9 +165,7 @@ def skeleton_candidates(
     centres = np.column_stack([cols, rows]).astype(np.float64)
     if len(centres) == 0:
         return centres, np.zeros(0)
-    suu, svv, suv = _moments_kernel(
-        rows.astype(np.int64), cols.astype(np.int64), skeleton.shape[0], float(config.fit_radius_px)
-    )
+    suu, svv, suv = _local_moments(skeleton, config.fit_radius_px)
     fit = line_angle_paper if config.line_fit == "paper" else line_angle_tls
     return centres, wrap_angle(fit(suu, svv, suv) + np.pi / 2)
 

@@ -42,6 +42,7 @@ from .camera import (
     check_depth,
     pixels_for,
     points_from_depth,
+    project_points,
 )
 from .candidates import centroid_candidates, pca_candidates, skeleton_candidates
 from .cleanup import clean_boundary, inside_view
@@ -51,7 +52,7 @@ from .edges import check_color, cut_image_footprint, heightmap_edges
 from .errors import InputError
 from .plan import HeightMap, build_heightmap, find_support
 from .ranking import object_order, rank_order, ranking_record, ranking_terms
-from .region import loop_region, loop_window, region_centroid
+from .region import box_window, loop_region, loop_window, region_centroid
 from .result import Detection, Grasp, ObjectRegion
 from .selection import REASONS, CandidateSet, evaluate_candidates
 from .skeleton import skeletonize
@@ -488,8 +489,7 @@ def _reach_the_edges(
         # Its window: the grown cells' box, one cell larger (as loop_window).
         gc, gr, gw, gh = cv2.boundingRect(np.ascontiguousarray(grown[near]).view(np.uint8))
         top, left = near[0].start + gr, near[1].start + gc
-        window = (slice(max(top - 1, 0), min(top + gh + 1, rows)),
-                  slice(max(left - 1, 0), min(left + gw + 1, cols)))  # fmt: skip
+        window = box_window(top, top + gh - 1, left, left + gw - 1, grown.shape)
         out.append((loop, grown, window))
     return out
 
@@ -750,8 +750,7 @@ def _make_grasp_on_support(
     c: CandidateSet = obj.candidates
     gu, gv = (float(x) for x in c.centres_uv[i])
     angle_g = float(c.angles_rad[i])
-    # The cell's centre in the support frame (HeightMap.cell_to_support).
-    x, y = hm.x0_m + (gu + 0.5) * hm.cell_m, hm.y1_m - (gv + 0.5) * hm.cell_m
+    x, y = hm.cell_to_support(np.array(gu), np.array(gv))
     top = _TOP_M - float(c.surface_depth_m[i])
     position_s = np.array([x, y, top])
     cos_g, sin_g = math.cos(angle_g), math.sin(angle_g)
@@ -771,11 +770,7 @@ def _make_grasp_on_support(
     axes = np.array([closing_s, closing_s, closing_s, closing_s, across_s, across_s])
     ends_s = position_s + reach[:, None] * axes
     ends_cam = ends_s @ support_to_cam[:3, :3].T + support_to_cam[:3, 3]
-    pts = np.vstack([position[None], ends_cam])
-    uv = np.stack(
-        [intr.fx * pts[:, 0] / pts[:, 2] + intr.cx, intr.fy * pts[:, 1] / pts[:, 2] + intr.cy],
-        axis=1,
-    )  # project_points
+    uv = project_points(np.vstack([position[None], ends_cam]), intr)
     centre_uv = uv[0]
     dir_uv = uv[1] - uv[2]
     angle = math.atan2(dir_uv[1], dir_uv[0])
@@ -789,8 +784,7 @@ def _make_grasp_on_support(
             "yaw_base_rad": math.atan2(pose_base[1, 0], pose_base[0, 0]),
             "approach_base": pose_base[:3, 2].copy(),
         }
-    cu = hm.x0_m + (obj.centroid_uv[0] + 0.5) * hm.cell_m
-    cv = hm.y1_m - (obj.centroid_uv[1] + 0.5) * hm.cell_m
+    cu, cv = hm.cell_to_support(np.array(obj.centroid_uv[0]), np.array(obj.centroid_uv[1]))
     return Grasp(
         u_px=float(centre_uv[0]),
         v_px=float(centre_uv[1]),

@@ -18,12 +18,18 @@ import numpy as np
 from ._columns import column_mean
 from .config import RegionConfig
 
-__all__ = ["loop_region", "loop_window", "region_centroid"]
+__all__ = ["box_window", "loop_region", "loop_window", "region_centroid"]
 
 
 def loop_window(loop_rc: np.ndarray, shape: tuple[int, int]) -> tuple[slice, slice]:
     """The bounding box of a loop, one pixel larger on every side, as ``(rows, cols)``."""
     r0, r1, c0, c1 = _box_of(np.asarray(loop_rc, dtype=np.int64))
+    return box_window(r0, r1, c0, c1, shape)
+
+
+def box_window(r0: int, r1: int, c0: int, c1: int, shape: tuple[int, int]) -> tuple[slice, slice]:
+    """Rows ``r0..r1`` and columns ``c0..c1`` (inclusive), one pixel larger on every
+    side and clipped to ``shape``, as ``(rows, cols)`` slices."""
     return (
         slice(max(r0 - 1, 0), min(r1 + 2, shape[0])),
         slice(max(c0 - 1, 0), min(c1 + 2, shape[1])),

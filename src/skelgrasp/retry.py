@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .camera import project_points
 from .candidates import wrap_angle
 from .config import DetectorConfig
 from .detector import grasps_of
@@ -126,10 +127,8 @@ def objects_near(
     else:
         if point_cam[2] <= 0:
             return set()
-        intr = det.intrinsics
-        u = intr.fx * point_cam[0] / point_cam[2] + intr.cx
-        v = intr.fy * point_cam[1] / point_cam[2] + intr.cy
-        reach = reach_m * intr.fx / point_cam[2]
+        u, v = project_points(point_cam[None], det.intrinsics)[0]
+        reach = reach_m * det.intrinsics.fx / point_cam[2]
     k = int(np.ceil(reach))
     r, c = int(round(float(v))), int(round(float(u)))
     rows = slice(max(r - k, 0), max(r + k + 1, 0))
