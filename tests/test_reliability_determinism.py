@@ -8,7 +8,8 @@ rounding still fails. Runs compared, all against the first:
 
 * the same process, twice;
 * separate processes at ``NUMBA_NUM_THREADS=1`` with an empty numba cache (a fresh
-  ``NUMBA_CACHE_DIR``: everything compiles), then at 2 threads with that cache warm;
+  ``NUMBA_CACHE_DIR``: everything compiles), then at 2 threads with that cache warm,
+  on the default threading layer and on ``workqueue`` (no helper thread);
 * a separate process at 2 threads with another empty cache.
 
 Configs: the default and ``DetectorConfig.paper()``, for each strategy of the default,
@@ -94,10 +95,12 @@ def _in_process() -> dict:
     return namespace["run"](DATA)
 
 
-def _subprocess(tmp_path: Path, threads: int, cache: Path) -> dict:
+def _subprocess(tmp_path: Path, threads: int, cache: Path, layer: str | None = None) -> dict:
     script = tmp_path / "determinism.py"
     script.write_text(_SCRIPT)
     env = dict(os.environ, NUMBA_NUM_THREADS=str(threads), NUMBA_CACHE_DIR=str(cache))
+    if layer is not None:
+        env["NUMBA_THREADING_LAYER"] = layer
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT / "src"), env.get("PYTHONPATH", "")])
     proc = subprocess.run(
         [sys.executable, str(script), str(DATA)], capture_output=True, text=True, env=env,
@@ -115,6 +118,10 @@ def test_results_identical_across_runs_processes_threads_and_caches(tmp_path):
         "same process, again": _in_process(),
         "process, 1 thread, empty cache": _subprocess(tmp_path, 1, tmp_path / "cache_a"),
         "process, 2 threads, warm cache": _subprocess(tmp_path, 2, tmp_path / "cache_a"),
+        # no helper thread on this layer (skelgrasp._threads)
+        "process, 2 threads, workqueue": _subprocess(
+            tmp_path, 2, tmp_path / "cache_a", "workqueue"
+        ),
         "process, 2 threads, empty cache": _subprocess(tmp_path, 2, tmp_path / "cache_b"),
     }
     assert any((tmp_path / "cache_a").rglob("*.nbi")), "the numba cache was not used"

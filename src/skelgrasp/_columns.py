@@ -30,7 +30,7 @@ def column_mean(a: np.ndarray) -> np.ndarray:
     return _row_order_mean(np.ascontiguousarray(a))
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _row_order_mean(a):  # pragma: no cover
     n, k = a.shape
     total = np.empty(k)

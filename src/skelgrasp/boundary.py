@@ -84,7 +84,7 @@ def _axis_range(
     return lo, hi
 
 
-@nb.njit(cache=True, fastmath=_FASTMATH, error_model="numpy")
+@nb.njit(cache=True, nogil=True, fastmath=_FASTMATH, error_model="numpy")
 def _score_block(
     zimg: np.ndarray,
     rx: np.ndarray,
@@ -211,7 +211,7 @@ def _score_block(
                 out_score[v, u] = math.sqrt(sx * sx + sy * sy + sz * sz) / k
 
 
-@nb.njit(cache=True, parallel=True)
+@nb.njit(cache=True, nogil=True, parallel=True)
 def _score_blocks(
     zimg: np.ndarray,
     rx: np.ndarray,
@@ -246,7 +246,7 @@ def _padded(depth: np.ndarray, fx: float, cx: float, fy: float, cy: float):
     return zimg, rx, ry
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _cover_blocks(mask: np.ndarray) -> np.ndarray:
     """Blocks ``(row, first col)`` of ``_LANES`` pixels covering every True of ``mask``.
 
@@ -406,7 +406,7 @@ def boundary_score_pruned(
     return score, count
 
 
-@nb.njit(cache=True, parallel=True, fastmath=_FASTMATH, error_model="numpy")
+@nb.njit(cache=True, nogil=True, parallel=True, fastmath=_FASTMATH, error_model="numpy")
 def _score_grid(
     xs: np.ndarray,
     ys: np.ndarray,
@@ -609,7 +609,7 @@ def _add_gathered(acc, flat, idx, centre, off_flat, off_r, off_c, cell32, r2):  
             acc[3, lane] += inside
 
 
-@nb.njit(cache=True, parallel=True, fastmath=_FASTMATH, error_model="numpy")
+@nb.njit(cache=True, nogil=True, parallel=True, fastmath=_FASTMATH, error_model="numpy")
 def _score_cells(
     flat: np.ndarray,
     cells: np.ndarray,
@@ -776,7 +776,7 @@ def noise_bound(
     return np.where(rim < total, bound, np.inf)
 
 
-@nb.njit(cache=True, parallel=True)
+@nb.njit(cache=True, nogil=True, parallel=True)
 def _quiet_cells(
     h, candidate, step, half_widths, flat2_sorted, radius, sum_inv, limit
 ):  # pragma: no cover

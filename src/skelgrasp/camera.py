@@ -221,7 +221,7 @@ def check_depth(depth: object, intrinsics: Intrinsics | None = None) -> np.ndarr
     return out
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _valid_depth(depth, lo, hi):  # pragma: no cover
     """A copy of ``depth`` with 0 where :func:`valid_mask` is False (NaN and inf fail
     both comparisons), and the number of valid pixels; one pass."""

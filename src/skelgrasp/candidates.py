@@ -42,7 +42,7 @@ def wrap_angle(angle_rad: np.ndarray | float) -> np.ndarray:
     return (np.asarray(angle_rad, dtype=np.float64) + np.pi / 2) % np.pi - np.pi / 2
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _moments_kernel(
     rows: np.ndarray, cols: np.ndarray, height: int, radius_px: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -208,7 +208,7 @@ def pca_candidates(
     return centres, angles
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _axis_points(region, mu, mv, cos_a, sin_a, step, n):  # pragma: no cover
     """The points ``(mu, mv) + step k (cos_a, sin_a)``, k = -n..n (symmetric: one at the
     centroid), whose nearest pixel is in ``region``: ``(M, 2)`` as ``(u, v)``."""

@@ -82,7 +82,7 @@ def layer_masks(
     return rim, rest
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _link_components(mask: np.ndarray, points: np.ndarray, link2: float) -> tuple[np.ndarray, int]:
     """Label 8-connected mask pixels whose 3-D distance is at most sqrt(link2)."""
     h, w = mask.shape
@@ -126,7 +126,7 @@ def link_components(
     return _link_components(mask, points_cam, float(link_radius_m) ** 2)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _label_extents(labels, n):  # pragma: no cover
     """Rows and columns spanned by each label 1..n: ``(r0, r1, c0, c1)``, r1/c1 past the
     end; r0 = -1 for a label that does not occur."""
@@ -171,7 +171,7 @@ def thin_components(labels: np.ndarray) -> np.ndarray:
     return curves
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _walk_all(
     curve: np.ndarray,
     points: np.ndarray,
@@ -433,7 +433,7 @@ def core_loops(
 _CORE_GROWTH_CELLS = 3  # a core takes back the cut cells this near to it
 
 
-@nb.njit(cache=True, parallel=True)
+@nb.njit(cache=True, nogil=True, parallel=True)
 def _grow_to_nearest(labels, mask, reach):  # pragma: no cover
     """Each ``mask`` cell without a label takes the label of the nearest labelled cell
     within Euclidean distance ``reach`` (ties: the first in raster order of the

@@ -24,11 +24,12 @@ import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from functools import partial
-from typing import Any
+from typing import Any, NamedTuple
 
 import cv2
 import numpy as np
 
+from ._threads import run_beside
 from .boundary import (
     boundary_score,
     boundary_score_cloud,
@@ -47,7 +48,7 @@ from .camera import (
 from .candidates import centroid_candidates, pca_candidates, skeleton_candidates
 from .cleanup import clean_boundary, inside_view
 from .config import DetectorConfig
-from .contour import Loop, core_loops, find_loops, footprint_loops
+from .contour import Core, Loop, core_loops, find_loops, footprint_loops
 from .edges import check_color, cut_image_footprint, heightmap_edges
 from .errors import InputError
 from .plan import HeightMap, build_heightmap, find_support
@@ -350,8 +351,13 @@ def _detect_on_support(
             workspace_mask_px=workspace_mask,
         )  # fmt: skip
     cell = hm.cell_m
-    reach = int(np.ceil(config.boundary.radius_m / cell))
+    depth_g = np.where(hm.known, _TOP_M - hm.height_m, 0).astype(np.float32)
+    # The footprint's branch (edges, cores, outlines) does not need the boundary: on
+    # a second thread it runs beside the boundary score and the walk.
+    branch = _Timer()
+    job = run_beside(_footprint_branch, hm, depth_g, config, color, branch)
     with timer.stage("boundary"):
+        reach = int(np.ceil(config.boundary.radius_m / cell))
         # Only the workspace and a disc around it can hold an object's boundary.
         kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (2 * reach + 1, 2 * reach + 1))
         near = cv2.dilate(hm.workspace.astype(np.uint8), kernel).astype(bool)
@@ -359,44 +365,24 @@ def _detect_on_support(
             hm.height_m, hm.known, cell_m=cell, radius_m=config.boundary.radius_m,
             wanted=near, threshold=config.boundary.threshold,
         )  # fmt: skip
-    depth_g = np.where(hm.known, _TOP_M - hm.height_m, 0).astype(np.float32)
     with timer.stage("cleanup"):
         raw = score > config.boundary.threshold
         if config.cleanup.enabled:
-            raw &= _inside_grid(hm.shape, int(np.ceil(config.boundary.radius_m / cell)))
+            raw &= _inside_grid(hm.shape, reach)
         boundary = clean_boundary(raw, config.cleanup)
-    with timer.stage("footprint"):
-        z_lo, z_hi = hm.z_limits_m
-        # Objects rise above their local background, within the workspace's heights.
-        above = hm.known & (hm.height_m - hm.background_m > config.support.min_height_m)
-        above &= (hm.height_m > z_lo) & (hm.height_m <= z_hi)
-        footprint = above & hm.workspace
-        # Cut by the image border, or by the grid's edge (the points beyond it were far
-        # from the support): the workspace stops short of both by its wall margin.
-        edge = ~_inside_grid(hm.shape, int(np.ceil(plan.wall_margin_m / cell)) + 3)
-        cut = _components_touching(footprint, hm.border | edge)
-    edges = None
-    if _wants_edges(config, color) and footprint.any():
-        with timer.stage("edges"):
-            edges = heightmap_edges(
-                hm.height_m, hm.known, hm.source_px, footprint, cell_m=cell,
-                config=config.edges, color=color,
-            )  # fmt: skip
     rows, cols = hm.shape
     points_g = np.empty((rows, cols, 3), dtype=np.float32)
     points_g[:, :, 0] = np.arange(cols, dtype=np.float32)[None, :] * np.float32(cell)
     points_g[:, :, 1] = np.arange(rows, dtype=np.float32)[:, None] * np.float32(cell)
     points_g[:, :, 2] = depth_g
+    with timer.stage("loops"):
+        walked, curves = find_loops(
+            boundary, points_g, config.loops, focal_px=1.0 / cell, median_depth_m=1.0
+        )
+    footprint, cut, edges, cores, outlines = job.result()
+    for k, v in branch.ms.items():
+        timer.ms[k] = timer.ms.get(k, 0.0) + v
     if footprint.any():
-        with timer.stage("loops"):
-            walked, curves = find_loops(
-                boundary, points_g, config.loops, focal_px=1.0 / cell, median_depth_m=1.0
-            )
-            cores = core_loops(
-                footprint, hm.height_m, hm.known, depth_g, jump_m=config.loops.layer_jump_m,
-                min_core_px=config.region.min_region_px, cut=edges,
-            )  # fmt: skip
-            outlines = footprint_loops(footprint, depth_g, config.loops)
         with timer.stage("regions"):
             # Cores that edges split from a neighbour first (a walked loop would hold
             # both), then walked loops and cores by height, highest first; a whole
@@ -455,6 +441,53 @@ def _detect_on_support(
         heightmap=hm,
         edges=edges,
     )
+
+
+class _Footprint(NamedTuple):
+    footprint: np.ndarray  # cells that rise above the support in the workspace
+    cut: np.ndarray | None  # its parts that the image border or the grid's edge cuts
+    edges: np.ndarray | None
+    cores: list[Core]
+    outlines: list[Loop]
+
+
+def _footprint_branch(
+    hm: HeightMap,
+    depth_g: np.ndarray,
+    config: DetectorConfig,
+    color: np.ndarray | None,
+    timer: _Timer,
+) -> _Footprint:
+    """The footprint and what comes of it without the boundary: its edges, the cores
+    they split it into, and its outlines."""
+    plan = config.plan
+    cell = hm.cell_m
+    with timer.stage("footprint"):
+        z_lo, z_hi = hm.z_limits_m
+        # Objects rise above their local background, within the workspace's heights.
+        above = hm.known & (hm.height_m - hm.background_m > config.support.min_height_m)
+        above &= (hm.height_m > z_lo) & (hm.height_m <= z_hi)
+        footprint = above & hm.workspace
+        # Cut by the image border, or by the grid's edge (the points beyond it were far
+        # from the support): the workspace stops short of both by its wall margin.
+        edge = ~_inside_grid(hm.shape, int(np.ceil(plan.wall_margin_m / cell)) + 3)
+        cut = _components_touching(footprint, hm.border | edge)
+    edges = None
+    if not footprint.any():
+        return _Footprint(footprint, cut, edges, [], [])
+    if _wants_edges(config, color):
+        with timer.stage("edges"):
+            edges = heightmap_edges(
+                hm.height_m, hm.known, hm.source_px, footprint, cell_m=cell,
+                config=config.edges, color=color,
+            )  # fmt: skip
+    with timer.stage("loops"):
+        cores = core_loops(
+            footprint, hm.height_m, hm.known, depth_g, jump_m=config.loops.layer_jump_m,
+            min_core_px=config.region.min_region_px, cut=edges,
+        )  # fmt: skip
+        outlines = footprint_loops(footprint, depth_g, config.loops)
+    return _Footprint(footprint, cut, edges, cores, outlines)
 
 
 _EDGE_BAND_CELLS = 3  # a rim loop runs this far inside its object's edge, at most

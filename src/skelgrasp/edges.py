@@ -157,7 +157,7 @@ def normals_from_cloud(points_cam: np.ndarray, *, half_px: int) -> tuple[np.ndar
     return normals, valid
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _angle(normals: np.ndarray, r0: int, c0: int, r1: int, c1: int) -> float:
     dot = 0.0
     for i in range(3):
@@ -165,7 +165,7 @@ def _angle(normals: np.ndarray, r0: int, c0: int, r1: int, c1: int) -> float:
     return math.acos(min(1.0, max(-1.0, dot)))
 
 
-@nb.njit(cache=True, parallel=True)
+@nb.njit(cache=True, nogil=True, parallel=True)
 def _jump_kernel(
     normals: np.ndarray, valid: np.ndarray, wanted: np.ndarray, step: int, dirs: np.ndarray
 ) -> np.ndarray:

@@ -130,7 +130,7 @@ def _invert(pose: np.ndarray) -> np.ndarray:
     return out
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _every_valid(valid, r0, r1, c0, c1, step, count):  # pragma: no cover
     """Flat indices of every ``step``-th of the ``count`` valid pixels of
     ``valid[r0:r1, c0:c1]``, in raster order."""
@@ -181,7 +181,7 @@ def _pixel_points(
     return np.stack([x, y, z], axis=1)
 
 
-@nb.njit(cache=True, parallel=True)
+@nb.njit(cache=True, nogil=True, parallel=True)
 def _msac_costs(points, normals, offsets, t2):  # pragma: no cover
     """Sum over ``points`` of min(distance², t2) to each plane ``normals . p = offsets``,
     in a fixed order (the same on every run and thread count)."""
@@ -642,7 +642,7 @@ class HeightMap:
 _GRID_PARTS = 2  # bands of image rows gridded in parallel, then merged in order
 
 
-@nb.njit(cache=True, parallel=True)
+@nb.njit(cache=True, nogil=True, parallel=True)
 def _grid_points(
     depth, rx, ry, rot, trans, x0, y1, cell, rows, cols, border_px, stride
 ):  # pragma: no cover
@@ -711,7 +711,7 @@ def _grid_points(
     )
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _fill_pinholes(height, known):  # pragma: no cover
     """Unknown cells between two seen cells (left and right, above and below, or across
     a diagonal) take the highest of their seen neighbours: the gaps a camera coarser
@@ -744,7 +744,7 @@ def _fill_pinholes(height, known):  # pragma: no cover
     return out_h, out_k
 
 
-@nb.njit(cache=True, parallel=True)
+@nb.njit(cache=True, nogil=True, parallel=True)
 def _hidden_heights(height, known, cam_u, cam_v, cam_h, top, max_steps):  # pragma: no cover
     rows, cols = height.shape
     out = height.copy()

@@ -220,7 +220,7 @@ def _wrap(angle):  # pragma: no cover
     return (angle + math.pi / 2) % math.pi - math.pi / 2
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _terms_kernel(
     centres, angles, run_lo, run_hi, along, breadth, outer_lo, outer_hi, reach, block,
     centroid, gu, gv, level, c0, r0, skel_rows, skel_cols, fit_radius, opening,

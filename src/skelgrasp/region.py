@@ -36,7 +36,7 @@ def box_window(r0: int, r1: int, c0: int, c1: int, shape: tuple[int, int]) -> tu
     )
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _box_of(pixels_rc):  # pragma: no cover
     """``(min row, max row, min col, max col)`` of ``(N, 2)`` pixels, N >= 1."""
     r0 = r1 = pixels_rc[0, 0]

@@ -392,7 +392,7 @@ def _occupied(region, cu, cv, ca, sa, t, half_s, half_b):
     return False
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _palm_blocked(centres, angles, candidates, half_len_px, half_wid_px, palm_level, level):
     """Candidates whose hand body collides, as a mask over all candidates.
 
@@ -443,7 +443,7 @@ def _palm_blocked_reference(
 _PARALLEL_MIN = 256  # candidates from which the rectangle test runs on every thread
 
 
-@nb.njit(cache=True, parallel=True)
+@nb.njit(cache=True, nogil=True, parallel=True)
 def _test_rectangles(
     centres, angles, reason_in, z0, length_px, breadth_px, thick_px, margin_px,
     region, depth, level, adaptive, clearance, centroid_z,
@@ -570,4 +570,4 @@ def _test_rectangles(
 
 
 # The same kernel on one thread (``prange`` runs as ``range``).
-_test_rectangles_serial = nb.njit(cache=True)(_test_rectangles.py_func)
+_test_rectangles_serial = nb.njit(cache=True, nogil=True)(_test_rectangles.py_func)

@@ -50,7 +50,7 @@ def _zhang_suen_tables() -> np.ndarray:
 _ZHANG_SUEN_TABLES = _zhang_suen_tables()
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _zhang_suen(img: np.ndarray) -> np.ndarray:
     """Zhang & Suen (1984) thinning of a 0/1 uint8 image padded by one pixel of zeros.
 
@@ -118,7 +118,7 @@ def prune_spurs(skeleton: np.ndarray, length_px: int) -> np.ndarray:
     return _prune_spurs(skel, int(length_px)).astype(bool)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _prune_spurs(skeleton, length_px):  # pragma: no cover
     h, w = skeleton.shape
     skel = skeleton.copy()

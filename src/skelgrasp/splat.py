@@ -27,7 +27,7 @@ def point_spacing_m(points: np.ndarray, sample: int = 2000) -> float:
     return float(np.median(dist[:, 1]))
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _splat(
     points: np.ndarray,
     values: np.ndarray,

@@ -170,7 +170,7 @@ def _heightfield(objects: tuple[SceneObject, ...], half_x: float, half_y: float)
     return height, owner
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _march(
     height: np.ndarray,
     owner: np.ndarray,
@@ -217,7 +217,7 @@ def _march(
     return depth, label
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _shadowed(
     depth: np.ndarray,
     height: np.ndarray,

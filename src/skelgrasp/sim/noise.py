@@ -23,7 +23,7 @@ _SHADOW_STEPS = 24
 _SHADOW_EPS_M = 0.003
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _shadow_kernel(depth, fx, fy, cx, cy, baseline, reach, steps, eps):
     rows, cols = depth.shape
     out = np.zeros((rows, cols), dtype=np.bool_)

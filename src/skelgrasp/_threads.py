@@ -1,0 +1,78 @@
+"""One helper thread for stages of a detection that do not depend on each other.
+
+Most of a detection's time is spent in numba kernels and OpenCV calls, which release
+the GIL (every kernel is compiled ``nogil``). Two stages that need nothing of each
+other can then run at once on a 2-core machine: the detector runs the footprint's
+branch (edges, cores, outlines) beside the boundary score and the walk. The results
+are the same as in one thread, bit for bit: neither stage writes what the other
+reads.
+
+The helper exists only where it is safe. numba's ``workqueue`` threading layer
+aborts when two threads launch parallel kernels at once, so only the ``omp`` and
+``tbb`` layers get it, and only when numba runs more than one thread. A forked child
+gets a new helper (the parent's thread does not exist there).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
+from typing import Any, TypeVar
+
+import numba
+
+__all__ = ["run_beside"]
+
+_T = TypeVar("_T")
+
+_SAFE_LAYERS = ("omp", "tbb")
+_helper: ThreadPoolExecutor | None = None
+
+
+def _forget_helper() -> None:
+    global _helper
+    _helper = None
+
+
+os.register_at_fork(after_in_child=_forget_helper)
+
+
+class _Done(Future[Any]):
+    """A future that ran in the calling thread (no helper)."""
+
+    def __init__(self, fn: Callable[..., Any], args: tuple[Any, ...]) -> None:
+        super().__init__()
+        try:
+            self.set_result(fn(*args))
+        except BaseException as exc:  # re-raised by result(), as a helper's would be
+            self.set_exception(exc)
+
+
+def helper_available() -> bool:
+    """Whether :func:`run_beside` runs its work on a second thread.
+
+    numba knows its threading layer only after its first parallel kernel; before
+    that, there is no helper.
+    """
+    if numba.get_num_threads() < 2:
+        return False
+    try:
+        layer = numba.threading_layer()
+    except ValueError:
+        return False
+    return layer in _SAFE_LAYERS
+
+
+def run_beside(fn: Callable[..., _T], *args: Any) -> Future[_T]:
+    """Start ``fn(*args)`` on the helper thread, or run it now where there is none.
+
+    The caller goes on with its own work and takes ``.result()`` when it needs it;
+    an exception of ``fn`` is raised there.
+    """
+    global _helper
+    if not helper_available():
+        return _Done(fn, args)
+    if _helper is None:
+        _helper = ThreadPoolExecutor(max_workers=1, thread_name_prefix="skelgrasp")
+    return _helper.submit(fn, *args)
