@@ -330,6 +330,48 @@ def test_selection_kernel_matches_numpy_reference(demo, demo_detection_camera, p
     assert n_valid > 0
 
 
+@pytest.mark.parametrize("placement", ["adaptive", "max_opening"])
+@pytest.mark.parametrize("palm_check", [True, False])
+def test_selection_on_the_height_map_equals_its_numpy_reference_bit_for_bit(
+    demo_detection, placement, palm_check
+):
+    """The support path's numba passes (sizes, rectangles, finish) against the NumPy
+    reference, bit for bit: the reasons and sizes of every candidate, every array of the
+    valid ones (the reference also measures the runs of rejected candidates, the kernel
+    does not), with centres that lack depth (the region's median stands in) and
+    degenerate fits."""
+    det = demo_detection
+    hm = det.heightmap
+    depth_g = np.where(hm.known, 10.0 - hm.height_m, 0).astype(np.float32)
+    level = (10.0 - hm.hidden_m).astype(np.float32)
+    config = SelectionConfig(finger_placement=placement, palm_check=palm_check)
+    n_valid = n_fallback = 0
+    for obj in det.objects[:4]:
+        rng = np.random.default_rng(obj.object_id)
+        rows, cols = np.nonzero(obj.skeleton | obj.region)
+        pick = rng.choice(len(rows), size=min(80, len(rows)), replace=False)
+        centres = np.stack([cols[pick], rows[pick]], axis=1) + rng.uniform(-0.5, 0.5, (len(pick), 2))
+        angles = rng.uniform(-np.pi / 2, np.pi / 2, len(pick))
+        angles[:3] = np.nan
+        depth = depth_g.copy()
+        # A few centres on cells without depth.
+        depth[np.rint(centres[3:8, 1]).astype(int), np.rint(centres[3:8, 0]).astype(int)] = 0
+        kwargs = dict(region=obj.region, depth=depth, intrinsics=det.intrinsics,
+                      centroid_uv=obj.centroid_uv, config=config, level=level,
+                      px_per_m=1.0 / hm.cell_m)  # fmt: skip
+        fast = evaluate_candidates(centres, angles, **kwargs)
+        slow = evaluate_candidates(centres, angles, reference=True, **kwargs)
+        for name in ("reason", "angles_rad", "length_px", "breadth_px"):
+            np.testing.assert_array_equal(getattr(fast, name), getattr(slow, name), name)
+        for name, a, b in zip(fast._fields, fast, slow):
+            np.testing.assert_array_equal(a[fast.valid], b[fast.valid], err_msg=name)
+        assert (fast.reason[:3] == REASONS.index("degenerate_fit")).all()
+        n_valid += int(fast.valid.sum())
+        n_fallback += int((fast.reason[3:8] != REASONS.index("no_depth")).sum())
+    assert n_valid > 20
+    assert n_fallback > 0  # the median depth let those centres be tested
+
+
 @pytest.mark.parametrize("use_level", [False, True])
 def test_selection_kernel_matches_reference_with_shadows_and_levels(use_level):
     """Missing depth under the fingers and a separate clearance map agree as well."""

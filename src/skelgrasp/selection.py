@@ -178,50 +178,12 @@ def evaluate_candidates(
         are then the same everywhere. Defaults to the perspective scale ``f / z`` of
         ``intrinsics`` at each candidate's depth.
     reference : bool
-        Use the vectorized numpy implementation instead of the numba kernel (tests).
+        Use the plain NumPy implementation (the rectangle test vectorized, the rest
+        array by array) instead of the numba kernels: slow, for tests.
     """
     centres = np.asarray(centres_uv, dtype=np.float64).reshape(-1, 2)
     angles = np.asarray(angles_rad, dtype=np.float64).reshape(-1)
-    n = len(centres)
     h, w = depth.shape
-    reason = np.zeros(n, dtype=np.int8)
-    degenerate = ~np.isfinite(angles)
-    angles = np.where(degenerate, 0.0, angles)
-    reason[degenerate] = REASONS.index("degenerate_fit")
-
-    fallback_z = np.nan
-    ci, cj = _nearest_pixels(centres, h, w)
-    z0 = depth[ci, cj].astype(np.float64)
-    if not (z0 > 0).all():  # some centres lack depth: use the region's median
-        region_depth = depth[region & (depth > 0)]
-        fallback_z = float(np.median(region_depth)) if len(region_depth) else np.nan
-        z0 = np.where(z0 > 0, z0, fallback_z)
-
-    if px_per_m is None:
-        with np.errstate(invalid="ignore", over="ignore"):
-            along = focal_along(intrinsics, angles) / z0  # px per metre at each candidate
-            across = focal_along(intrinsics, angles + np.pi / 2) / z0
-    else:
-        along = across = np.where(np.isfinite(z0), px_per_m, np.nan)
-    with np.errstate(over="ignore"):
-        length_px = gripper.max_opening_m * along
-        breadth_px = gripper.finger_width_m * across
-        thick_px = gripper.finger_thickness_m * along
-        margin_px = config.finger_margin_m * along
-    # A tiny depth makes these overflow. A rectangle longer than the image's perimeter
-    # reaches outside it from any centre: the cap makes no invalid candidate valid.
-    cap = 2.0 * (h + w)
-    length_px, breadth_px, thick_px, margin_px = (
-        np.minimum(x, cap) for x in (length_px, breadth_px, thick_px, margin_px)
-    )
-    no_depth = ~np.isfinite(z0)
-    if no_depth.any():
-        reason[(reason == 0) & no_depth] = REASONS.index("no_depth")
-        length_px = np.where(no_depth, 0.0, length_px)
-        breadth_px = np.where(no_depth, 0.0, breadth_px)
-        thick_px = np.where(no_depth, 0.0, thick_px)
-        margin_px = np.where(no_depth, 0.0, margin_px)
-
     level = depth if level is None else level
     if config.clearance_reference == "centroid":
         cu, cv = int(round(centroid_uv[0])), int(round(centroid_uv[1]))
@@ -230,39 +192,256 @@ def evaluate_candidates(
         centroid_z = zc if zc > 0 else float(np.median(level_region)) if len(level_region) else 0.0
     else:
         centroid_z = np.nan  # measure from each candidate's own surface
-    if reference:
-        test = _test_rectangles_reference
-    else:  # a few candidates cost less than starting the threads
-        test = _test_rectangles if n >= _PARALLEL_MIN else _test_rectangles_serial
     clearance = np.array(
         [config.min_finger_clearance_m, config.finger_clearance_m, config.floor_margin_m]
     )
+    args = (centres, angles, region, depth, level, intrinsics, centroid_uv, gripper, config,
+            px_per_m, centroid_z, clearance)  # fmt: skip
+    return _evaluate_reference(*args) if reference else _evaluate(*args)
+
+
+def _region_median_depth(region: np.ndarray, depth: np.ndarray) -> float:
+    """The depth to assume at a centre without one: the region's median (NaN: none)."""
+    region_depth = depth[region & (depth > 0)]
+    return float(np.median(region_depth)) if len(region_depth) else np.nan
+
+
+def _evaluate(
+    centres, angles, region, depth, level, intrinsics, centroid_uv, gripper, config,
+    px_per_m, centroid_z, clearance,
+):  # fmt: skip
+    """:func:`evaluate_candidates` in three numba passes: sizes, rectangles, finish."""
+    n = len(centres)
+    h, w = depth.shape
+    depth32 = np.ascontiguousarray(depth, np.float32)
+    z0 = _centre_depths(centres, depth32)
+    if not (z0 > 0).all():  # some centres lack depth: use the region's median
+        z0 = np.where(z0 > 0, z0, _region_median_depth(region, depth))
+    perspective = px_per_m is None
+    sizes = np.array([gripper.max_opening_m, gripper.finger_width_m,
+                      gripper.finger_thickness_m, config.finger_margin_m])  # fmt: skip
+    focal = (intrinsics.fx, intrinsics.fy)
+    scale = np.nan if perspective else float(px_per_m)
+    # A rectangle longer than the image's perimeter reaches outside it from any
+    # centre: the cap makes no invalid candidate valid.
+    cap = 2.0 * (h + w)
+    angles, reason, along, across, length_px, breadth_px, thick_px, margin_px = _sizes(
+        angles, z0, perspective, focal[0], focal[1], scale, sizes, cap
+    )
+    # a few candidates cost less than starting the threads
+    test = _test_rectangles if n >= _PARALLEL_MIN else _test_rectangles_serial
     level32 = np.ascontiguousarray(level, np.float32)
+    adaptive = config.finger_placement == "adaptive"
+    region = np.ascontiguousarray(region, dtype=np.bool_)
     reason, run_lo, run_hi, surface_z, grasp_depth, block = test(
         centres, angles, reason, z0, length_px, breadth_px, thick_px, margin_px,
-        np.ascontiguousarray(region, dtype=np.bool_), np.ascontiguousarray(depth, np.float32),
-        level32, config.finger_placement == "adaptive", clearance, centroid_z,
+        region, depth32, level32, adaptive, clearance, centroid_z,
+    )  # fmt: skip
+    palm = np.array([gripper.palm_length_m / 2, gripper.palm_width_m / 2,
+                     gripper.finger_length_m])  # fmt: skip
+    centres, run_lo, run_hi, needed_px, opening_m, dist, block_level = _finish(
+        centres, angles, reason, along, across, length_px, margin_px, run_lo, run_hi,
+        surface_z, block, region, level32, adaptive, config.palm_check, palm,
+        perspective, focal[0], focal[1], scale, float(centroid_uv[0]), float(centroid_uv[1]),
+    )  # fmt: skip
+    return CandidateSet(
+        centres_uv=centres,
+        angles_rad=angles,
+        length_px=length_px,
+        breadth_px=breadth_px,
+        opening_px=needed_px,
+        opening_m=opening_m,
+        surface_depth_m=surface_z,
+        grasp_depth_m=grasp_depth,
+        reason=reason,
+        centroid_distance_px=dist,
+        run_lo_px=run_lo,
+        run_hi_px=run_hi,
+        block_level=block_level,
+    )
+
+
+@nb.njit(cache=True, nogil=True, inline="always")
+def _nearest_index(x, n):  # pragma: no cover
+    """Index of the pixel nearest coordinate ``x``, clipped to ``[0, n)``."""
+    return np.int64(min(max(np.rint(x), 0.0), n - 1.0))
+
+
+@nb.njit(cache=True, nogil=True, inline="always")
+def _minimum(x, y):  # pragma: no cover
+    """``np.minimum``: NaN when either is NaN."""
+    if np.isnan(x) or np.isnan(y):
+        return np.nan
+    return x if x <= y else y
+
+
+@nb.njit(cache=True, nogil=True, inline="always")
+def _focal_along(fx, fy, angle):  # pragma: no cover
+    return np.hypot(fx * np.cos(angle), fy * np.sin(angle))
+
+
+@nb.njit(cache=True, nogil=True)
+def _centre_depths(centres, depth):  # pragma: no cover
+    """The depth (float64) at the pixel nearest each centre."""
+    h, w = depth.shape
+    z0 = np.empty(centres.shape[0])
+    for i in range(centres.shape[0]):
+        r = _nearest_index(centres[i, 1], h)
+        c = _nearest_index(centres[i, 0], w)
+        z0[i] = depth[r, c]
+    return z0
+
+
+@nb.njit(cache=True, nogil=True)
+def _sizes(angles_in, z0, perspective, fx, fy, px_per_m, sizes, cap):  # pragma: no cover
+    """Degenerate fits and missing depth, and each candidate's scale (px per metre
+    along and across its closing line) and rectangle in pixels: ``sizes`` holds the
+    opening, finger width, finger thickness and finger margin in metres."""
+    n = angles_in.shape[0]
+    angles = angles_in.copy()
+    reason = np.zeros(n, dtype=np.int8)
+    along = np.empty(n)
+    across = np.empty(n)
+    length = np.empty(n)
+    breadth = np.empty(n)
+    thick = np.empty(n)
+    margin = np.empty(n)
+    for i in range(n):
+        if not np.isfinite(angles[i]):
+            angles[i] = 0.0
+            reason[i] = _DEGENERATE
+        z = z0[i]
+        if perspective:
+            along[i] = _focal_along(fx, fy, angles[i]) / z
+            across[i] = _focal_along(fx, fy, angles[i] + np.pi / 2) / z
+        else:
+            along[i] = px_per_m if np.isfinite(z) else np.nan
+            across[i] = along[i]
+        length[i] = _minimum(sizes[0] * along[i], cap)
+        breadth[i] = _minimum(sizes[1] * across[i], cap)
+        thick[i] = _minimum(sizes[2] * along[i], cap)
+        margin[i] = _minimum(sizes[3] * along[i], cap)
+        if not np.isfinite(z):
+            if reason[i] == 0:
+                reason[i] = _NO_DEPTH
+            length[i] = breadth[i] = thick[i] = margin[i] = 0.0
+    return angles, reason, along, across, length, breadth, thick, margin
+
+
+@nb.njit(cache=True, nogil=True)
+def _finish(
+    centres_in, angles, reason, along, across, length_px, margin_px, run_lo_in, run_hi_in,
+    surface_z, block, region, level, adaptive, palm_check, palm, perspective, fx, fy,
+    px_per_m, centroid_u, centroid_v,
+):  # pragma: no cover  # fmt: skip
+    """After the rectangle test: the adaptive fingers' centre and opening, the palm
+    test, the opening in metres and the distance to the centroid. ``palm`` holds the
+    palm's half length and half width and the finger length, in metres."""
+    n = centres_in.shape[0]
+    h, w = region.shape
+    centres = centres_in.copy()
+    run_lo = run_lo_in.copy()
+    run_hi = run_hi_in.copy()
+    needed = np.empty(n)
+    for i in range(n):
+        if adaptive:
+            needed[i] = _minimum(run_hi[i] - run_lo[i] + 2 * margin_px[i], length_px[i])
+            shift = (run_lo[i] + run_hi[i]) / 2
+            run_lo[i] = run_lo[i] - shift
+            run_hi[i] = run_hi[i] - shift
+            centres[i, 0] = centres_in[i, 0] + shift * np.cos(angles[i])
+            centres[i, 1] = centres_in[i, 1] + shift * np.sin(angles[i])
+            # Re-centred across a gap (the two arms of a U): the fingers would close on
+            # nothing in the middle. The centre must stay on the object.
+            r = _nearest_index(centres[i, 1], h)
+            c = _nearest_index(centres[i, 0], w)
+            if reason[i] == 0 and not region[r, c]:
+                reason[i] = _CENTER_OFF
+        else:  # the fingers were tested at the rectangle's ends: the hand must open that far
+            needed[i] = length_px[i]
+    if palm_check:
+        tested = np.flatnonzero(reason == 0)
+        palm_level = block - palm[2]
+        blocked = _palm_blocked(
+            centres, angles, tested, palm[0] * along, palm[1] * across, palm_level, level
+        )
+        for i in range(n):
+            if blocked[i]:
+                reason[i] = _PALM
+    opening = np.empty(n)
+    dist = np.empty(n)
+    block_level = np.empty(n)
+    for i in range(n):
+        if perspective:
+            opening[i] = needed[i] * surface_z[i] / _focal_along(fx, fy, angles[i])
+        else:
+            opening[i] = needed[i] / px_per_m
+        dist[i] = np.hypot(centres[i, 0] - centroid_u, centres[i, 1] - centroid_v)
+        block_level[i] = block[i] if reason[i] == 0 else np.nan
+    return centres, run_lo, run_hi, needed, opening, dist, block_level
+
+
+def _evaluate_reference(
+    centres, angles, region, depth, level, intrinsics, centroid_uv, gripper, config,
+    px_per_m, centroid_z, clearance,
+):  # fmt: skip
+    """:func:`evaluate_candidates` with NumPy, array by array: slow, plainly written."""
+    n = len(centres)
+    h, w = depth.shape
+    region = np.ascontiguousarray(region, dtype=np.bool_)
+    depth, level = np.asarray(depth, np.float32), np.asarray(level, np.float32)
+    reason = np.zeros(n, dtype=np.int8)
+    degenerate = ~np.isfinite(angles)
+    angles = np.where(degenerate, 0.0, angles)
+    reason[degenerate] = REASONS.index("degenerate_fit")
+
+    ci, cj = _nearest_pixels(centres, h, w)
+    z0 = depth[ci, cj].astype(np.float64)
+    if not (z0 > 0).all():  # some centres lack depth: use the region's median
+        z0 = np.where(z0 > 0, z0, _region_median_depth(region, depth))
+
+    if px_per_m is None:
+        with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
+            along = focal_along(intrinsics, angles) / z0  # px per metre at each candidate
+            across = focal_along(intrinsics, angles + np.pi / 2) / z0
+    else:
+        along = across = np.where(np.isfinite(z0), px_per_m, np.nan)
+    with np.errstate(over="ignore", invalid="ignore"):
+        length_px = gripper.max_opening_m * along
+        breadth_px = gripper.finger_width_m * across
+        thick_px = gripper.finger_thickness_m * along
+        margin_px = config.finger_margin_m * along
+    cap = 2.0 * (h + w)
+    length_px, breadth_px, thick_px, margin_px = (
+        np.minimum(x, cap) for x in (length_px, breadth_px, thick_px, margin_px)
+    )
+    no_depth = ~np.isfinite(z0)
+    reason[(reason == 0) & no_depth] = REASONS.index("no_depth")
+    length_px = np.where(no_depth, 0.0, length_px)
+    breadth_px = np.where(no_depth, 0.0, breadth_px)
+    thick_px = np.where(no_depth, 0.0, thick_px)
+    margin_px = np.where(no_depth, 0.0, margin_px)
+
+    reason, run_lo, run_hi, surface_z, grasp_depth, block = _test_rectangles_reference(
+        centres, angles, reason, z0, length_px, breadth_px, thick_px, margin_px,
+        region, depth, level, config.finger_placement == "adaptive", clearance, centroid_z,
     )  # fmt: skip
 
     if config.finger_placement == "adaptive":
         needed_px = np.minimum(run_hi - run_lo + 2 * margin_px, length_px)
         shift = (run_lo + run_hi) / 2
         run_lo, run_hi = run_lo - shift, run_hi - shift
-        # Column by column: NumPy's loops over (N, 2) arrays are slow.
         centres = np.column_stack(
             [centres[:, 0] + shift * np.cos(angles), centres[:, 1] + shift * np.sin(angles)]
         )
-        # Re-centred across a gap (the two arms of a U): the fingers would close on
-        # nothing in the middle. The centre must stay on the object.
         ri, rj = _nearest_pixels(centres, h, w)
         reason[(reason == 0) & ~region[ri, rj]] = _CENTER_OFF
-    else:  # the fingers were tested at the rectangle's ends: the hand must open that far
+    else:
         needed_px = length_px.copy()
     if config.palm_check:
-        palm_test = _palm_blocked_reference if reference else _palm_blocked
-        palm = palm_test(
+        palm = _palm_blocked_reference(
             centres, angles, np.flatnonzero(reason == 0), gripper.palm_length_m / 2 * along,
-            gripper.palm_width_m / 2 * across, block - gripper.finger_length_m, level32,
+            gripper.palm_width_m / 2 * across, block - gripper.finger_length_m, level,
         )  # fmt: skip
         reason[palm] = REASONS.index("palm_collision")
     if px_per_m is None:
@@ -367,6 +546,9 @@ def _test_rectangles_reference(
     return reason, run_lo, run_hi, surface_z, clear, ref_z + clear
 
 
+_DEGENERATE = REASONS.index("degenerate_fit")
+_NO_DEPTH = REASONS.index("no_depth")
+_PALM = REASONS.index("palm_collision")
 _CENTER_OFF = REASONS.index("center_off_object")
 _TOO_WIDE = REASONS.index("object_wider_than_opening")
 _OUTSIDE = REASONS.index("outside_image")
