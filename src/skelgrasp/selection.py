@@ -195,9 +195,26 @@ def evaluate_candidates(
     clearance = np.array(
         [config.min_finger_clearance_m, config.finger_clearance_m, config.floor_margin_m]
     )
-    args = (centres, angles, region, depth, level, intrinsics, centroid_uv, gripper, config,
-            px_per_m, centroid_z, clearance)  # fmt: skip
-    return _evaluate_reference(*args) if reference else _evaluate(*args)
+    task = _Task(centres, angles, region, depth, level, intrinsics, centroid_uv, gripper,
+                 config, px_per_m, centroid_z, clearance)  # fmt: skip
+    return _evaluate_reference(task) if reference else _evaluate(task)
+
+
+class _Task(NamedTuple):
+    """What :func:`evaluate_candidates` hands its two implementations."""
+
+    centres: np.ndarray
+    angles: np.ndarray
+    region: np.ndarray
+    depth: np.ndarray
+    level: np.ndarray
+    intrinsics: Intrinsics
+    centroid_uv: tuple[float, float]
+    gripper: GripperConfig
+    config: SelectionConfig
+    px_per_m: float | None
+    centroid_z: float  # NaN: measure from each candidate's own surface
+    clearance: np.ndarray  # (min, max, floor margin), metres
 
 
 def _region_median_depth(region: np.ndarray, depth: np.ndarray) -> float:
@@ -206,11 +223,10 @@ def _region_median_depth(region: np.ndarray, depth: np.ndarray) -> float:
     return float(np.median(region_depth)) if len(region_depth) else np.nan
 
 
-def _evaluate(
-    centres, angles, region, depth, level, intrinsics, centroid_uv, gripper, config,
-    px_per_m, centroid_z, clearance,
-):  # fmt: skip
+def _evaluate(task: _Task) -> CandidateSet:
     """:func:`evaluate_candidates` in three numba passes: sizes, rectangles, finish."""
+    centres, angles, region, depth, level, intrinsics, centroid_uv, gripper, config = task[:9]
+    px_per_m, centroid_z, clearance = task[9:]
     n = len(centres)
     h, w = depth.shape
     depth32 = np.ascontiguousarray(depth, np.float32)
@@ -221,7 +237,7 @@ def _evaluate(
     sizes = np.array([gripper.max_opening_m, gripper.finger_width_m,
                       gripper.finger_thickness_m, config.finger_margin_m])  # fmt: skip
     focal = (intrinsics.fx, intrinsics.fy)
-    scale = np.nan if perspective else float(px_per_m)
+    scale = np.nan if px_per_m is None else float(px_per_m)
     # A rectangle longer than the image's perimeter reaches outside it from any
     # centre: the cap makes no invalid candidate valid.
     cap = 2.0 * (h + w)
@@ -245,20 +261,9 @@ def _evaluate(
         perspective, focal[0], focal[1], scale, float(centroid_uv[0]), float(centroid_uv[1]),
     )  # fmt: skip
     return CandidateSet(
-        centres_uv=centres,
-        angles_rad=angles,
-        length_px=length_px,
-        breadth_px=breadth_px,
-        opening_px=needed_px,
-        opening_m=opening_m,
-        surface_depth_m=surface_z,
-        grasp_depth_m=grasp_depth,
-        reason=reason,
-        centroid_distance_px=dist,
-        run_lo_px=run_lo,
-        run_hi_px=run_hi,
-        block_level=block_level,
-    )
+        centres, angles, length_px, breadth_px, needed_px, opening_m, surface_z, grasp_depth,
+        reason, dist, run_lo, run_hi, block_level,
+    )  # fmt: skip
 
 
 @nb.njit(cache=True, nogil=True, inline="always")
@@ -381,11 +386,10 @@ def _finish(
     return centres, run_lo, run_hi, needed, opening, dist, block_level
 
 
-def _evaluate_reference(
-    centres, angles, region, depth, level, intrinsics, centroid_uv, gripper, config,
-    px_per_m, centroid_z, clearance,
-):  # fmt: skip
+def _evaluate_reference(task: _Task) -> CandidateSet:
     """:func:`evaluate_candidates` with NumPy, array by array: slow, plainly written."""
+    centres, angles, region, depth, level, intrinsics, centroid_uv, gripper, config = task[:9]
+    px_per_m, centroid_z, clearance = task[9:]
     n = len(centres)
     h, w = depth.shape
     region = np.ascontiguousarray(region, dtype=np.bool_)
@@ -450,21 +454,11 @@ def _evaluate_reference(
     else:
         opening_m = needed_px / px_per_m
     dist = np.hypot(centres[:, 0] - centroid_uv[0], centres[:, 1] - centroid_uv[1])
+    block_level = np.where(reason == 0, block, np.nan)
     return CandidateSet(
-        centres_uv=centres,
-        angles_rad=angles,
-        length_px=length_px,
-        breadth_px=breadth_px,
-        opening_px=needed_px,
-        opening_m=opening_m,
-        surface_depth_m=surface_z,
-        grasp_depth_m=grasp_depth,
-        reason=reason,
-        centroid_distance_px=dist,
-        run_lo_px=run_lo,
-        run_hi_px=run_hi,
-        block_level=np.where(reason == 0, block, np.nan),
-    )
+        centres, angles, length_px, breadth_px, needed_px, opening_m, surface_z, grasp_depth,
+        reason, dist, run_lo, run_hi, block_level,
+    )  # fmt: skip
 
 
 def _test_rectangles_reference(
