@@ -350,7 +350,8 @@ def test_selection_on_the_height_map_equals_its_numpy_reference_bit_for_bit(
         rng = np.random.default_rng(obj.object_id)
         rows, cols = np.nonzero(obj.skeleton | obj.region)
         pick = rng.choice(len(rows), size=min(80, len(rows)), replace=False)
-        centres = np.stack([cols[pick], rows[pick]], axis=1) + rng.uniform(-0.5, 0.5, (len(pick), 2))
+        jitter = rng.uniform(-0.5, 0.5, (len(pick), 2))
+        centres = np.stack([cols[pick], rows[pick]], axis=1) + jitter
         angles = rng.uniform(-np.pi / 2, np.pi / 2, len(pick))
         angles[:3] = np.nan
         depth = depth_g.copy()

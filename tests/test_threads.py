@@ -77,19 +77,41 @@ def _fingerprint(det) -> list[bytes]:
 
 def test_detection_is_the_same_with_and_without_the_helper(monkeypatch):
     scene = demo_scene(3, n_objects=8)
-    ran_on: list[str] = []
-    branch = detector._footprint_branch
+    branch_on: list[str] = []
+    objects_on: list[tuple[int, str]] = []
+    branch, one_object = detector._footprint_branch, detector._object
 
-    def spy(*args):
-        ran_on.append(threading.current_thread().name)
+    def spy_branch(*args):
+        branch_on.append(threading.current_thread().name)
         return branch(*args)
 
-    monkeypatch.setattr(detector, "_footprint_branch", spy)
+    helper_took_one = threading.Event()
+
+    def spy_object(object_id, *args):
+        name = threading.current_thread().name
+        objects_on.append((object_id, name))
+        if name.startswith("skelgrasp"):
+            helper_took_one.set()
+        elif _threads.helper_available():  # let the helper start before this thread is done
+            helper_took_one.wait(timeout=5)
+        return one_object(object_id, *args)
+
+    monkeypatch.setattr(detector, "_footprint_branch", spy_branch)
+    monkeypatch.setattr(detector, "_object", spy_object)
     monkeypatch.setattr(_threads, "helper_available", lambda: True)
     beside = detect(scene.depth, scene.intrinsics)
+    beside_objects = list(objects_on)
+    objects_on.clear()
     monkeypatch.setattr(_threads, "helper_available", lambda: False)
     alone = detect(scene.depth, scene.intrinsics)
-    assert ran_on[0].startswith("skelgrasp") and ran_on[1] == threading.current_thread().name
-    assert len(alone.objects) >= 4 and alone.grasps
+    main = threading.current_thread().name
+    assert branch_on[0].startswith("skelgrasp") and branch_on[1] == main
+    # Both threads took objects, each object once; alone, this thread took them all.
+    n = len(alone.objects)
+    assert n >= 4 and alone.grasps
+    assert sorted(i for i, _ in beside_objects) == list(range(n))
+    assert {name.startswith("skelgrasp") for _, name in beside_objects} == {True, False}
+    assert objects_on == [(i, main) for i in range(n)]
+    assert [o.object_id for o in beside.objects] == list(range(n))
     assert _fingerprint(beside) == _fingerprint(alone)
     assert beside.timings_ms.keys() == alone.timings_ms.keys()

@@ -19,6 +19,7 @@ looks straight down.
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
 from collections.abc import Callable, Iterator
@@ -80,7 +81,15 @@ class _Timer:
     def stage(self, name: str) -> Iterator[None]:
         start = time.perf_counter()
         yield
-        self.ms[name] = self.ms.get(name, 0.0) + (time.perf_counter() - start) * 1e3
+        self.add(name, (time.perf_counter() - start) * 1e3)
+
+    def add(self, name: str, ms: float) -> None:
+        self.ms[name] = self.ms.get(name, 0.0) + ms
+
+    def merge(self, other: _Timer) -> None:
+        """Add another thread's stage times."""
+        for name, ms in other.ms.items():
+            self.add(name, ms)
 
 
 def detect(
@@ -380,8 +389,7 @@ def _detect_on_support(
             boundary, points_g, config.loops, focal_px=1.0 / cell, median_depth_m=1.0
         )
     footprint, cut, edges, cores, outlines = job.result()
-    for k, v in branch.ms.items():
-        timer.ms[k] = timer.ms.get(k, 0.0) + v
+    timer.merge(branch)
     if footprint.any():
         with timer.stage("regions"):
             # Cores that edges split from a neighbour first (a walked loop would hold
@@ -401,10 +409,9 @@ def _detect_on_support(
     else:
         loops, curves, accepted = [], np.zeros(hm.shape, dtype=bool), []
     level = (_TOP_M - hm.hidden_m).astype(np.float32)  # unknown cells: their hidden height
-    objects = [
-        _object(i, loop, region, win, depth_g, intrinsics, config, level, timer, 1.0 / cell)
-        for i, (loop, region, win) in enumerate(accepted)
-    ]
+    objects = _objects_on_two_threads(
+        accepted, depth_g, intrinsics, config, level, timer, 1.0 / cell
+    )
     support_to_cam = support.support_to_cam
 
     def make(obj: ObjectRegion, i: int, rank: dict[str, Any] | None) -> Grasp:
@@ -609,6 +616,37 @@ def _accept_regions(
         taken[win] |= part
         accepted.append((loop, region, win))
     return accepted
+
+
+def _objects_on_two_threads(
+    accepted: list[tuple[Loop, np.ndarray, _Window]],
+    depth: np.ndarray,
+    intrinsics: Intrinsics,
+    config: DetectorConfig,
+    level: np.ndarray,
+    timer: _Timer,
+    px_per_m: float,
+) -> list[ObjectRegion]:
+    """:func:`_object` of every accepted region, in order; this thread and the helper
+    take the next one in turn (objects are independent: each reads the shared maps
+    only). The stage timings of both threads add up."""
+    objects: list[ObjectRegion | None] = [None] * len(accepted)
+    order = itertools.count()  # next() is atomic: each object is taken once
+
+    def take(stage_timer: _Timer) -> None:
+        while (i := next(order)) < len(accepted):
+            loop, region, win = accepted[i]
+            objects[i] = _object(
+                i, loop, region, win, depth, intrinsics, config, level, stage_timer, px_per_m
+            )
+
+    helper_timer = _Timer()
+    job = run_beside(take, helper_timer) if len(accepted) > 1 else None
+    take(timer)
+    if job is not None:
+        job.result()
+        timer.merge(helper_timer)
+    return [obj for obj in objects if obj is not None]
 
 
 def _object(
