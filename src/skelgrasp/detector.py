@@ -14,7 +14,9 @@ map's points and every later stage works on its cells, as if seen by an orthogra
 camera straight above (the paper's view pose). ``"camera"`` runs them in the image.
 On the height map the stages see a depth-like image ``_TOP_M - height``: nearest the
 camera becomes highest above the support, the paper's start rule for a camera that
-looks straight down.
+looks straight down. On the height map, a helper thread (:mod:`skelgrasp._threads`)
+runs the footprint's edges and cores beside the boundary score and shares the objects;
+the results do not depend on it.
 """
 
 from __future__ import annotations

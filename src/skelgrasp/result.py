@@ -193,7 +193,9 @@ class Detection:
         Thinned boundary curves that the loop walk follows. These four are height-map
         sized with ``plan_in="support"``.
     timings_ms : dict
-        Milliseconds per stage and ``"total"``.
+        Milliseconds per stage and ``"total"`` (wall clock). On the height map the
+        stages that run on the helper thread add its time to the calling thread's, so
+        the stages may sum to more than ``"total"``.
     strategy : str
     reason : str or None
         Why no grasp was found, when none was.

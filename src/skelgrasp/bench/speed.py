@@ -568,7 +568,11 @@ def format_stages(rows: list[FrameTiming]) -> str:
             for n in names
         )
         lines.append(f"{r.name:<24}{r.path:<9}{cells}")
-    lines.append("median ms per stage over the timed runs (pruned boundary path)")
+    lines.append(
+        "median ms per stage over the timed runs (pruned boundary path); on the support "
+        "path the helper thread's stages overlap the others, so they may sum to more "
+        "than total"
+    )
     return "\n".join(lines)
 
 

@@ -37,6 +37,13 @@ def _positive(obj: object, *names: str) -> None:
             raise InputError(f"{name} must be a positive number, got {value!r}")
 
 
+def _not_negative(obj: object, *names: str) -> None:
+    for name in names:
+        value = getattr(obj, name)
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not value >= 0:
+            raise InputError(f"{name} must be a number >= 0, got {value!r}")
+
+
 @dataclass(frozen=True)
 class CameraConfig:
     """The fixed top-down camera at the view pose (Kinect-like, paper Sec. IV).
@@ -164,7 +171,11 @@ class MotionConfig:
     settle_speed_m_s: float = 0.01
 
     def __post_init__(self) -> None:
-        _positive(self, "pregrasp_height_m", "grasp_depth_m", "lift_height_m", "held_rise_m")
+        _positive(self, "pregrasp_height_m", "grasp_depth_m", "grasp_depth_fraction",
+                  "lift_height_m", "held_rise_m", "descend_s", "close_s", "lift_s",
+                  "transport_s", "release_s", "settle_max_s", "settle_speed_m_s")  # fmt: skip
+        _not_negative(self, "table_clearance_m", "opening_margin_m", "blocked_tolerance_m",
+                      "bin_exit_clearance_m")  # fmt: skip
         if self.held_rise_m > self.lift_height_m:
             raise InputError("held_rise_m must not exceed lift_height_m")
 
