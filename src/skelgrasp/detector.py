@@ -363,10 +363,20 @@ def _detect_on_support(
         )  # fmt: skip
     cell = hm.cell_m
     depth_g = np.where(hm.known, _TOP_M - hm.height_m, 0).astype(np.float32)
-    # The footprint's branch (edges, cores, outlines) does not need the boundary: on
-    # a second thread it runs beside the boundary score and the walk.
+    with timer.stage("footprint"):
+        z_lo, z_hi = hm.z_limits_m
+        # Objects rise above their local background, within the workspace's heights.
+        above = hm.known & (hm.height_m - hm.background_m > config.support.min_height_m)
+        above &= (hm.height_m > z_lo) & (hm.height_m <= z_hi)
+        footprint = above & hm.workspace
+        # Cut by the image border, or by the grid's edge (the points beyond it were far
+        # from the support): the workspace stops short of both by its wall margin.
+        edge = ~_inside_grid(hm.shape, int(np.ceil(plan.wall_margin_m / cell)) + 3)
+        cut = _components_touching(footprint, hm.border | edge)
+    # What the footprint splits into (edges, cores, outlines) does not need the
+    # boundary: on the helper thread it runs beside the boundary score and the walk.
     branch = _Timer()
-    job = run_beside(_footprint_branch, hm, depth_g, config, color, branch)
+    job = run_beside(_footprint_branch, hm, depth_g, footprint, config, color, branch)
     with timer.stage("boundary"):
         reach = int(np.ceil(config.boundary.radius_m / cell))
         # Only the workspace and a disc around it can hold an object's boundary.
@@ -386,11 +396,12 @@ def _detect_on_support(
     points_g[:, :, 0] = np.arange(cols, dtype=np.float32)[None, :] * np.float32(cell)
     points_g[:, :, 1] = np.arange(rows, dtype=np.float32)[:, None] * np.float32(cell)
     points_g[:, :, 2] = depth_g
-    with timer.stage("loops"):
-        walked, curves = find_loops(
-            boundary, points_g, config.loops, focal_px=1.0 / cell, median_depth_m=1.0
-        )
-    footprint, cut, edges, cores, outlines = job.result()
+    if footprint.any():
+        with timer.stage("loops"):
+            walked, curves = find_loops(
+                boundary, points_g, config.loops, focal_px=1.0 / cell, median_depth_m=1.0
+            )
+    edges, cores, outlines = job.result()
     timer.merge(branch)
     if footprint.any():
         with timer.stage("regions"):
@@ -452,10 +463,10 @@ def _detect_on_support(
     )
 
 
-class _Footprint(NamedTuple):
-    footprint: np.ndarray  # cells that rise above the support in the workspace
-    cut: np.ndarray | None  # its parts that the image border or the grid's edge cuts
-    edges: np.ndarray | None
+class _Split(NamedTuple):
+    """What a footprint splits into, without the boundary."""
+
+    edges: np.ndarray | None  # crease and colour edges (None: not wanted)
     cores: list[Core]
     outlines: list[Loop]
 
@@ -463,31 +474,19 @@ class _Footprint(NamedTuple):
 def _footprint_branch(
     hm: HeightMap,
     depth_g: np.ndarray,
+    footprint: np.ndarray,
     config: DetectorConfig,
     color: np.ndarray | None,
     timer: _Timer,
-) -> _Footprint:
-    """The footprint and what comes of it without the boundary: its edges, the cores
-    they split it into, and its outlines."""
-    plan = config.plan
-    cell = hm.cell_m
-    with timer.stage("footprint"):
-        z_lo, z_hi = hm.z_limits_m
-        # Objects rise above their local background, within the workspace's heights.
-        above = hm.known & (hm.height_m - hm.background_m > config.support.min_height_m)
-        above &= (hm.height_m > z_lo) & (hm.height_m <= z_hi)
-        footprint = above & hm.workspace
-        # Cut by the image border, or by the grid's edge (the points beyond it were far
-        # from the support): the workspace stops short of both by its wall margin.
-        edge = ~_inside_grid(hm.shape, int(np.ceil(plan.wall_margin_m / cell)) + 3)
-        cut = _components_touching(footprint, hm.border | edge)
-    edges = None
+) -> _Split:
+    """The footprint's edges, the cores they split it into, and its outlines."""
     if not footprint.any():
-        return _Footprint(footprint, cut, edges, [], [])
+        return _Split(None, [], [])
+    edges = None
     if _wants_edges(config, color):
         with timer.stage("edges"):
             edges = heightmap_edges(
-                hm.height_m, hm.known, hm.source_px, footprint, cell_m=cell,
+                hm.height_m, hm.known, hm.source_px, footprint, cell_m=hm.cell_m,
                 config=config.edges, color=color,
             )  # fmt: skip
     with timer.stage("loops"):
@@ -496,7 +495,7 @@ def _footprint_branch(
             min_core_px=config.region.min_region_px, cut=edges,
         )  # fmt: skip
         outlines = footprint_loops(footprint, depth_g, config.loops)
-    return _Footprint(footprint, cut, edges, cores, outlines)
+    return _Split(edges, cores, outlines)
 
 
 _EDGE_BAND_CELLS = 3  # a rim loop runs this far inside its object's edge, at most
