@@ -2,10 +2,10 @@
 
 Most of a detection's time is spent in numba kernels and OpenCV calls, which release
 the GIL (every kernel is compiled ``nogil``). Two stages that need nothing of each
-other can then run at once on a 2-core machine: the detector runs the footprint's
-branch (edges, cores, outlines) beside the boundary score and the walk. The results
-are the same as in one thread, bit for bit: neither stage writes what the other
-reads.
+other can then run at once on a 2-core machine: the detector splits the footprint
+(edges, cores, outlines) beside the boundary score and the walk, and both threads take
+objects in turn. The results are the same as in one thread, bit for bit: no stage
+writes what another reads.
 
 The helper exists only where it is safe. numba's ``workqueue`` threading layer
 aborts when two threads launch parallel kernels at once, so only the ``omp`` and
