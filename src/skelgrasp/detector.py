@@ -373,10 +373,12 @@ def _detect_on_support(
         # from the support): the workspace stops short of both by its wall margin.
         edge = ~_inside_grid(hm.shape, int(np.ceil(plan.wall_margin_m / cell)) + 3)
         cut = _components_touching(footprint, hm.border | edge)
-    # What the footprint splits into (edges, cores, outlines) does not need the
-    # boundary: on the helper thread it runs beside the boundary score and the walk.
-    branch = _Timer()
-    job = run_beside(_footprint_branch, hm, depth_g, footprint, config, color, branch)
+    stands = bool(footprint.any())
+    if stands:
+        # What the footprint splits into (edges, cores, outlines) does not need the
+        # boundary: on the helper thread it runs beside the boundary score and the walk.
+        branch = _Timer()
+        job = run_beside(_footprint_branch, hm, depth_g, footprint, config, color, branch)
     with timer.stage("boundary"):
         reach = int(np.ceil(config.boundary.radius_m / cell))
         # Only the workspace and a disc around it can hold an object's boundary.
@@ -391,19 +393,19 @@ def _detect_on_support(
         if config.cleanup.enabled:
             raw &= _inside_grid(hm.shape, reach)
         boundary = clean_boundary(raw, config.cleanup)
-    rows, cols = hm.shape
-    points_g = np.empty((rows, cols, 3), dtype=np.float32)
-    points_g[:, :, 0] = np.arange(cols, dtype=np.float32)[None, :] * np.float32(cell)
-    points_g[:, :, 1] = np.arange(rows, dtype=np.float32)[:, None] * np.float32(cell)
-    points_g[:, :, 2] = depth_g
-    if footprint.any():
+    edges = None
+    if stands:
+        rows, cols = hm.shape
+        points_g = np.empty((rows, cols, 3), dtype=np.float32)
+        points_g[:, :, 0] = np.arange(cols, dtype=np.float32)[None, :] * np.float32(cell)
+        points_g[:, :, 1] = np.arange(rows, dtype=np.float32)[:, None] * np.float32(cell)
+        points_g[:, :, 2] = depth_g
         with timer.stage("loops"):
             walked, curves = find_loops(
                 boundary, points_g, config.loops, focal_px=1.0 / cell, median_depth_m=1.0
             )
-    edges, cores, outlines = job.result()
-    timer.merge(branch)
-    if footprint.any():
+        edges, cores, outlines = job.result()
+        timer.merge(branch)
         with timer.stage("regions"):
             # Cores that edges split from a neighbour first (a walked loop would hold
             # both), then walked loops and cores by height, highest first; a whole
@@ -436,7 +438,7 @@ def _detect_on_support(
     timer.ms["total"] = (time.perf_counter() - start) * 1e3
     if grasps:
         reason = None
-    elif not footprint.any():
+    elif not stands:
         reason = (
             "the workspace holds no valid point"
             if not (hm.workspace & hm.known).any()
@@ -480,8 +482,6 @@ def _footprint_branch(
     timer: _Timer,
 ) -> _Split:
     """The footprint's edges, the cores they split it into, and its outlines."""
-    if not footprint.any():
-        return _Split(None, [], [])
     edges = None
     if _wants_edges(config, color):
         with timer.stage("edges"):

@@ -225,8 +225,8 @@ def _region_median_depth(region: np.ndarray, depth: np.ndarray) -> float:
 
 def _evaluate(task: _Task) -> CandidateSet:
     """:func:`evaluate_candidates` in three numba passes: sizes, rectangles, finish."""
-    centres, angles, region, depth, level, intrinsics, centroid_uv, gripper, config = task[:9]
-    px_per_m, centroid_z, clearance = task[9:]
+    (centres, angles, region, depth, level, intrinsics, centroid_uv, gripper, config,
+     px_per_m, centroid_z, clearance) = task  # fmt: skip
     n = len(centres)
     h, w = depth.shape
     depth32 = np.ascontiguousarray(depth, np.float32)
@@ -234,15 +234,16 @@ def _evaluate(task: _Task) -> CandidateSet:
     if not (z0 > 0).all():  # some centres lack depth: use the region's median
         z0 = np.where(z0 > 0, z0, _region_median_depth(region, depth))
     perspective = px_per_m is None
+    fx, fy = intrinsics.fx, intrinsics.fy
+    scale = np.nan if px_per_m is None else float(px_per_m)
     sizes = np.array([gripper.max_opening_m, gripper.finger_width_m,
                       gripper.finger_thickness_m, config.finger_margin_m])  # fmt: skip
-    focal = (intrinsics.fx, intrinsics.fy)
-    scale = np.nan if px_per_m is None else float(px_per_m)
-    # A rectangle longer than the image's perimeter reaches outside it from any
-    # centre: the cap makes no invalid candidate valid.
+    # A tiny depth makes the sizes overflow. A rectangle longer than the image's
+    # perimeter reaches outside it from any centre: the cap makes no invalid candidate
+    # valid.
     cap = 2.0 * (h + w)
     angles, reason, along, across, length_px, breadth_px, thick_px, margin_px = _sizes(
-        angles, z0, perspective, focal[0], focal[1], scale, sizes, cap
+        angles, z0, perspective, fx, fy, scale, sizes, cap
     )
     # a few candidates cost less than starting the threads
     test = _test_rectangles if n >= _PARALLEL_MIN else _test_rectangles_serial
@@ -258,7 +259,7 @@ def _evaluate(task: _Task) -> CandidateSet:
     centres, run_lo, run_hi, needed_px, opening_m, dist, block_level = _finish(
         centres, angles, reason, along, across, length_px, margin_px, run_lo, run_hi,
         surface_z, block, region, level32, adaptive, config.palm_check, palm,
-        perspective, focal[0], focal[1], scale, float(centroid_uv[0]), float(centroid_uv[1]),
+        perspective, fx, fy, scale, float(centroid_uv[0]), float(centroid_uv[1]),
     )  # fmt: skip
     return CandidateSet(
         centres, angles, length_px, breadth_px, needed_px, opening_m, surface_z, grasp_depth,
@@ -388,8 +389,8 @@ def _finish(
 
 def _evaluate_reference(task: _Task) -> CandidateSet:
     """:func:`evaluate_candidates` with NumPy, array by array: slow, plainly written."""
-    centres, angles, region, depth, level, intrinsics, centroid_uv, gripper, config = task[:9]
-    px_per_m, centroid_z, clearance = task[9:]
+    (centres, angles, region, depth, level, intrinsics, centroid_uv, gripper, config,
+     px_per_m, centroid_z, clearance) = task  # fmt: skip
     n = len(centres)
     h, w = depth.shape
     region = np.ascontiguousarray(region, dtype=np.bool_)
