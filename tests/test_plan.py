@@ -27,6 +27,7 @@ from skelgrasp.boundary import (
 from skelgrasp.camera import project_points
 from skelgrasp.cli import main
 from skelgrasp.config import PlanConfig, SupportConfig, parse_workspace
+from skelgrasp.detector import _pruning_threshold
 from skelgrasp.errors import InputError
 from skelgrasp.plan import (
     _below_the_support,
@@ -213,6 +214,20 @@ def _objects_on(det):
     """Support-frame centroids (x, y) of the detected objects."""
     hm = det.heightmap
     return np.array([hm.cell_to_support(*obj.centroid_uv) for obj in det.objects])
+
+
+def test_the_boundary_skips_its_proof_where_few_cells_are_open():
+    """On a 10 x 10 grid with a 3 x 3 window, 64 cells have their window seen and off
+    the footprint (0.64 of the cells to score: the proof pays); a footprint over four
+    columns leaves 32 (0.32: it does not), and so does nothing seen."""
+    known = np.ones((10, 10), dtype=bool)
+    footprint = np.zeros_like(known)
+    near = np.ones_like(known)
+    window = np.ones((3, 3), np.uint8)
+    assert _pruning_threshold(known, footprint, near, window, 0.35) == 0.35
+    footprint[:, :4] = True
+    assert _pruning_threshold(known, footprint, near, window, 0.35) is None
+    assert _pruning_threshold(~known, footprint & False, near, window, 0.35) is None
 
 
 def test_bin_walls_are_outside_the_workspace_and_grasps_are_inside():

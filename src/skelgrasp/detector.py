@@ -384,9 +384,10 @@ def _detect_on_support(
         # Only the workspace and a disc around it can hold an object's boundary.
         kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (2 * reach + 1, 2 * reach + 1))
         near = cv2.dilate(hm.workspace.astype(np.uint8), kernel).astype(bool)
+        prune = _pruning_threshold(hm.known, footprint, near, kernel, config.boundary.threshold)
         score, _ = boundary_score_heightmap(
             hm.height_m, hm.known, cell_m=cell, radius_m=config.boundary.radius_m,
-            wanted=near, threshold=config.boundary.threshold,
+            wanted=near, threshold=prune,
         )  # fmt: skip
     with timer.stage("cleanup"):
         raw = score > config.boundary.threshold
@@ -463,6 +464,28 @@ def _detect_on_support(
         heightmap=hm,
         edges=edges,
     )
+
+
+_MIN_OPEN_SHARE = 0.4  # proving cells below the threshold pays where this many are open
+
+
+def _pruning_threshold(
+    known: np.ndarray,
+    footprint: np.ndarray,
+    near: np.ndarray,
+    kernel: np.ndarray,
+    threshold: float,
+) -> float | None:
+    """``threshold``, which lets the boundary score skip the cells it proves below it,
+    or None where too few can be: only a cell whose disc is seen and off the footprint
+    is likely provable (a flat or noisy support), and where fewer than
+    ``_MIN_OPEN_SHARE`` of the ``known & near`` cells to score have their whole
+    ``kernel`` of neighbours so (a full bin), the proof costs more than it saves.
+    Either way the labels are the same."""
+    open_ = cv2.erode((known & ~footprint).view(np.uint8), kernel, borderValue=0)
+    scored = int(np.count_nonzero(known & near))
+    share = np.count_nonzero(open_.view(bool) & near) / max(scored, 1)
+    return threshold if share >= _MIN_OPEN_SHARE else None
 
 
 class _Split(NamedTuple):

@@ -187,6 +187,9 @@ class Detection:
         The z-depth the detector saw, 0 where invalid.
     intrinsics : Intrinsics
     boundary_score : (H, W) float32
+        Eq. (4)'s score. With ``plan_in="support"`` a cell that a bound proves below
+        the threshold (``boundary.flat_bound``, ``boundary.noise_bound``) may hold 0
+        instead; its label is the same.
     boundary_raw, boundary : (H, W) bool
         Boundary mask before and after cleanup.
     curves : (H, W) bool
