@@ -35,6 +35,7 @@ from skelgrasp.plan import (
     _on_patch,
     _smooth_support,
     _surface_normal,
+    _valid_samples,
     _walls_around,
     build_heightmap,
     find_support,
@@ -214,6 +215,23 @@ def _objects_on(det):
     """Support-frame centroids (x, y) of the detected objects."""
     hm = det.heightmap
     return np.array([hm.cell_to_support(*obj.centroid_uv) for obj in det.objects])
+
+
+@given(st.integers(0, 10_000), st.integers(1, 60), st.integers(1, 80), st.integers(1, 500))
+def test_valid_samples_take_every_kth_valid_pixel_in_raster_order(seed, rows, cols, n):
+    """Against a plain scan: every ``count // n``-th valid pixel of each centred region,
+    and the samples' depths are the pixels' own."""
+    rng = np.random.default_rng(seed)
+    depth = np.where(rng.random((rows, cols)) < rng.uniform(0.0, 1.0), 0.0, 0.8)
+    depth = depth.astype(np.float32)
+    intr = Intrinsics(100.0, 100.0, cols / 2, rows / 2, cols, rows)
+    regions = (0.6, 1.0, 0.7)
+    for region, (points, idx) in zip(regions, _valid_samples(depth, intr, n, regions)):
+        r0, c0 = int(rows * (1 - region) / 2), int(cols * (1 - region) / 2)
+        rr, cc = np.nonzero(depth[r0 : rows - r0, c0 : cols - c0] > 0)
+        flat = (rr + r0) * cols + (cc + c0)
+        np.testing.assert_array_equal(idx, flat[:: max(1, len(flat) // n)])
+        np.testing.assert_array_equal(points[:, 2], depth.reshape(-1)[idx])
 
 
 def test_the_boundary_skips_its_proof_where_few_cells_are_open():
