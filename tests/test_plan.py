@@ -16,6 +16,7 @@ from hypothesis import strategies as st
 
 from skelgrasp import DetectorConfig, Intrinsics, detect
 from skelgrasp.boundary import (
+    _flat_spread,
     _provably_flat,
     _quiet_cells,
     boundary_score_heightmap,
@@ -26,7 +27,7 @@ from skelgrasp.boundary import (
 )
 from skelgrasp.camera import project_points
 from skelgrasp.cli import main
-from skelgrasp.config import PlanConfig, SupportConfig, parse_workspace
+from skelgrasp.config import BoundaryConfig, PlanConfig, SupportConfig, parse_workspace
 from skelgrasp.detector import _pruning_threshold
 from skelgrasp.errors import InputError
 from skelgrasp.plan import (
@@ -234,18 +235,31 @@ def test_valid_samples_take_every_kth_valid_pixel_in_raster_order(seed, rows, co
         np.testing.assert_array_equal(points[:, 2], depth.reshape(-1)[idx])
 
 
-def test_the_boundary_skips_its_proof_where_few_cells_are_open():
+def test_the_boundary_skips_its_proof_where_few_cells_are_open_or_the_support_is_rough():
     """On a 10 x 10 grid with a 3 x 3 window, 64 cells have their window seen and off
     the footprint (0.64 of the cells to score: the proof pays); a footprint over four
-    columns leaves 32 (0.32: it does not), and so does nothing seen."""
-    known = np.ones((10, 10), dtype=bool)
+    columns leaves 32 (0.32: it does not), and so does nothing seen. Steps of 2 mm
+    between neighbours (over half the flat bound's 3.5 mm spread) skip it too; steps
+    of 1 mm do not."""
+    config = BoundaryConfig()
+    assert _flat_spread(0.0025, config.radius_m, config.threshold) == pytest.approx(0.0035)
+    flat = np.zeros((10, 10), dtype=np.float32)
+    known = np.ones(flat.shape, dtype=bool)
     footprint = np.zeros_like(known)
     near = np.ones_like(known)
     window = np.ones((3, 3), np.uint8)
-    assert _pruning_threshold(known, footprint, near, window, 0.35) == 0.35
-    footprint[:, :4] = True
-    assert _pruning_threshold(known, footprint, near, window, 0.35) is None
-    assert _pruning_threshold(~known, footprint & False, near, window, 0.35) is None
+
+    def threshold(height, known, footprint):
+        return _pruning_threshold(height, known, footprint, near, window, config, 0.0025)
+
+    assert threshold(flat, known, footprint) == config.threshold
+    wide = footprint.copy()
+    wide[:, :4] = True
+    assert threshold(flat, known, wide) is None
+    assert threshold(flat, ~known, footprint) is None
+    stripes = (np.arange(10) % 2)[None, :].repeat(10, axis=0).astype(np.float32)
+    assert threshold(0.002 * stripes, known, footprint) is None
+    assert threshold(0.001 * stripes, known, footprint) == config.threshold
 
 
 def test_bin_walls_are_outside_the_workspace_and_grasps_are_inside():

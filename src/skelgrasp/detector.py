@@ -34,6 +34,7 @@ import numpy as np
 
 from ._threads import run_beside
 from .boundary import (
+    _flat_spread,
     boundary_score,
     boundary_score_cloud,
     boundary_score_heightmap,
@@ -50,7 +51,7 @@ from .camera import (
 )
 from .candidates import centroid_candidates, pca_candidates, skeleton_candidates
 from .cleanup import clean_boundary, inside_view
-from .config import DetectorConfig
+from .config import BoundaryConfig, DetectorConfig
 from .contour import Core, Loop, core_loops, find_loops, footprint_loops
 from .edges import check_color, cut_image_footprint, heightmap_edges
 from .errors import InputError
@@ -384,7 +385,9 @@ def _detect_on_support(
         # Only the workspace and a disc around it can hold an object's boundary.
         kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (2 * reach + 1, 2 * reach + 1))
         near = cv2.dilate(hm.workspace.astype(np.uint8), kernel).astype(bool)
-        prune = _pruning_threshold(hm.known, footprint, near, kernel, config.boundary.threshold)
+        prune = _pruning_threshold(
+            hm.height_m, hm.known, footprint, near, kernel, config.boundary, cell
+        )
         score, _ = boundary_score_heightmap(
             hm.height_m, hm.known, cell_m=cell, radius_m=config.boundary.radius_m,
             wanted=near, threshold=prune,
@@ -466,26 +469,42 @@ def _detect_on_support(
     )
 
 
-_MIN_OPEN_SHARE = 0.4  # proving cells below the threshold pays where this many are open
+# Proving cells below the threshold pays where at least this share of the cells to score
+# is open (seen, off the footprint) ...
+_MIN_OPEN_SHARE = 0.4
+# ... and at most this share of neighbouring cells differ by over half the flat bound's
+# spread: beyond it only the noise bound clears cells, at about what scoring them costs.
+_MAX_ROUGH_SHARE = 0.3
 
 
 def _pruning_threshold(
+    height: np.ndarray,
     known: np.ndarray,
     footprint: np.ndarray,
     near: np.ndarray,
     kernel: np.ndarray,
-    threshold: float,
+    config: BoundaryConfig,
+    cell_m: float,
 ) -> float | None:
-    """``threshold``, which lets the boundary score skip the cells it proves below it,
-    or None where too few can be: only a cell whose disc is seen and off the footprint
-    is likely provable (a flat or noisy support), and where fewer than
-    ``_MIN_OPEN_SHARE`` of the ``known & near`` cells to score have their whole
-    ``kernel`` of neighbours so (a full bin), the proof costs more than it saves.
-    Either way the labels are the same."""
+    """The threshold, which lets the boundary score skip the cells it proves below it,
+    or None where that costs more than it saves. Either way the labels are the same.
+
+    Only a cell whose disc is seen and off the footprint is likely provable, and where
+    fewer than ``_MIN_OPEN_SHARE`` of the ``known & near`` cells to score have their
+    whole ``kernel`` of neighbours so (a full bin), the proof is skipped. So it is where
+    more than ``_MAX_ROUGH_SHARE`` of the horizontally neighbouring known cells (on
+    every fourth row) differ by over half the flat bound's spread (depth noise).
+    """
     open_ = cv2.erode((known & ~footprint).view(np.uint8), kernel, borderValue=0)
     scored = int(np.count_nonzero(known & near))
-    share = np.count_nonzero(open_.view(bool) & near) / max(scored, 1)
-    return threshold if share >= _MIN_OPEN_SHARE else None
+    if np.count_nonzero(open_.view(bool) & near) < _MIN_OPEN_SHARE * max(scored, 1):
+        return None
+    h, k = height[::4], known[::4]
+    steps = np.abs(np.diff(h, axis=1))[k[:, 1:] & k[:, :-1]]
+    spread = _flat_spread(cell_m, config.radius_m, config.threshold)
+    if np.count_nonzero(steps > spread / 2) > _MAX_ROUGH_SHARE * steps.size:
+        return None
+    return config.threshold
 
 
 class _Split(NamedTuple):
