@@ -489,11 +489,12 @@ def _pruning_threshold(
     """The threshold, which lets the boundary score skip the cells it proves below it,
     or None where that costs more than it saves. Either way the labels are the same.
 
-    Only a cell whose disc is seen and off the footprint is likely provable, and where
-    fewer than ``_MIN_OPEN_SHARE`` of the ``known & near`` cells to score have their
-    whole ``kernel`` of neighbours so (a full bin), the proof is skipped. So it is where
-    more than ``_MAX_ROUGH_SHARE`` of the horizontally neighbouring known cells (on
-    every fourth row) differ by over half the flat bound's spread (depth noise).
+    The proof is skipped
+    - where fewer than ``_MIN_OPEN_SHARE`` of the ``known & near`` cells to score have
+      their whole ``kernel`` of neighbours seen and off the footprint (a full bin): only
+      such a cell is likely provable;
+    - where more than ``_MAX_ROUGH_SHARE`` of the horizontally neighbouring known cells
+      (on every fourth row) differ by over half the flat bound's spread (depth noise).
     """
     open_ = cv2.erode((known & ~footprint).view(np.uint8), kernel, borderValue=0)
     scored = int(np.count_nonzero(known & near))
