@@ -16,12 +16,12 @@ from hypothesis import strategies as st
 
 from skelgrasp import DetectorConfig, Intrinsics, detect
 from skelgrasp.boundary import (
-    _flat_spread,
     _provably_flat,
     _quiet_cells,
     boundary_score_heightmap,
     boundary_score_kdtree,
     flat_bound,
+    flat_spread,
     heightmap_offsets,
     noise_bound,
 )
@@ -242,7 +242,7 @@ def test_the_boundary_skips_its_proof_where_few_cells_are_open_or_the_support_is
     between neighbours (over half the flat bound's 3.5 mm spread) skip it too; steps
     of 1 mm do not."""
     config = BoundaryConfig()
-    assert _flat_spread(0.0025, config.radius_m, config.threshold) == pytest.approx(0.0035)
+    assert flat_spread(0.0025, config.radius_m, config.threshold) == pytest.approx(0.0035)
     flat = np.zeros((10, 10), dtype=np.float32)
     known = np.ones(flat.shape, dtype=bool)
     footprint = np.zeros_like(known)

@@ -695,7 +695,7 @@ def flat_bound(cell_m: float, radius_m: float, spread_m: float) -> float:
 
 
 @functools.lru_cache(maxsize=16)
-def _flat_spread(cell_m: float, radius_m: float, threshold: float) -> float:
+def flat_spread(cell_m: float, radius_m: float, threshold: float) -> float:
     """The largest spread (to 0.1 mm) whose :func:`flat_bound` stays below
     ``threshold``; 0 when none does."""
     spread = 0.0
@@ -845,7 +845,7 @@ def _provably_flat(height_m, known, off_r, off_c, pad, cell_m, radius_m, thresho
     border = dict(borderType=cv2.BORDER_CONSTANT, borderValue=1)
     unseen = cv2.dilate((~known).astype(np.uint8), disc, **border) > 0
     hi, lo = _disc_max_min(h, known, disc)
-    spread = _flat_spread(cell_m, radius_m, threshold)
+    spread = flat_spread(cell_m, radius_m, threshold)
     seen = known & ~unseen
     flat = seen & (hi - h <= spread) & (h - lo <= spread) if spread > 0 else seen & False
     # The noise bound for the seen cells that the flat bound leaves: first on every

@@ -34,12 +34,12 @@ import numpy as np
 
 from ._threads import run_beside
 from .boundary import (
-    _flat_spread,
     boundary_score,
     boundary_score_cloud,
     boundary_score_heightmap,
     boundary_score_pruned,
     check_cloud,
+    flat_spread,
 )
 from .camera import (
     DEPTH_RANGE_M,
@@ -502,7 +502,7 @@ def _pruning_threshold(
         return None
     h, k = height[::4], known[::4]
     steps = np.abs(np.diff(h, axis=1))[k[:, 1:] & k[:, :-1]]
-    spread = _flat_spread(cell_m, config.radius_m, config.threshold)
+    spread = flat_spread(cell_m, config.radius_m, config.threshold)
     if np.count_nonzero(steps > spread / 2) > _MAX_ROUGH_SHARE * steps.size:
         return None
     return config.threshold

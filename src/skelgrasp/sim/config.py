@@ -30,18 +30,14 @@ __all__ = [
 SCENARIOS = ("isolated", "clutter", "bin")
 
 
-def _positive(obj: object, *names: str) -> None:
+def _positive(obj: object, *names: str, zero_ok: bool = False) -> None:
+    """Each named field must be a number > 0 (``zero_ok``: >= 0)."""
     for name in names:
         value = getattr(obj, name)
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
-            raise InputError(f"{name} must be a positive number, got {value!r}")
-
-
-def _not_negative(obj: object, *names: str) -> None:
-    for name in names:
-        value = getattr(obj, name)
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not value >= 0:
-            raise InputError(f"{name} must be a number >= 0, got {value!r}")
+        number = isinstance(value, (int, float)) and not isinstance(value, bool)
+        if not number or not (value >= 0 if zero_ok else value > 0):
+            what = "a number >= 0" if zero_ok else "a positive number"
+            raise InputError(f"{name} must be {what}, got {value!r}")
 
 
 @dataclass(frozen=True)
@@ -174,8 +170,8 @@ class MotionConfig:
         _positive(self, "pregrasp_height_m", "grasp_depth_m", "grasp_depth_fraction",
                   "lift_height_m", "held_rise_m", "descend_s", "close_s", "lift_s",
                   "transport_s", "release_s", "settle_max_s", "settle_speed_m_s")  # fmt: skip
-        _not_negative(self, "table_clearance_m", "opening_margin_m", "blocked_tolerance_m",
-                      "bin_exit_clearance_m")  # fmt: skip
+        _positive(self, "table_clearance_m", "opening_margin_m", "blocked_tolerance_m",
+                  "bin_exit_clearance_m", zero_ok=True)  # fmt: skip
         if self.held_rise_m > self.lift_height_m:
             raise InputError("held_rise_m must not exceed lift_height_m")
 
