@@ -16,11 +16,15 @@ from skelgrasp.boundary import boundary_score
 from skelgrasp.candidates import (
     _local_moments,
     _local_moments_reference,
+    _paper_scalar,
+    _tls_scalar,
     line_angle_paper,
     line_angle_tls,
     pca_candidates,
+    principal_axis,
     skeleton_candidates,
     wrap_angle,
+    wrap_scalar,
 )
 from skelgrasp.cleanup import clean_boundary, component_areas
 from skelgrasp.config import CandidateConfig, CleanupConfig, GripperConfig, SelectionConfig
@@ -32,7 +36,7 @@ from skelgrasp.selection import (
     _palm_blocked_reference,
     evaluate_candidates,
 )
-from skelgrasp.skeleton import morphological_skeleton, thin
+from skelgrasp.skeleton import morphological_skeleton, prune_spurs, skeletonize, thin
 
 
 def test_boundary_ring_of_disc_on_plane():
@@ -462,10 +466,73 @@ def test_principal_axis_candidates_match_the_reference(seed):
     region = img.astype(bool)
     centres, angles = pca_candidates(region)
     ref_centres, ref_angle = _pca_candidates_reference(region)
-    np.testing.assert_array_equal(centres, ref_centres)
-    np.testing.assert_array_equal(angles, np.full(len(centres), ref_angle))
+    # The kernel's central sums are exact integers; the reference's float sums round.
+    np.testing.assert_allclose(centres, ref_centres, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(angles, np.full(len(centres), ref_angle), rtol=0, atol=1e-12)
     for u, v in centres:
         assert region[int(np.rint(v)), int(np.rint(u))]
+
+
+def test_principal_axis_of_hand_made_regions_is_exact():
+    bar = np.zeros((9, 20), dtype=bool)
+    bar[3:6, 2:17] = True
+    assert principal_axis(bar) == ((9.0, 4.0), 0.0)
+    assert principal_axis(bar.T) == ((4.0, 9.0), -math.pi / 2)  # wrapped to [-pi/2, pi/2)
+    # A diagonal: equal spreads along u and v, so the angle is atan2(x, 0) / 2 exactly.
+    diagonal = np.eye(13, dtype=bool)
+    diagonal[1:, :-1] |= np.eye(12, dtype=bool)
+    mean_u, mean_v = (78 + 66) / 25, (78 + 78) / 25  # columns 0-12 and 0-11, rows 0-12 and 1-12
+    assert principal_axis(diagonal) == ((mean_u, mean_v), math.pi / 4)
+    assert principal_axis(np.zeros((4, 4), dtype=bool))[1] == 0.0
+
+
+def _skeleton_candidates_reference(skeleton, config):
+    """Candidates of every skeleton pixel with array operations."""
+    rows, cols = np.nonzero(skeleton)
+    centres = np.column_stack([cols, rows]).astype(np.float64)
+    if len(centres) == 0:
+        return centres, np.zeros(0)
+    suu, svv, suv = _local_moments(skeleton, config.fit_radius_px)
+    fit = line_angle_paper if config.line_fit == "paper" else line_angle_tls
+    return centres, wrap_angle(fit(suu, svv, suv) + np.pi / 2)
+
+
+@given(st.integers(0, 10_000), st.sampled_from(["tls", "paper"]))
+def test_skeleton_candidates_equal_their_array_reference_bit_for_bit(seed, line_fit):
+    rng = np.random.default_rng(seed)
+    skel = rng.random((int(rng.integers(1, 40)), int(rng.integers(1, 40)))) < rng.uniform(0, 0.3)
+    config = CandidateConfig(line_fit=line_fit, fit_radius_px=float(rng.uniform(1, 8)))
+    centres, angles = skeleton_candidates(skel, config)
+    ref_centres, ref_angles = _skeleton_candidates_reference(skel, config)
+    np.testing.assert_array_equal(centres, ref_centres)
+    np.testing.assert_array_equal(angles, ref_angles)  # NaN where eq. (10) is 0 / 0
+
+
+_SUMS = st.floats(-1e4, 1e4, allow_nan=False)
+
+
+@given(_SUMS, _SUMS, _SUMS)
+def test_scalar_angle_helpers_equal_the_array_functions(suu, svv, suv):
+    a, b, c = (np.array([x]) for x in (suu, svv, suv))
+    assert wrap_scalar(suu) == wrap_angle(suu)
+    assert _tls_scalar(suu, svv, suv) == line_angle_tls(a, b, c)[0]
+    with np.errstate(all="ignore"):
+        np.testing.assert_array_equal(_paper_scalar(suu, svv, suv), line_angle_paper(a, b, c)[0])
+
+
+@given(st.integers(0, 10_000), st.integers(0, 8))
+def test_skeletonize_is_thinning_then_spur_pruning(seed, prune_px):
+    from skelgrasp.config import SkeletonConfig
+
+    rng = np.random.default_rng(seed)
+    mask = np.zeros((int(rng.integers(1, 45)), int(rng.integers(1, 45))), dtype=bool)
+    for _ in range(int(rng.integers(0, 4))):
+        r, c = rng.integers(0, mask.shape[0]), rng.integers(0, mask.shape[1])
+        mask[max(r - 5, 0) : r + 5, max(c - int(rng.integers(1, 6)), 0) : c + 4] = True
+    expected = thin(mask)
+    if prune_px:
+        expected = prune_spurs(expected, prune_px)
+    np.testing.assert_array_equal(skeletonize(mask, SkeletonConfig(prune_px=prune_px)), expected)
 
 
 def test_column_reductions_equal_numpy_axis_zero():

@@ -398,9 +398,32 @@ def test_detect_json_records_the_ranking(demo):
 
 @given(st.integers(0, 10_000), st.integers(2, 30), st.integers(2, 30))
 def test_outline_gradient_is_numpys_gradient(seed, rows, cols):
-    from skelgrasp.ranking import _gradient
+    from skelgrasp.ranking import _gradient_at
 
     image = np.random.default_rng(seed).random((rows, cols))
     along_rows, along_cols = np.gradient(image)
-    np.testing.assert_array_equal(_gradient(image, axis=0), along_rows)
-    np.testing.assert_array_equal(_gradient(image, axis=1), along_cols)
+    for r in range(rows):
+        for c in range(cols):
+            assert _gradient_at(image, r, c, 0) == along_rows[r, c]
+            assert _gradient_at(image, r, c, 1) == along_cols[r, c]
+
+
+@pytest.mark.parametrize("placement", ["adaptive", "max_opening"])
+def test_the_kernel_scores_every_candidate_as_score_terms(demo, placement):
+    from skelgrasp.detector import detect
+    from skelgrasp.ranking import score_terms
+
+    config = DetectorConfig(selection=SelectionConfig(finger_placement=placement))
+    det = detect(demo.depth, demo.intrinsics, config=config)
+    checked = 0
+    for obj in det.objects:
+        terms = obj.ranking._asdict()
+        score = terms.pop("score")
+        valid = obj.candidates.valid
+        np.testing.assert_array_equal(score, score_terms(terms, config.ranking))
+        assert np.isnan(score[~valid]).all() and np.isfinite(score[valid]).all()
+        assert all(
+            np.isnan(v[~valid]).all() and np.isfinite(v[valid]).all() for v in terms.values()
+        )
+        checked += int(valid.sum())
+    assert checked > 0

@@ -22,6 +22,8 @@ horizontal one. The correct total-least-squares slope uses the sums of squares t
 
 from __future__ import annotations
 
+import math
+
 import numba as nb
 import numpy as np
 
@@ -40,6 +42,32 @@ __all__ = [
 def wrap_angle(angle_rad: np.ndarray | float) -> np.ndarray:
     """Wrap an undirected angle to [-pi/2, pi/2)."""
     return (np.asarray(angle_rad, dtype=np.float64) + np.pi / 2) % np.pi - np.pi / 2
+
+
+# Scalar twins of the array functions, for the kernels: the same values, bit for bit
+# (the tests compare them).
+
+
+@nb.njit(cache=True, inline="always")
+def wrap_scalar(angle):  # pragma: no cover
+    """:func:`wrap_angle` of one angle."""
+    return (angle + math.pi / 2) % math.pi - math.pi / 2
+
+
+@nb.njit(cache=True, inline="always")
+def _tls_scalar(suu, svv, suv):  # pragma: no cover
+    """:func:`line_angle_tls` of one set of sums."""
+    return wrap_scalar(0.5 * math.atan2(2.0 * suv, max(suu, 0.0) - max(svv, 0.0)))
+
+
+@nb.njit(cache=True, inline="always", error_model="numpy")
+def _paper_scalar(suu, svv, suv):  # pragma: no cover
+    """:func:`line_angle_paper` of one set of sums (NaN for 0 / 0)."""
+    s_r = math.sqrt(max(svv, 0.0))
+    s_c = math.sqrt(max(suu, 0.0))
+    gap = s_r - s_c
+    b = (gap + math.sqrt(gap * gap + 4.0 * (suv * suv))) / (2.0 * suv)
+    return wrap_scalar(math.atan(b))
 
 
 @nb.njit(cache=True, nogil=True)
@@ -161,13 +189,42 @@ def skeleton_candidates(
         Closing angles, perpendicular to the local skeleton line; NaN where the paper's
         literal fit is undefined.
     """
-    rows, cols = np.nonzero(skeleton)
-    centres = np.column_stack([cols, rows]).astype(np.float64)
-    if len(centres) == 0:
-        return centres, np.zeros(0)
-    suu, svv, suv = _local_moments(skeleton, config.fit_radius_px)
-    fit = line_angle_paper if config.line_fit == "paper" else line_angle_tls
-    return centres, wrap_angle(fit(suu, svv, suv) + np.pi / 2)
+    return _skeleton_kernel(
+        np.ascontiguousarray(skeleton, dtype=np.bool_), float(config.fit_radius_px),
+        config.line_fit == "paper",
+    )  # fmt: skip
+
+
+@nb.njit(cache=True, nogil=True, error_model="numpy")
+def _skeleton_kernel(skeleton, radius_px, paper):  # pragma: no cover
+    """:func:`skeleton_candidates` in one pass: the pixels, their local moments
+    (:func:`_moments_kernel`) and the angles across the fitted lines."""
+    h, w = skeleton.shape
+    n = 0
+    for r in range(h):
+        for c in range(w):
+            n += skeleton[r, c]
+    rows = np.empty(n, dtype=np.int64)
+    cols = np.empty(n, dtype=np.int64)
+    k = 0
+    for r in range(h):
+        for c in range(w):
+            if skeleton[r, c]:
+                rows[k] = r
+                cols[k] = c
+                k += 1
+    suu, svv, suv = _moments_kernel(rows, cols, h, radius_px)
+    centres = np.empty((n, 2))
+    angles = np.empty(n)
+    for i in range(n):
+        centres[i, 0] = cols[i]
+        centres[i, 1] = rows[i]
+        if paper:
+            fit = _paper_scalar(suu[i], svv[i], suv[i])
+        else:
+            fit = _tls_scalar(suu[i], svv[i], suv[i])
+        angles[i] = wrap_scalar(fit + math.pi / 2)
+    return centres, angles
 
 
 def centroid_candidates(
@@ -181,15 +238,35 @@ def centroid_candidates(
 
 
 def principal_axis(region: np.ndarray) -> tuple[tuple[float, float], float]:
-    """Centroid ``(u, v)`` and major-axis angle (rad, in (u, v)) of a region's pixels."""
-    rows, cols = np.nonzero(region)
-    u = cols.astype(np.float64)
-    v = rows.astype(np.float64)
-    mu, mv = u.mean(), v.mean()
-    suu = np.sum((u - mu) ** 2)
-    svv = np.sum((v - mv) ** 2)
-    suv = np.sum((u - mu) * (v - mv))
-    return (float(mu), float(mv)), float(line_angle_tls(suu, svv, suv))
+    """Centroid ``(u, v)`` and major-axis angle (rad, in (u, v)) of a region's pixels;
+    ``((nan, nan), 0)`` for an empty region."""
+    mu, mv, major = _principal_axis(np.ascontiguousarray(region, dtype=np.bool_))
+    return (mu, mv), major
+
+
+@nb.njit(cache=True, nogil=True)
+def _principal_axis(region):  # pragma: no cover
+    """``(mu, mv, angle)`` of :func:`principal_axis`.
+
+    The pixels' sums are integers, so the central sums ``n S_uu - S_u^2`` (and the
+    others) are exact; dividing by ``n`` leaves only the final rounding."""
+    h, w = region.shape
+    n = su = sv = quu = qvv = quv = 0
+    for r in range(h):
+        for c in range(w):
+            if region[r, c]:
+                n += 1
+                su += c
+                sv += r
+                quu += c * c
+                qvv += r * r
+                quv += c * r
+    if n == 0:
+        return np.nan, np.nan, 0.0
+    suu = (n * quu - su * su) / n
+    svv = (n * qvv - sv * sv) / n
+    suv = (n * quv - su * sv) / n
+    return su / n, sv / n, _tls_scalar(suu, svv, suv)
 
 
 def pca_candidates(
@@ -197,14 +274,17 @@ def pca_candidates(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Candidates every ``pca_step_px`` along the major axis, inside the region, closing
     along the minor axis."""
-    (mu, mv), major = principal_axis(region)
+    return _pca_kernel(np.ascontiguousarray(region, dtype=np.bool_), float(config.pca_step_px))
+
+
+@nb.njit(cache=True, nogil=True)
+def _pca_kernel(region, step):  # pragma: no cover
+    """:func:`pca_candidates`: the principal axis, then :func:`_axis_points`."""
+    mu, mv, major = _principal_axis(region)
     h, w = region.shape
-    n = int(np.ceil(np.hypot(h, w) / config.pca_step_px))
-    centres = _axis_points(
-        np.ascontiguousarray(region, dtype=np.bool_), float(mu), float(mv),
-        float(np.cos(major)), float(np.sin(major)), float(config.pca_step_px), n,
-    )  # fmt: skip
-    angles = np.full(len(centres), float(wrap_angle(major + np.pi / 2)))
+    n = int(math.ceil(math.hypot(h, w) / step))
+    centres = _axis_points(region, mu, mv, math.cos(major), math.sin(major), step, n)
+    angles = np.full(centres.shape[0], wrap_scalar(major + math.pi / 2))
     return centres, angles
 
 

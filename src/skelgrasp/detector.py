@@ -47,7 +47,6 @@ from .camera import (
     check_depth,
     pixels_for,
     points_from_depth,
-    project_points,
 )
 from .candidates import centroid_candidates, pca_candidates, skeleton_candidates
 from .cleanup import clean_boundary, inside_view
@@ -865,7 +864,10 @@ def _make_grasp_on_support(
     c: CandidateSet = obj.candidates
     gu, gv = (float(x) for x in c.centres_uv[i])
     angle_g = float(c.angles_rad[i])
-    x, y = hm.cell_to_support(np.array(gu), np.array(gv))
+    # The grasp centre and the object's centroid, in the support frame.
+    (x, y), (cu, cv) = hm.cell_to_support(
+        np.array([gu, obj.centroid_uv[0]]), np.array([gv, obj.centroid_uv[1]])
+    ).tolist()
     top = _TOP_M - float(c.surface_depth_m[i])
     position_s = np.array([x, y, top])
     cos_g, sin_g = math.cos(angle_g), math.sin(angle_g)
@@ -876,19 +878,24 @@ def _make_grasp_on_support(
     position = pose_cam[:3, 3].copy()
     closing = pose_cam[:3, 0].copy()
     approach = pose_cam[:3, 2].copy()
-    # The rectangle in the image: project its centre and the ends of its axes.
-    across_s = np.array([sin_g, cos_g, 0.0])
+    # The rectangle in the image: its centre and the ends of its axes, projected (in
+    # plain floats: a handful of points, where array calls would cost more).
     half_len = config.gripper.max_opening_m / 2
     half_open = float(c.opening_m[i]) / 2
     half_b = config.gripper.finger_width_m / 2
-    reach = np.array([half_len, -half_len, half_open, -half_open, half_b, -half_b])
-    axes = np.array([closing_s, closing_s, closing_s, closing_s, across_s, across_s])
-    ends_s = position_s + reach[:, None] * axes
-    ends_cam = ends_s @ support_to_cam[:3, :3].T + support_to_cam[:3, 3]
-    uv = project_points(np.vstack([position[None], ends_cam]), intr)
-    centre_uv = uv[0]
-    dir_uv = uv[1] - uv[2]
-    angle = math.atan2(dir_uv[1], dir_uv[0])
+    to_cam = support_to_cam.tolist()
+
+    def pixel(along: float, across: float) -> tuple[float, float]:
+        """``(u, v)`` of the point ``along`` the closing line and ``across`` it."""
+        p = (x + along * cos_g + across * sin_g, y - along * sin_g + across * cos_g, top)
+        xc, yc, zc = (row[0] * p[0] + row[1] * p[1] + row[2] * p[2] + row[3] for row in to_cam[:3])
+        return intr.fx * xc / zc + intr.cx, intr.fy * yc / zc + intr.cy
+
+    centre_uv = pixel(0.0, 0.0)
+    (u1, v1), (u2, v2) = pixel(half_len, 0.0), pixel(-half_len, 0.0)
+    (u3, v3), (u4, v4) = pixel(half_open, 0.0), pixel(-half_open, 0.0)
+    (u5, v5), (u6, v6) = pixel(0.0, half_b), pixel(0.0, -half_b)
+    angle = math.atan2(v1 - v2, u1 - u2)
     angle = (angle + math.pi / 2) % math.pi - math.pi / 2  # [-pi/2, pi/2)
     extra: dict[str, object] = {}
     if cam_to_base is not None:
@@ -899,14 +906,13 @@ def _make_grasp_on_support(
             "yaw_base_rad": math.atan2(pose_base[1, 0], pose_base[0, 0]),
             "approach_base": pose_base[:3, 2].copy(),
         }
-    cu, cv = hm.cell_to_support(np.array(obj.centroid_uv[0]), np.array(obj.centroid_uv[1]))
     return Grasp(
-        u_px=float(centre_uv[0]),
-        v_px=float(centre_uv[1]),
+        u_px=centre_uv[0],
+        v_px=centre_uv[1],
         angle_rad=angle,
-        length_px=float(np.linalg.norm(dir_uv)),
-        breadth_px=float(np.linalg.norm(uv[5] - uv[6])),
-        opening_px=float(np.linalg.norm(uv[3] - uv[4])),
+        length_px=math.hypot(u1 - u2, v1 - v2),
+        breadth_px=math.hypot(u5 - u6, v5 - v6),
+        opening_px=math.hypot(u3 - u4, v3 - v4),
         opening_m=float(c.opening_m[i]),
         position_cam_m=position,
         grasp_depth_m=float(c.grasp_depth_m[i]),

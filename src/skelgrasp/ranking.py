@@ -109,23 +109,19 @@ def _breadth_offsets(breadth_px: float) -> np.ndarray:
     return s[np.abs(s) <= breadth_px / 2]
 
 
-def _outline_gradient(region: np.ndarray, sigma_px: float) -> tuple[np.ndarray, np.ndarray]:
-    """``(d/du, d/dv)`` of the blurred region mask (points into the object)."""
-    blurred = cv2.GaussianBlur(region.astype(np.float64), (0, 0), sigma_px)
-    return _gradient(blurred, axis=1), _gradient(blurred, axis=0)
-
-
-def _gradient(image: np.ndarray, axis: int) -> np.ndarray:
-    """``np.gradient(image, axis=axis)`` (central differences, one-sided at the ends),
-    without its general-case overhead; ``image`` has at least 2 samples along ``axis``."""
-    f, g = image, np.empty_like(image)
+@nb.njit(cache=True, inline="always")
+def _gradient_at(image, row, col, axis):  # pragma: no cover
+    """``np.gradient(image, axis=axis)[row, col]``: central differences, one-sided at
+    the ends; ``image`` has at least 2 samples along ``axis``."""
+    n = image.shape[axis]
+    k = row if axis == 0 else col
+    lo = k - 1 if k > 0 else k
+    hi = k + 1 if k < n - 1 else k
     if axis == 0:
-        g[1:-1] = (f[2:] - f[:-2]) / 2.0
-        g[0], g[-1] = f[1] - f[0], f[-1] - f[-2]
+        a, b = image[lo, col], image[hi, col]
     else:
-        g[:, 1:-1] = (f[:, 2:] - f[:, :-2]) / 2.0
-        g[:, 0], g[:, -1] = f[:, 1] - f[:, 0], f[:, -1] - f[:, -2]
-    return g
+        a, b = image[row, lo], image[row, hi]
+    return (b - a) / 2.0 if 0 < k < n - 1 else b - a
 
 
 def _crop_box(region: np.ndarray, skeleton: np.ndarray, pad: int) -> tuple[int, int, int, int]:
@@ -164,54 +160,102 @@ def ranking_terms(
     gripper, selection, candidates, config
         The settings the candidates were made and tested with, and the ranking's.
     """
-    n = len(cands.reason)
     idx = np.flatnonzero(cands.valid)
-    nan = np.full(n, np.nan)
-    out = {t: nan.copy() for t in RANKING_TERMS}
     if len(idx) == 0:
-        return RankingTerms(**out, score=nan.copy())
-    along = cands.length_px[idx] / gripper.max_opening_m  # px per metre
-    thick = gripper.finger_thickness_m * along
-    if selection.finger_placement == "adaptive":
-        margin = selection.finger_margin_m * along
-        outer_lo = cands.run_lo_px[idx] - margin - thick
-        outer_hi = cands.run_hi_px[idx] + margin + thick
-    else:
-        outer_lo, outer_hi = -cands.length_px[idx] / 2, cands.length_px[idx] / 2
+        nan = np.full(len(cands.reason), np.nan)
+        return RankingTerms(*(nan.copy() for _ in range(len(RANKING_TERMS) + 1)))
     # The blur and the nearest-skeleton search need only the object's box.
     r0, r1, c0, c1 = _crop_box(region, skeleton, int(np.ceil(4 * config.normal_sigma_px)) + 2)
-    gu, gv = _outline_gradient(region[r0:r1, c0:c1], config.normal_sigma_px)
-    skel_rows, skel_cols = np.nonzero(skeleton[r0:r1, c0:c1])
-    terms = _terms_kernel(
-        cands.centres_uv[idx], cands.angles_rad[idx], cands.run_lo_px[idx],
-        cands.run_hi_px[idx], along, cands.breadth_px[idx], outer_lo, outer_hi,
-        np.ceil(config.free_margin_scale_m * along), cands.block_level[idx],
-        np.asarray(centroid_uv, dtype=np.float64), gu, gv, np.ascontiguousarray(level),
-        float(c0), float(r0), skel_rows.astype(np.float64), skel_cols.astype(np.float64),
-        float(candidates.fit_radius_px), float(gripper.max_opening_m),
+    # The blurred mask's gradient is the outline's normal (pointing into the object).
+    crop = region[r0:r1, c0:c1].astype(np.float64)
+    blurred = cv2.GaussianBlur(crop, (0, 0), config.normal_sigma_px)
+    weights = dict(config.weights)
+    scales = np.array([config.antipodality_scale_rad, config.width_scale,
+                       config.centroid_scale_m, config.free_margin_scale_m,
+                       config.skeleton_scale_rad])  # fmt: skip
+    adaptive = selection.finger_placement == "adaptive"
+    sizes = np.array([gripper.max_opening_m, gripper.finger_thickness_m,
+                      selection.finger_margin_m if adaptive else np.nan])  # fmt: skip
+    terms = _ranking_kernel(
+        idx, cands.centres_uv, cands.angles_rad, cands.length_px, cands.breadth_px,
+        cands.run_lo_px, cands.run_hi_px, cands.block_level, sizes,
+        np.asarray(centroid_uv, dtype=np.float64), blurred, np.ascontiguousarray(level),
+        c0, r0, np.ascontiguousarray(skeleton[r0:r1, c0:c1]), float(candidates.fit_radius_px),
+        scales, np.array([weights[t] for t in RANKING_TERMS]),
+        float(sum(weights[t] for t in RANKING_TERMS)),
     )  # fmt: skip
-    for name, values in zip(RANKING_TERMS, terms):
-        out[name][idx] = values
-    return RankingTerms(**out, score=score_terms(out, config))
+    return RankingTerms(*terms)
+
+
+@nb.njit(cache=True, nogil=True)
+def _ranking_kernel(
+    idx, centres, angles, length, breadth, run_lo, run_hi, block_level, sizes, centroid,
+    blurred, level, c0, r0, skeleton, fit_radius, scales, weights, total,
+):  # pragma: no cover  # fmt: skip
+    """:func:`ranking_terms` of the valid candidates ``idx``: each one's finger geometry,
+    its terms (:func:`_terms_kernel`) and its score (:func:`score_terms`, in the same
+    order of operations). ``sizes`` holds the maximum opening, the finger thickness and
+    (NaN: fingers at the rectangle's ends) the adaptive fingers' margin, in metres.
+    Returns the terms in ``RANKING_TERMS`` order and the score, NaN for the others."""
+    m = idx.shape[0]
+    along = np.empty(m)
+    outer_lo = np.empty(m)
+    outer_hi = np.empty(m)
+    reach = np.empty(m)
+    for k in range(m):
+        i = idx[k]
+        along[k] = length[i] / sizes[0]  # px per metre
+        thick = sizes[1] * along[k]
+        if np.isnan(sizes[2]):
+            outer_lo[k], outer_hi[k] = -length[i] / 2, length[i] / 2
+        else:
+            margin = sizes[2] * along[k]
+            outer_lo[k] = run_lo[i] - margin - thick
+            outer_hi[k] = run_hi[i] + margin + thick
+        reach[k] = np.ceil(scales[3] * along[k])
+    rows, cols = np.nonzero(skeleton)
+    terms = _terms_kernel(
+        centres[idx], angles[idx], run_lo[idx], run_hi[idx], along, breadth[idx], outer_lo,
+        outer_hi, reach, block_level[idx], centroid, blurred, level, float(c0), float(r0),
+        rows.astype(np.float64), cols.astype(np.float64), fit_radius, sizes[0],
+    )  # fmt: skip
+    n = centres.shape[0]
+    out = np.full((6, n), np.nan)
+    for k in range(m):
+        i = idx[k]
+        weighted = 0.0
+        for t in range(5):
+            out[t, i] = terms[t][k]
+            cost = terms[t][k] / scales[t]
+            if cost > 1.0:  # np.minimum(cost, 1): NaN stays NaN
+                cost = 1.0
+            if t == 3:  # free margin: more is better
+                cost = 1.0 - cost
+            weighted = weights[0] * cost if t == 0 else weighted + weights[t] * cost
+        out[5, i] = 1.0 - weighted / total
+    return out[0], out[1], out[2], out[3], out[4], out[5]
 
 
 @nb.njit(cache=True, inline="always")
-def _bilinear_at(image, u, v):  # pragma: no cover
-    """``image`` at fractional ``(u, v)``, 0 outside."""
+def _bilinear_gradient(image, u, v):  # pragma: no cover
+    """``(d/du, d/dv)`` of ``image`` (:func:`_gradient_at`) at fractional ``(u, v)``,
+    bilinear; 0 outside."""
     h, w = image.shape
     u0 = math.floor(u)
     v0 = math.floor(v)
     fu = u - u0
     fv = v - v0
-    total = 0.0
+    total_u = 0.0
+    total_v = 0.0
     for du in range(2):
         for dv in range(2):
             uu = int(u0) + du
             vv = int(v0) + dv
             if 0 <= uu < w and 0 <= vv < h:
                 wt = (fu if du else 1.0 - fu) * (fv if dv else 1.0 - fv)
-                total += wt * image[vv, uu]
-    return total
+                total_u += wt * _gradient_at(image, vv, uu, 1)
+                total_v += wt * _gradient_at(image, vv, uu, 0)
+    return total_u, total_v
 
 
 @nb.njit(cache=True, inline="always")
@@ -223,10 +267,11 @@ def _wrap(angle):  # pragma: no cover
 @nb.njit(cache=True, nogil=True)
 def _terms_kernel(
     centres, angles, run_lo, run_hi, along, breadth, outer_lo, outer_hi, reach, block,
-    centroid, gu, gv, level, c0, r0, skel_rows, skel_cols, fit_radius, opening,
+    centroid, blurred, level, c0, r0, skel_rows, skel_cols, fit_radius, opening,
 ):  # pragma: no cover  # fmt: skip
     """The five terms of each candidate (see the module), one candidate at a time.
-    ``gu``, ``gv`` and the skeleton's pixels are in the object's crop, at ``(c0, r0)``."""
+    The blurred region mask and the skeleton's pixels are in the object's crop, at
+    ``(c0, r0)``."""
     m = centres.shape[0]
     anti = np.empty(m)
     width = np.empty(m)
@@ -251,8 +296,9 @@ def _terms_kernel(
                     continue
                 u = cu + t * du + s * eu - c0
                 v = cv + t * dv + s * ev - r0
-                nu += _bilinear_at(gu, u, v)
-                nv += _bilinear_at(gv, u, v)
+                gu, gv = _bilinear_gradient(blurred, u, v)
+                nu += gu
+                nv += gv
             # The angle between the normal's line and the closing line; atan2 stays
             # exact near 0, where acos of the cosine would not.
             if math.hypot(nu, nv) > 1e-9:

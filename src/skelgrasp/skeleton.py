@@ -172,12 +172,31 @@ def skeletonize(mask: np.ndarray, config: SkeletonConfig = SkeletonConfig()) -> 
     """Skeleton of a region ``(H, W)`` bool with the method that ``config`` names."""
     if config.method == "morphological":
         return morphological_skeleton(mask)
-    mask = np.asarray(mask, dtype=bool)
-    out = np.zeros_like(mask)
-    c0, r0, w, h = cv2.boundingRect(np.ascontiguousarray(mask).view(np.uint8))
-    if w == 0:
+    return _thin_and_prune(np.ascontiguousarray(mask, dtype=np.bool_), int(config.prune_px))
+
+
+@nb.njit(cache=True, nogil=True)
+def _thin_and_prune(mask, prune_px):  # pragma: no cover
+    """:func:`thin`, then :func:`prune_spurs` (``prune_px`` > 0), in one call: both run
+    on the mask's bounding box, padded by one pixel."""
+    h, w = mask.shape
+    r0, r1, c0, c1 = h, -1, w, -1
+    for r in range(h):
+        for c in range(w):
+            if mask[r, c]:
+                r0, r1 = min(r0, r), max(r1, r)
+                c0, c1 = min(c0, c), max(c1, c)
+    out = np.zeros((h, w), dtype=np.bool_)
+    if r1 < 0:
         return out
-    win = (slice(r0, r0 + h), slice(c0, c0 + w))
-    skel = thin(mask[win])
-    out[win] = prune_spurs(skel, config.prune_px) if config.prune_px else skel
+    crop = np.zeros((r1 - r0 + 3, c1 - c0 + 3), dtype=np.uint8)
+    for r in range(r0, r1 + 1):
+        for c in range(c0, c1 + 1):
+            crop[r - r0 + 1, c - c0 + 1] = mask[r, c]
+    skel = _zhang_suen(crop)
+    if prune_px > 0:
+        skel = _prune_spurs(skel, prune_px)
+    for r in range(r0, r1 + 1):
+        for c in range(c0, c1 + 1):
+            out[r, c] = skel[r - r0 + 1, c - c0 + 1] != 0
     return out
