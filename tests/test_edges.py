@@ -166,6 +166,17 @@ def test_normal_jump_matches_the_reference(field):
     assert (fast >= 0).all()
 
 
+@given(normal_fields(), st.floats(0.0, 0.6))
+def test_normal_jump_above_a_floor_is_exact_above_it(field, above):
+    height, known, half, step = field
+    normals, valid = normals_from_heightmap(height, known, cell_m=0.0025, half_cells=half)
+    full = normal_jump(normals, valid, step=step)
+    cut = normal_jump(normals, valid, step=step, above=above)
+    np.testing.assert_array_equal(cut > above, full > above)
+    np.testing.assert_array_equal(cut[full > above], full[full > above])
+    assert (cut <= full).all()
+
+
 # --- colour edges and the cut -----------------------------------------------------------
 
 

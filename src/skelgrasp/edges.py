@@ -158,19 +158,33 @@ def normals_from_cloud(points_cam: np.ndarray, *, half_px: int) -> tuple[np.ndar
 
 
 @nb.njit(cache=True, nogil=True)
-def _angle(normals: np.ndarray, r0: int, c0: int, r1: int, c1: int) -> float:
+def _dot(normals: np.ndarray, r0: int, c0: int, r1: int, c1: int) -> float:
     dot = 0.0
     for i in range(3):
         dot += np.float64(normals[r0, c0, i]) * np.float64(normals[r1, c1, i])
-    return math.acos(min(1.0, max(-1.0, dot)))
+    return min(1.0, max(-1.0, dot))
+
+
+@nb.njit(cache=True, nogil=True)
+def _angle(normals: np.ndarray, r0: int, c0: int, r1: int, c1: int) -> float:
+    return math.acos(_dot(normals, r0, c0, r1, c1))
 
 
 @nb.njit(cache=True, nogil=True, parallel=True)
 def _jump_kernel(
-    normals: np.ndarray, valid: np.ndarray, wanted: np.ndarray, step: int, dirs: np.ndarray
+    normals: np.ndarray,
+    valid: np.ndarray,
+    wanted: np.ndarray,
+    step: int,
+    dirs: np.ndarray,
+    above: float,
 ) -> np.ndarray:
     h, w = valid.shape
     out = np.zeros((h, w), dtype=np.float32)
+    # A direction whose normals either side differ by at most ``above`` has a jump of at
+    # most that: its normals' dot product (acos falls) shows it, with a margin for
+    # rounding, before any acos.
+    skip_dot = math.cos(above) + 1e-9 if above > 0.0 else 2.0
     half = (h + 1) // 2
     for k in nb.prange(h):  # each cell on its own: rows on every thread
         # Even rows, then odd ones: each thread's share spans the whole footprint.
@@ -202,7 +216,10 @@ def _jump_kernel(
                     ) * step_i
                 if lean >= 0.0:
                     continue
-                across = _angle(normals, r - dr, c - dc, r + dr, c + dc)
+                dot = _dot(normals, r - dr, c - dc, r + dr, c + dc)
+                if dot >= skip_dot:
+                    continue
+                across = math.acos(dot)
                 before = _angle(normals, r - 3 * dr, c - 3 * dc, r - dr, c - dc)
                 after = _angle(normals, r + dr, c + dc, r + 3 * dr, c + 3 * dc)
                 jump = across - max(before, after)
@@ -213,7 +230,12 @@ def _jump_kernel(
 
 
 def normal_jump(
-    normals: np.ndarray, valid: np.ndarray, *, step: int, wanted: np.ndarray | None = None
+    normals: np.ndarray,
+    valid: np.ndarray,
+    *,
+    step: int,
+    wanted: np.ndarray | None = None,
+    above: float = 0.0,
 ) -> np.ndarray:
     """The jump of the normal at every cell, radians, ``(H, W)`` float32.
 
@@ -230,7 +252,10 @@ def normal_jump(
     as it is the same everywhere: :func:`normals_from_heightmap` points up,
     :func:`normals_from_cloud` towards the camera, and both lean the same way).
 
-    ``wanted`` (bool, optional) limits the cells computed; the others are 0.
+    ``wanted`` (bool, optional) limits the cells computed; the others are 0. With
+    ``above`` (radians), only jumps larger than it are measured: a cell whose jump is
+    at most ``above`` may read less (down to 0), so ``jump > above`` is exact and costs
+    less where the surface is smooth.
     """
     wanted = np.ones(valid.shape, dtype=bool) if wanted is None else wanted
     return _jump_kernel(
@@ -239,6 +264,7 @@ def normal_jump(
         np.ascontiguousarray(wanted, dtype=np.bool_),
         int(step),
         _DIRECTIONS,
+        float(above),
     )
 
 
@@ -363,7 +389,9 @@ def _heightmap_edges(
     edges = np.zeros(footprint.shape, dtype=bool)
     if config.crease:
         normals, valid = normals_from_heightmap(height_m, known, cell_m=cell_m, half_cells=half)
-        jump = normal_jump(normals, valid, step=half + 1, wanted=footprint)
+        jump = normal_jump(
+            normals, valid, step=half + 1, wanted=footprint, above=config.crease_angle_rad
+        )
         edges |= jump > config.crease_angle_rad
     reach = 2 * half + 1  # the normals' windows beside a cell, and the cell
     seen = footprint & (source_px >= 0)
@@ -400,7 +428,9 @@ def image_edges(
     edges = np.zeros(footprint.shape, dtype=bool)
     if config.crease:
         normals, valid = normals_from_cloud(points_cam, half_px=half_px)
-        jump = normal_jump(normals, valid, step=half_px + 1, wanted=footprint)
+        jump = normal_jump(
+            normals, valid, step=half_px + 1, wanted=footprint, above=config.crease_angle_rad
+        )
         edges |= jump > config.crease_angle_rad
     if config.color and color is not None:
         edges |= color_edges(color, config)
