@@ -224,8 +224,7 @@ def _region_median_depth(region: np.ndarray, depth: np.ndarray) -> float:
 
 
 def _evaluate(task: _Task) -> CandidateSet:
-    """:func:`evaluate_candidates` with the numba kernels: the centres' depths, then
-    sizes, rectangles and finish in one call."""
+    """:func:`evaluate_candidates` in three numba passes: sizes, rectangles, finish."""
     (centres, angles, region, depth, level, intrinsics, centroid_uv, gripper, config,
      px_per_m, centroid_z, clearance) = task  # fmt: skip
     n = len(centres)
@@ -243,43 +242,26 @@ def _evaluate(task: _Task) -> CandidateSet:
     # perimeter reaches outside it from any centre: the cap makes no invalid candidate
     # valid.
     cap = 2.0 * (h + w)
-    palm = np.array([gripper.palm_length_m / 2, gripper.palm_width_m / 2,
-                     gripper.finger_length_m])  # fmt: skip
-    return CandidateSet(*_evaluate_kernel(
-        centres, angles, z0, np.ascontiguousarray(region, dtype=np.bool_), depth32,
-        np.ascontiguousarray(level, np.float32), perspective, fx, fy, scale, sizes, cap,
-        n >= _PARALLEL_MIN,  # a few candidates cost less than starting the threads
-        config.finger_placement == "adaptive", clearance, centroid_z, config.palm_check,
-        palm, float(centroid_uv[0]), float(centroid_uv[1]),
-    ))  # fmt: skip
-
-
-@nb.njit(cache=True, nogil=True)
-def _evaluate_kernel(
-    centres, angles, z0, region, depth, level, perspective, fx, fy, scale, sizes, cap,
-    parallel, adaptive, clearance, centroid_z, palm_check, palm, centroid_u, centroid_v,
-):  # pragma: no cover  # fmt: skip
-    """:func:`_sizes`, the rectangle test and :func:`_finish` in one call; the fields of
-    a :class:`CandidateSet`, in order."""
     angles, reason, along, across, length_px, breadth_px, thick_px, margin_px = _sizes(
         angles, z0, perspective, fx, fy, scale, sizes, cap
     )
-    if parallel:
-        reason, run_lo, run_hi, surface_z, grasp_depth, block = _test_rectangles(
-            centres, angles, reason, z0, length_px, breadth_px, thick_px, margin_px,
-            region, depth, level, adaptive, clearance, centroid_z,
-        )  # fmt: skip
-    else:
-        reason, run_lo, run_hi, surface_z, grasp_depth, block = _test_rectangles_serial(
-            centres, angles, reason, z0, length_px, breadth_px, thick_px, margin_px,
-            region, depth, level, adaptive, clearance, centroid_z,
-        )  # fmt: skip
+    # a few candidates cost less than starting the threads
+    test = _test_rectangles if n >= _PARALLEL_MIN else _test_rectangles_serial
+    level32 = np.ascontiguousarray(level, np.float32)
+    adaptive = config.finger_placement == "adaptive"
+    region = np.ascontiguousarray(region, dtype=np.bool_)
+    reason, run_lo, run_hi, surface_z, grasp_depth, block = test(
+        centres, angles, reason, z0, length_px, breadth_px, thick_px, margin_px,
+        region, depth32, level32, adaptive, clearance, centroid_z,
+    )  # fmt: skip
+    palm = np.array([gripper.palm_length_m / 2, gripper.palm_width_m / 2,
+                     gripper.finger_length_m])  # fmt: skip
     centres, run_lo, run_hi, needed_px, opening_m, dist, block_level = _finish(
         centres, angles, reason, along, across, length_px, margin_px, run_lo, run_hi,
-        surface_z, block, region, level, adaptive, palm_check, palm,
-        perspective, fx, fy, scale, centroid_u, centroid_v,
+        surface_z, block, region, level32, adaptive, config.palm_check, palm,
+        perspective, fx, fy, scale, float(centroid_uv[0]), float(centroid_uv[1]),
     )  # fmt: skip
-    return (
+    return CandidateSet(
         centres, angles, length_px, breadth_px, needed_px, opening_m, surface_z, grasp_depth,
         reason, dist, run_lo, run_hi, block_level,
     )  # fmt: skip
