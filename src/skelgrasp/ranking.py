@@ -187,6 +187,9 @@ def ranking_terms(
     return RankingTerms(*terms)
 
 
+_FREE_MARGIN = RANKING_TERMS.index("free_margin_m")  # its cost is 1 - its normalised value
+
+
 @nb.njit(cache=True, nogil=True)
 def _ranking_kernel(
     idx, centres, angles, length, breadth, run_lo, run_hi, block_level, sizes, centroid,
@@ -220,16 +223,16 @@ def _ranking_kernel(
         rows.astype(np.float64), cols.astype(np.float64), fit_radius, sizes[0],
     )  # fmt: skip
     n = centres.shape[0]
-    out = np.full((6, n), np.nan)
+    out = np.full((len(terms) + 1, n), np.nan)
     for k in range(m):
         i = idx[k]
         weighted = 0.0
-        for t in range(5):
+        for t in range(len(terms)):
             out[t, i] = terms[t][k]
             cost = terms[t][k] / scales[t]
             if cost > 1.0:  # np.minimum(cost, 1): NaN stays NaN
                 cost = 1.0
-            if t == 3:  # free margin: more is better
+            if t == _FREE_MARGIN:  # more is better
                 cost = 1.0 - cost
             weighted = weights[0] * cost if t == 0 else weighted + weights[t] * cost
         out[5, i] = 1.0 - weighted / total
