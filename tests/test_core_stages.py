@@ -17,12 +17,12 @@ from skelgrasp.candidates import (
     _local_moments,
     _local_moments_reference,
     _paper_scalar,
-    _tls_scalar,
     line_angle_paper,
     line_angle_tls,
     pca_candidates,
     principal_axis,
     skeleton_candidates,
+    tls_scalar,
     wrap_angle,
     wrap_scalar,
 )
@@ -515,7 +515,7 @@ _SUMS = st.floats(-1e4, 1e4, allow_nan=False)
 def test_scalar_angle_helpers_equal_the_array_functions(suu, svv, suv):
     a, b, c = (np.array([x]) for x in (suu, svv, suv))
     assert wrap_scalar(suu) == wrap_angle(suu)
-    assert _tls_scalar(suu, svv, suv) == line_angle_tls(a, b, c)[0]
+    assert tls_scalar(suu, svv, suv) == line_angle_tls(a, b, c)[0]
     with np.errstate(all="ignore"):
         np.testing.assert_array_equal(_paper_scalar(suu, svv, suv), line_angle_paper(a, b, c)[0])
 

@@ -55,7 +55,7 @@ def wrap_scalar(angle):  # pragma: no cover
 
 
 @nb.njit(cache=True, inline="always")
-def _tls_scalar(suu, svv, suv):  # pragma: no cover
+def tls_scalar(suu, svv, suv):  # pragma: no cover
     """:func:`line_angle_tls` of one set of sums."""
     return wrap_scalar(0.5 * math.atan2(2.0 * suv, max(suu, 0.0) - max(svv, 0.0)))
 
@@ -222,7 +222,7 @@ def _skeleton_kernel(skeleton, radius_px, paper):  # pragma: no cover
         if paper:
             fit = _paper_scalar(suu[i], svv[i], suv[i])
         else:
-            fit = _tls_scalar(suu[i], svv[i], suv[i])
+            fit = tls_scalar(suu[i], svv[i], suv[i])
         angles[i] = wrap_scalar(fit + math.pi / 2)
     return centres, angles
 
@@ -266,7 +266,7 @@ def _principal_axis(region):  # pragma: no cover
     suu = (n * quu - su * su) / n
     svv = (n * qvv - sv * sv) / n
     suv = (n * quv - su * sv) / n
-    return su / n, sv / n, _tls_scalar(suu, svv, suv)
+    return su / n, sv / n, tls_scalar(suu, svv, suv)
 
 
 def pca_candidates(

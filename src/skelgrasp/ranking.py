@@ -54,6 +54,7 @@ import cv2
 import numba as nb
 import numpy as np
 
+from .candidates import tls_scalar, wrap_scalar
 from .config import RANKING_TERMS, CandidateConfig, GripperConfig, RankingConfig, SelectionConfig
 from .selection import CandidateSet
 
@@ -261,12 +262,6 @@ def _bilinear_gradient(image, u, v):  # pragma: no cover
     return total_u, total_v
 
 
-@nb.njit(cache=True, inline="always")
-def _wrap(angle):  # pragma: no cover
-    """An undirected angle wrapped to [-pi/2, pi/2), as ``candidates.wrap_angle``."""
-    return (angle + math.pi / 2) % math.pi - math.pi / 2
-
-
 @nb.njit(cache=True, nogil=True)
 def _terms_kernel(
     centres, angles, run_lo, run_hi, along, breadth, outer_lo, outer_hi, reach, block,
@@ -373,8 +368,8 @@ def _terms_kernel(
         suu = quu - su * su / cnt
         svv = qvv - sv * sv / cnt
         suv = quv - su * sv / cnt
-        line = _wrap(0.5 * math.atan2(2.0 * suv, max(suu, 0.0) - max(svv, 0.0)))
-        skel_angle[i] = abs(_wrap(angles[i] - (line + math.pi / 2)))
+        line = tls_scalar(suu, svv, suv)
+        skel_angle[i] = abs(wrap_scalar(angles[i] - (line + math.pi / 2)))
     return anti, width, cdist, free, skel_angle
 
 

@@ -92,17 +92,7 @@ def _zhang_suen(img: np.ndarray) -> np.ndarray:
 
 def thin(mask: np.ndarray) -> np.ndarray:
     """Zhang-Suen thinning of a boolean ``(H, W)`` mask; returns a boolean mask."""
-    mask = np.asarray(mask, dtype=bool)
-    c0, r0, w, h = cv2.boundingRect(np.ascontiguousarray(mask).view(np.uint8))
-    if w == 0:
-        return mask.copy()
-    r1, c1 = r0 + h, c0 + w
-    crop = np.zeros((h + 2, w + 2), dtype=np.uint8)
-    crop[1:-1, 1:-1] = mask[r0:r1, c0:c1]
-    thinned = _zhang_suen(crop)[1:-1, 1:-1].astype(bool)
-    out = np.zeros_like(mask)
-    out[r0:r1, c0:c1] = thinned
-    return out
+    return _thin_and_prune(np.ascontiguousarray(mask, dtype=np.bool_), 0)
 
 
 def prune_spurs(skeleton: np.ndarray, length_px: int) -> np.ndarray:
