@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import math
 
+import cv2
 import numpy as np
 import pytest
 from hypothesis import given
@@ -16,6 +17,7 @@ from hypothesis import strategies as st
 
 from skelgrasp import DetectorConfig, Intrinsics, detect
 from skelgrasp.boundary import (
+    _disc_max_min,
     _provably_flat,
     _quiet_cells,
     boundary_score_heightmap,
@@ -31,9 +33,18 @@ from skelgrasp.config import BoundaryConfig, PlanConfig, SupportConfig, parse_wo
 from skelgrasp.detector import _pruning_threshold
 from skelgrasp.errors import InputError
 from skelgrasp.plan import (
+    _BIN_CELL_M,
+    _BIN_MAX_M,
+    _DIP_MAX_FRACTION,
+    _PATCH_CELL_M,
+    _WALL_MIN_M,
+    _WALL_RING_M,
     _below_the_support,
     _best_level,
+    _frame_from_plane,
+    _local_normals,
     _on_patch,
+    _pixel_points,
     _smooth_support,
     _surface_normal,
     _valid_samples,
@@ -233,6 +244,8 @@ def test_valid_samples_take_every_kth_valid_pixel_in_raster_order(seed, rows, co
         flat = (rr + r0) * cols + (cc + c0)
         np.testing.assert_array_equal(idx, flat[:: max(1, len(flat) // n)])
         np.testing.assert_array_equal(points[:, 2], depth.reshape(-1)[idx])
+        rows_px, cols_px = np.divmod(idx, cols)
+        np.testing.assert_array_equal(points, _pixel_points(depth, intr, rows_px, cols_px))
 
 
 def test_the_boundary_skips_its_proof_where_few_cells_are_open_or_the_support_is_rough():
@@ -559,6 +572,127 @@ def test_on_patch_drops_inliers_where_most_points_are_not():
     np.testing.assert_array_equal(_on_patch(local, half), half)
 
 
+def _on_patch_reference(local, on, cell):
+    """The patch test in NumPy: cells by floor division from the lowest x and y."""
+    cx = np.floor((local[:, 0] - local[:, 0].min()) / cell).astype(np.int64)
+    cy = np.floor((local[:, 1] - local[:, 1].min()) / cell).astype(np.int64)
+    key = cx * (int(cy.max()) + 1) + cy
+    count = np.bincount(key)
+    inliers = np.bincount(key[on], minlength=len(count))
+    return on & (2 * inliers[key] >= count[key])
+
+
+def _walls_around_reference(sample, normal, offset, inlier_m):
+    """The wall test in NumPy, step by step as :func:`_walls_around` documents it."""
+    frame = _frame_from_plane(normal, offset)
+    local = sample @ frame[:3, :3].T + frame[:3, 3]
+    on = np.abs(local[:, 2]) <= inlier_m
+    if on.sum() >= 3:
+        on = _on_patch_reference(local, on, _PATCH_CELL_M)
+    if on.sum() < 3:
+        return False
+    lo = local[on, :2].min(axis=0) - 2 * _WALL_RING_M
+    if np.any(local[on, :2].max(axis=0) - lo > _BIN_MAX_M):
+        return False
+    near = np.all(np.abs(local[:, :2] - lo) < 2 * _BIN_MAX_M, axis=1)
+    local, on = local[near], on[near]
+    cx = np.floor((local[:, 0] - lo[0]) / _BIN_CELL_M).astype(np.int64)
+    cy = np.floor((local[:, 1] - lo[1]) / _BIN_CELL_M).astype(np.int64)
+    pad = int(4 * _WALL_RING_M / _BIN_CELL_M)
+    hull = np.zeros((int(cy[on].max()) + 1 + pad, int(cx[on].max()) + 1 + pad), np.uint8)
+    cv2.fillConvexPoly(hull, cv2.convexHull(np.column_stack([cx[on], cy[on]]).astype(np.int32)), 1)
+    k = int(round(_WALL_RING_M / _BIN_CELL_M))
+    grown = cv2.dilate(hull, np.ones((2 * k + 1, 2 * k + 1), np.uint8))
+    inside = (cx >= 0) & (cy >= 0) & (cx < hull.shape[1]) & (cy < hull.shape[0])
+    ci, cj = np.where(inside, cy, 0), np.where(inside, cx, 0)
+    in_hull = inside & (hull[ci, cj] > 0)
+    ring = inside & (grown[ci, cj] > 0) & ~in_hull
+    if in_hull.any() and np.mean(local[in_hull, 2] < -2 * inlier_m) > _DIP_MAX_FRACTION:
+        return False
+    offsets = local[ring, :2] - local[on, :2].mean(axis=0)
+    sector = ((np.arctan2(offsets[:, 1], offsets[:, 0]) + np.pi) / (2 * np.pi) * 8).astype(int)
+    walled = np.zeros(8, dtype=bool)
+    walled[np.clip(sector[local[ring, 2] > _WALL_MIN_M], 0, 7)] = True
+    return int(walled.sum()) >= 6
+
+
+@given(st.integers(0, 10_000), st.integers(3, 400), st.floats(0.005, 0.2))
+def test_on_patch_equals_its_numpy_reference(seed, n, spread):
+    rng = np.random.default_rng(seed)
+    local = rng.uniform(-spread, spread, (n, 3))
+    on = rng.random(n) < rng.uniform(0.2, 1.0)
+    np.testing.assert_array_equal(
+        _on_patch(local, on), _on_patch_reference(local, on, _PATCH_CELL_M) if on.sum() >= 3 else on
+    )
+
+
+@given(st.integers(0, 10_000), st.integers(0, 255), st.floats(0.0, 0.3))
+def test_walls_around_equals_its_numpy_reference(seed, sides, dip_share):
+    """Noisy floors (a tilted camera 0.7-0.9 m away) with walls on any subset of their
+    eight sides, some with a dip inside the outline: the same answer as the reference,
+    never walled with walls on two sectors or a dip over a fifth of the floor, walled with
+    walls all around and no dip."""
+    rng = np.random.default_rng(seed)
+    half = rng.uniform(0.1, 0.3, 2)
+    floor = rng.uniform(-half, half, (1500, 2))
+    floor_z = rng.normal(0.0, 0.001, len(floor))
+    dipped = np.abs(floor[:, 0]) < dip_share * half[0]
+    floor_z[dipped] -= 0.02
+    ring = rng.uniform(-half - 0.04, half + 0.04, (3000, 2))
+    ring = ring[np.any(np.abs(ring) > half + 0.015, axis=1)]
+    sector = ((np.arctan2(ring[:, 1], ring[:, 0]) + np.pi) / (2 * np.pi) * 8).astype(int) % 8
+    standing = (sides >> sector) & 1 == 1
+    ring_z = np.where(standing, 0.1, rng.normal(0.0, 0.001, len(ring)))
+    support = np.vstack([np.column_stack([floor, floor_z]), np.column_stack([ring, ring_z])])
+    pose = look_down(rng.uniform(0.0, 0.3), distance_m=rng.uniform(0.7, 0.9))
+    sample = (support - pose[:3, 3]) @ pose[:3, :3]  # world points in the camera frame
+    normal = pose[:3, :3].T @ np.array([0.0, 0.0, 1.0])  # the floor's, towards the camera
+    offset = float(pose[2, 3])  # normal . p + offset = 0 on the floor (world z = 0)
+    got = _walls_around(sample, normal, offset, 0.004)
+    assert got == _walls_around_reference(sample, normal, offset, 0.004)
+    if dip_share >= 0.2 or bin(sides).count("1") <= 2:
+        assert not got  # a dip over a fifth of the floor; walls on a quarter of the sides
+    elif dip_share == 0.0 and sides == 255:
+        assert got
+
+
+def _local_normals_reference(depth, pixels, s, intr, normal, min_dot):
+    """The local normals of the surface-normal test in NumPy (dot products written out,
+    as the kernel adds them)."""
+    h, w = depth.shape
+    rows, cols = np.divmod(pixels, w)
+    ok = (rows >= s) & (rows < h - s) & (cols >= s) & (cols < w - s)
+    rows, cols = rows[ok], cols[ok]
+    du = _pixel_points(depth, intr, rows, cols + s) - _pixel_points(depth, intr, rows, cols - s)
+    dv = _pixel_points(depth, intr, rows + s, cols) - _pixel_points(depth, intr, rows - s, cols)
+    local = np.cross(du, dv)
+    valid = (
+        (depth[rows, cols + s] > 0) & (depth[rows, cols - s] > 0)
+        & (depth[rows + s, cols] > 0) & (depth[rows - s, cols] > 0)
+    )  # fmt: skip
+    norm = np.linalg.norm(local, axis=1)
+    valid &= norm > 0
+    local = local[valid] / norm[valid, None]
+    dot = lambda a: a[:, 0] * normal[0] + a[:, 1] * normal[1] + a[:, 2] * normal[2]  # noqa: E731
+    local *= np.where(dot(local) < 0, -1.0, 1.0)[:, None]
+    return local[dot(local) >= min_dot]
+
+
+@given(st.integers(0, 10_000), st.floats(0.0, 0.6))
+def test_local_normals_equal_their_numpy_reference(seed, invalid_share):
+    """Random depth (bumps and invalid pixels) at random pixels, the border included:
+    the kernel's normals are the NumPy composition's, bit for bit."""
+    rng = np.random.default_rng(seed)
+    depth = (0.8 + 0.02 * rng.standard_normal((40, 50))).astype(np.float32)
+    depth[rng.random(depth.shape) < invalid_share] = 0
+    intr = Intrinsics(60.0, 60.0, 24.5, 19.5, 50, 40)
+    pixels = rng.integers(0, depth.size, 300)
+    normal = np.array([0.0, 0.0, -1.0])
+    got = _local_normals(depth, pixels, 3, intr.fx, intr.fy, intr.cx, intr.cy, normal, 0.5)
+    want = _local_normals_reference(depth, pixels, 3, intr, normal, 0.5)
+    np.testing.assert_array_equal(got, want)
+
+
 @given(st.integers(0, 10_000), st.floats(0.0005, 0.0035))
 def test_flat_bound_holds_and_skipping_flat_cells_keeps_every_label(seed, spread):
     """Patches whose heights stay within the spread score below the bound; with the
@@ -601,6 +735,47 @@ def test_noise_bound_holds_and_skipping_noisy_flat_cells_keeps_every_label(seed,
     np.testing.assert_array_equal(fast > 0.35, full > 0.35)
     computed = fast > 0
     np.testing.assert_array_equal(fast[computed], full[computed])
+
+
+def _disc_max_min_reference(h, known, disc):
+    """The disc's rounded-out highest and lowest heights in NumPy, as float32 arrays."""
+    step = 1e-4
+    base = float(h[known].min())
+    top = min(float(h[known].max()) - base, 6.5)
+    q = (np.clip(h - base, 0.0, top) / step).astype(np.float64)
+    up = np.where(known, np.ceil(q), 0).astype(np.uint16)
+    down = np.where(known, np.floor(q), 65535).astype(np.uint16)
+    hi = cv2.dilate(up, disc).astype(np.float32) * np.float32(step) + np.float32(base)
+    lo = cv2.erode(down, disc).astype(np.float32) * np.float32(step) + np.float32(base)
+    return hi + np.float32(step), lo - np.float32(step)
+
+
+@given(st.integers(0, 10_000), st.floats(0.001, 8.0), st.floats(0.0, 0.9))
+def test_disc_max_min_equals_its_numpy_reference_and_bounds_the_disc(seed, span, unknown):
+    """Random heights over up to 8 m (beyond the 6.5 m that 16 bits hold) with unknown
+    cells: the kernels' result is NumPy's bit for bit, and within 6.5 m of the lowest
+    it bounds the disc's known heights from outside, within three steps."""
+    rng = np.random.default_rng(seed)
+    h = (rng.random((23, 19)) * span - span / 2).astype(np.float32)
+    known = rng.random(h.shape) >= unknown
+    known[0, 0] = True
+    off_r, off_c = heightmap_offsets(0.0025, 0.01)
+    disc = np.zeros((9, 9), dtype=np.uint8)
+    disc[off_r + 4, off_c + 4] = 1
+    disc[4, 4] = 1
+    hi, lo = _disc_max_min(h, known, disc)
+    want_hi, want_lo = _disc_max_min_reference(h, known, disc)
+    np.testing.assert_array_equal(hi, want_hi)
+    np.testing.assert_array_equal(lo, want_lo)
+    base = h[known].min()
+    for i, j in [(11, 9), (4, 4), (18, 14)]:
+        r, c = i + off_r, j + off_c
+        inside = (r >= 0) & (r < h.shape[0]) & (c >= 0) & (c < h.shape[1])
+        r, c = np.append(r[inside], i), np.append(c[inside], j)
+        seen = h[r, c][known[r, c]]
+        if len(seen) and seen.max() - base <= 6.4:
+            assert seen.max() <= hi[i, j] <= seen.max() + 3e-4
+            assert seen.min() - 3e-4 <= lo[i, j] <= seen.min()
 
 
 def test_noise_bound_clears_a_noisy_table_that_the_flat_bound_cannot():

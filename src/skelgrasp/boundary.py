@@ -877,15 +877,46 @@ def _disc_max_min(h: np.ndarray, known: np.ndarray, disc: np.ndarray) -> tuple[n
 
     if not known.any():
         return np.zeros_like(h), np.zeros_like(h)
-    base = float(h[known].min())
-    top = min(float(h[known].max()) - base, 6.5)  # 16 bits of 0.1 mm
-    q = (np.clip(h - base, 0.0, top) / _HEIGHT_STEP_M).astype(np.float64)
-    up = np.where(known, np.ceil(q), 0).astype(np.uint16)
-    down = np.where(known, np.floor(q), 65535).astype(np.uint16)
-    hi = cv2.dilate(up, disc).astype(np.float32) * np.float32(_HEIGHT_STEP_M) + np.float32(base)
-    lo = cv2.erode(down, disc).astype(np.float32) * np.float32(_HEIGHT_STEP_M) + np.float32(base)
-    # float32 rounding of the rescaled values: widen by one more quantum
-    return hi + np.float32(_HEIGHT_STEP_M), lo - np.float32(_HEIGHT_STEP_M)
+    up, down, base = _quantized(h, known, _HEIGHT_STEP_M)
+    return _rescaled(cv2.dilate(up, disc), cv2.erode(down, disc), base, _HEIGHT_STEP_M)
+
+
+@nb.njit(cache=True, nogil=True)
+def _quantized(h, known, step):  # pragma: no cover
+    """The known heights ``h`` (float32) above the lowest, in float32 arithmetic:
+    clipped to 6.5 m (16 bits of ``step``) and divided by ``step``, rounded up and
+    down (unknown cells: 0 up, 65535 down). Returns ``(up, down, lowest)``."""
+    lowest, highest = np.float32(np.inf), np.float32(-np.inf)
+    for i in range(h.shape[0]):
+        for j in range(h.shape[1]):
+            if known[i, j]:
+                lowest, highest = min(lowest, h[i, j]), max(highest, h[i, j])
+    base = np.float64(lowest)
+    top = np.float32(min(np.float64(highest) - base, 6.5))
+    zero, step32 = np.float32(0.0), np.float32(step)
+    up = np.zeros(h.shape, dtype=np.uint16)
+    down = np.full(h.shape, 65535, dtype=np.uint16)
+    for i in range(h.shape[0]):
+        for j in range(h.shape[1]):
+            if known[i, j]:
+                q = min(max(h[i, j] - lowest, zero), top) / step32
+                up[i, j] = np.uint16(np.ceil(q))
+                down[i, j] = np.uint16(np.floor(q))
+    return up, down, base
+
+
+@nb.njit(cache=True, nogil=True)
+def _rescaled(up, down, base, step):  # pragma: no cover
+    """Heights (float32) of the quantized ``up`` and ``down``: ``q * step + base``,
+    widened by one more ``step`` for float32 rounding."""
+    step32, base32 = np.float32(step), np.float32(base)
+    hi = np.empty(up.shape, dtype=np.float32)
+    lo = np.empty(up.shape, dtype=np.float32)
+    for i in range(up.shape[0]):
+        for j in range(up.shape[1]):
+            hi[i, j] = (np.float32(up[i, j]) * step32 + base32) + step32
+            lo[i, j] = (np.float32(down[i, j]) * step32 + base32) - step32
+    return hi, lo
 
 
 # The noise bound costs about as much per cell as a third of the score; it is worth

@@ -36,6 +36,7 @@ centre, so the camera stands at ``(0, 0, camera_height_m)``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 
 import cv2
@@ -131,23 +132,31 @@ def _invert(pose: np.ndarray) -> np.ndarray:
 
 
 @nb.njit(cache=True, nogil=True)
-def _every_valid(valid, r0, r1, c0, c1, step, count):  # pragma: no cover
-    """Flat indices of every ``step``-th of the ``count`` valid pixels of
-    ``valid[r0:r1, c0:c1]``, in raster order."""
-    w = valid.shape[1]
-    out = np.empty((count + step - 1) // step, dtype=np.int64)
+def _sample_region(depth, r0, r1, c0, c1, step, count, fx, fy, cx, cy):  # pragma: no cover
+    """Every ``step``-th of the ``count`` valid pixels of ``depth[r0:r1, c0:c1]``, in
+    raster order: their camera-frame points ``(N, 3)`` (float64, as
+    :func:`_pixel_points` makes them) and flat indices."""
+    w = depth.shape[1]
+    m = (count + step - 1) // step
+    idx = np.empty(m, dtype=np.int64)
+    points = np.empty((m, 3))
     seen = 0
     pick = 0
-    m = 0
+    k = 0
     for r in range(r0, r1):
         for c in range(c0, c1):
-            if valid[r, c]:
+            z = depth[r, c]
+            if z > 0:
                 if seen == pick:
-                    out[m] = r * w + c
-                    m += 1
+                    z64 = np.float64(z)
+                    idx[k] = r * w + c
+                    points[k, 0] = (c - cx) / fx * z64
+                    points[k, 1] = (r - cy) / fy * z64
+                    points[k, 2] = z64
+                    k += 1
                     pick += step
                 seen += 1
-    return out
+    return points, idx
 
 
 def _valid_samples(
@@ -159,15 +168,16 @@ def _valid_samples(
     ``region`` fraction of the image's width and height. Returns ``(points, flat pixel
     indices)`` per region."""
     h, w = depth.shape
+    k = intrinsics
     valid = depth > 0
     samples = []
     for region in regions:
         r0, c0 = int(h * (1 - region) / 2), int(w * (1 - region) / 2)
         count = int(np.count_nonzero(valid[r0 : h - r0, c0 : w - c0]))
         step = max(1, count // max(n, 1))
-        idx = _every_valid(valid, r0, h - r0, c0, w - c0, step, count)
-        rows, cols = np.divmod(idx, w)
-        samples.append((_pixel_points(depth, intrinsics, rows, cols), idx))
+        samples.append(
+            _sample_region(depth, r0, h - r0, c0, w - c0, step, count, k.fx, k.fy, k.cx, k.cy)
+        )
     return samples
 
 
@@ -237,6 +247,46 @@ _LEVEL_PEAKS = 8  # levels tried along the normal: the most populated bins
 _BRIDGE_RAD = np.radians(1.0)  # a plane this far from its inliers' surface normal bridges two
 
 
+@nb.njit(cache=True, nogil=True)
+def _local_normals(depth, pixels, s, fx, fy, cx, cy, normal, min_dot):  # pragma: no cover
+    """The unit local normals of :func:`_surface_normal` at the flat pixel indices
+    ``pixels`` (those ``s`` pixels inside the image, with four valid neighbours),
+    turned towards ``normal``, and only those within ``min_dot`` of it: the cross
+    product of the steps between the points ``s`` pixels to either side along the
+    columns and along the rows, in :func:`_pixel_points`'s and ``np.cross``'s
+    arithmetic."""
+    h, w = depth.shape
+    out = np.empty((pixels.shape[0], 3))
+    m = 0
+    for p in pixels:
+        r, c = p // w, p % w
+        if r < s or r >= h - s or c < s or c >= w - s:
+            continue
+        z_r, z_l = np.float64(depth[r, c + s]), np.float64(depth[r, c - s])
+        z_d, z_u = np.float64(depth[r + s, c]), np.float64(depth[r - s, c])
+        if not (z_r > 0 and z_l > 0 and z_d > 0 and z_u > 0):
+            continue
+        du0 = (c + s - cx) / fx * z_r - (c - s - cx) / fx * z_l
+        du1 = (r - cy) / fy * z_r - (r - cy) / fy * z_l
+        du2 = z_r - z_l
+        dv0 = (c - cx) / fx * z_d - (c - cx) / fx * z_u
+        dv1 = (r + s - cy) / fy * z_d - (r - s - cy) / fy * z_u
+        dv2 = z_d - z_u
+        n0 = du1 * dv2 - du2 * dv1
+        n1 = du2 * dv0 - du0 * dv2
+        n2 = du0 * dv1 - du1 * dv0
+        norm = np.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+        if not norm > 0:
+            continue
+        n0, n1, n2 = n0 / norm, n1 / norm, n2 / norm
+        if n0 * normal[0] + n1 * normal[1] + n2 * normal[2] < 0:
+            n0, n1, n2 = -n0, -n1, -n2
+        if n0 * normal[0] + n1 * normal[1] + n2 * normal[2] >= min_dot:
+            out[m, 0], out[m, 1], out[m, 2] = n0, n1, n2
+            m += 1
+    return out[:m]
+
+
 def _surface_normal(
     depth: np.ndarray, intrinsics: Intrinsics, pixels: np.ndarray, normal: np.ndarray
 ) -> np.ndarray:
@@ -252,29 +302,10 @@ def _surface_normal(
     the component-wise median of the rest, normalised: near an edge a local normal is
     tilted, and the median ignores those.
     """
-    h, w = depth.shape
-    pixels = pixels[:: max(1, len(pixels) // _NORMAL_PIXELS)]
-    rows, cols = np.divmod(pixels, w)
-    s = _NORMAL_STEP_PX
-    ok = (rows >= s) & (rows < h - s) & (cols >= s) & (cols < w - s)
-    rows, cols = rows[ok], cols[ok]
-
-    du = _pixel_points(depth, intrinsics, rows, cols + s) - _pixel_points(
-        depth, intrinsics, rows, cols - s
-    )
-    dv = _pixel_points(depth, intrinsics, rows + s, cols) - _pixel_points(
-        depth, intrinsics, rows - s, cols
-    )
-    local = np.cross(du, dv)
-    valid = (
-        (depth[rows, cols + s] > 0) & (depth[rows, cols - s] > 0)
-        & (depth[rows + s, cols] > 0) & (depth[rows - s, cols] > 0)
-    )  # fmt: skip
-    norm = np.linalg.norm(local, axis=1)
-    valid &= norm > 0
-    local = local[valid] / norm[valid, None]
-    local *= np.where(local @ normal < 0, -1.0, 1.0)[:, None]
-    local = local[local @ normal >= np.cos(_NORMAL_CONE_RAD)]
+    k = intrinsics
+    pixels = np.ascontiguousarray(pixels[:: max(1, len(pixels) // _NORMAL_PIXELS)])
+    local = _local_normals(depth, pixels, _NORMAL_STEP_PX, k.fx, k.fy, k.cx, k.cy,
+                           normal, np.cos(_NORMAL_CONE_RAD))  # fmt: skip
     if len(local) < 3:
         return normal
     # The median of each component: robust to the normals of edges and corners.
@@ -468,16 +499,10 @@ def _walls_around(sample: np.ndarray, normal: np.ndarray, offset: float, inlier_
     on = _on_patch(local, np.abs(local[:, 2]) <= inlier_m)
     if on.sum() < 3:
         return False
-    lo = column_min(local[on, :2]) - 2 * _WALL_RING_M
-    if np.any(column_max(local[on, :2]) - lo > _BIN_MAX_M):
+    near, cx, cy = _floor_grid(local, on, 2 * _WALL_RING_M, _BIN_CELL_M, _BIN_MAX_M)
+    if len(near) == 0:
         return False  # no bin is this large
-    near = (np.abs(local[:, 0] - lo[0]) < 2 * _BIN_MAX_M) & (
-        np.abs(local[:, 1] - lo[1]) < 2 * _BIN_MAX_M
-    )
-    local = local[near]
-    on = on[near]
-    cx = np.floor((local[:, 0] - lo[0]) / _BIN_CELL_M).astype(np.int64)
-    cy = np.floor((local[:, 1] - lo[1]) / _BIN_CELL_M).astype(np.int64)
+    local, on = local[near], on[near]
     pad = int(4 * _WALL_RING_M / _BIN_CELL_M)
     cols, rows = int(cx[on].max()) + 1 + pad, int(cy[on].max()) + 1 + pad
     hull = np.zeros((rows, cols), dtype=np.uint8)
@@ -485,22 +510,76 @@ def _walls_around(sample: np.ndarray, normal: np.ndarray, offset: float, inlier_
     cv2.fillConvexPoly(hull, cv2.convexHull(floor_cells), 1)
     k = int(round(_WALL_RING_M / _BIN_CELL_M))
     grown = cv2.dilate(hull, np.ones((2 * k + 1, 2 * k + 1), np.uint8))
-    inside = (cx >= 0) & (cy >= 0) & (cx < cols) & (cy < rows)
-    ci, cj = np.where(inside, cy, 0), np.where(inside, cx, 0)
-    in_hull = hull[ci, cj] > 0
-    ring = inside & (grown[ci, cj] > 0) & ~in_hull
-    within = inside & in_hull
-    if np.mean(local[within, 2] < -2 * inlier_m) > _DIP_MAX_FRACTION:
-        return False  # the surface dips below the plane inside its outline: curved, no floor
-    # Walls on most sides: of eight sectors around the floor's centre, six hold a point
-    # of the ring that stands high (a wall may be thin, with the table beyond it).
-    centre = column_mean(local[on, :2])
-    offsets = local[ring, :2] - centre
-    sector = ((np.arctan2(offsets[:, 1], offsets[:, 0]) + np.pi) / (2 * np.pi) * 8).astype(int)
-    high = local[ring, 2] > _WALL_MIN_M
-    walled = np.zeros(8, dtype=bool)
-    walled[np.clip(sector[high], 0, 7)] = True
-    return int(walled.sum()) >= 6
+    sides = _walled_sides(local, on, cx, cy, hull, grown, -2 * inlier_m, _WALL_MIN_M,
+                          _DIP_MAX_FRACTION)  # fmt: skip
+    return sides >= 6
+
+
+@nb.njit(cache=True, nogil=True)
+def _floor_grid(local, on, margin, cell, largest):  # pragma: no cover
+    """The wall test's grid around a floor's points ``on`` (of ``local``, in the
+    floor's frame): its corner is ``margin`` below their lowest x and y. Returns the
+    points near it (within twice ``largest`` along x and y) and their cells; none
+    where the floor spans more than ``largest`` from that corner."""
+    lo0, lo1, hi0, hi1 = np.inf, np.inf, -np.inf, -np.inf
+    for i in range(local.shape[0]):
+        if on[i]:
+            lo0, lo1 = min(lo0, local[i, 0]), min(lo1, local[i, 1])
+            hi0, hi1 = max(hi0, local[i, 0]), max(hi1, local[i, 1])
+    lo0, lo1 = lo0 - margin, lo1 - margin
+    empty = np.empty(0, dtype=np.int64)
+    if hi0 - lo0 > largest or hi1 - lo1 > largest:
+        return empty, empty, empty
+    near = np.empty(local.shape[0], dtype=np.int64)
+    m = 0
+    for i in range(local.shape[0]):
+        if abs(local[i, 0] - lo0) < 2 * largest and abs(local[i, 1] - lo1) < 2 * largest:
+            near[m] = i
+            m += 1
+    near = near[:m]
+    cx = np.empty(m, dtype=np.int64)
+    cy = np.empty(m, dtype=np.int64)
+    for k in range(m):
+        cx[k] = np.int64(np.floor((local[near[k], 0] - lo0) / cell))
+        cy[k] = np.int64(np.floor((local[near[k], 1] - lo1) / cell))
+    return near, cx, cy
+
+
+@nb.njit(cache=True, nogil=True)
+def _walled_sides(local, on, cx, cy, hull, grown, dip_m, wall_m, dip_fraction):  # pragma: no cover
+    """How many of eight sectors around the floor's centre (the mean x, y of the points
+    ``on``) hold a point of the ring (the cells of ``grown`` outside ``hull``) higher
+    than ``wall_m``; 0 where more than ``dip_fraction`` of the points in the hull lie
+    below ``dip_m``."""
+    rows, cols = hull.shape
+    n = local.shape[0]
+    ring = np.zeros(n, dtype=np.bool_)
+    within = dips = 0
+    for i in range(n):
+        if 0 <= cx[i] < cols and 0 <= cy[i] < rows:
+            if hull[cy[i], cx[i]] > 0:
+                within += 1
+                if local[i, 2] < dip_m:
+                    dips += 1
+            else:
+                ring[i] = grown[cy[i], cx[i]] > 0
+    if within > 0 and dips / within > dip_fraction:
+        return 0  # the surface dips below the plane inside its outline: curved, no floor
+    # Walls on most sides: a wall may be thin, with the table beyond it.
+    total = np.zeros(2)
+    count = 0
+    for i in range(n):
+        if on[i]:
+            total[0] += local[i, 0]
+            total[1] += local[i, 1]
+            count += 1
+    centre = total / count
+    walled = np.zeros(8, dtype=np.bool_)
+    for i in range(n):
+        if ring[i] and local[i, 2] > wall_m:
+            angle = math.atan2(local[i, 1] - centre[1], local[i, 0] - centre[0])
+            walled[min(max(int((angle + np.pi) / (2 * np.pi) * 8), 0), 7)] = True
+    return walled.sum()
 
 
 def _on_patch(local: np.ndarray, on: np.ndarray) -> np.ndarray:
@@ -514,13 +593,35 @@ def _on_patch(local: np.ndarray, on: np.ndarray) -> np.ndarray:
     """
     if on.sum() < 3:
         return on
-    # Column by column: NumPy's element-wise loops over (N, 2) views are slow too.
-    cx = np.floor((local[:, 0] - local[:, 0].min()) / _PATCH_CELL_M).astype(np.int64)
-    cy = np.floor((local[:, 1] - local[:, 1].min()) / _PATCH_CELL_M).astype(np.int64)
-    key = cx * (int(cy.max()) + 1) + cy
-    count = np.bincount(key)
-    inliers = np.bincount(key[on], minlength=len(count))
-    return on & (2 * inliers[key] >= count[key])
+    return _patch_kernel(np.ascontiguousarray(local), on, _PATCH_CELL_M)
+
+
+@nb.njit(cache=True, nogil=True)
+def _patch_kernel(local, on, cell):  # pragma: no cover
+    """:func:`_on_patch`: the cells ``floor((x - min x) / cell)``, ``floor((y - min y) /
+    cell)`` of the points ``local``, and of ``on`` those whose cell holds at least
+    half inliers."""
+    n = local.shape[0]
+    x0, y0 = local[0, 0], local[0, 1]
+    for i in range(1, n):
+        x0, y0 = min(x0, local[i, 0]), min(y0, local[i, 1])
+    cx = np.empty(n, dtype=np.int64)
+    cy = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        cx[i] = np.int64(np.floor((local[i, 0] - x0) / cell))
+        cy[i] = np.int64(np.floor((local[i, 1] - y0) / cell))
+    span = cy.max() + 1
+    key = cx * span + cy
+    count = np.zeros(key.max() + 1, dtype=np.int64)
+    inliers = np.zeros_like(count)
+    for i in range(n):
+        count[key[i]] += 1
+        if on[i]:
+            inliers[key[i]] += 1
+    keep = np.empty(n, dtype=np.bool_)
+    for i in range(n):
+        keep[i] = on[i] and 2 * inliers[key[i]] >= count[key[i]]
+    return keep
 
 
 @dataclass(frozen=True, eq=False)
