@@ -115,3 +115,74 @@ def test_detection_is_the_same_with_and_without_the_helper(monkeypatch):
     assert [o.object_id for o in beside.objects] == list(range(n))
     assert _fingerprint(beside) == _fingerprint(alone)
     assert beside.timings_ms.keys() == alone.timings_ms.keys()
+
+
+def test_shared_calls_run_once_each_on_both_threads_without_waiting_for_the_helper(
+    monkeypatch,
+):
+    """With the helper busy (as with the footprint's branch), this thread makes every
+    call and returns without waiting for it; once the helper is free, both threads
+    take calls, each ``k`` exactly once, and each call's kernels run on one thread."""
+    monkeypatch.setattr(_threads, "helper_available", lambda: True)
+    threads = _threads.numba.get_num_threads()
+    calls: list[tuple[int, str, int]] = []
+
+    def record(k: int) -> None:
+        calls.append((k, threading.current_thread().name, _threads.numba.get_num_threads()))
+
+    release = threading.Event()
+    busy = _threads.run_beside(release.wait, 10)
+    _threads.share_with_helper(record, 6)
+    main = threading.current_thread().name
+    assert calls == [(k, main, 1) for k in range(6)]
+    assert _threads.numba.get_num_threads() == threads
+    release.set()
+    busy.result()
+
+    calls.clear()
+    took_one = {True: threading.Event(), False: threading.Event()}
+
+    def wait_for_the_other(k: int) -> None:
+        on_helper = threading.current_thread().name.startswith("skelgrasp")
+        took_one[on_helper].set()
+        took_one[not on_helper].wait(timeout=5)
+        record(k)
+
+    _threads.share_with_helper(wait_for_the_other, 40)
+    assert sorted(k for k, _, _ in calls) == list(range(40))
+    assert {name.startswith("skelgrasp") for _, name, _ in calls} == {True, False}
+    assert {n for _, _, n in calls} == {1}
+
+
+@pytest.mark.parametrize("helper", [True, False])
+def test_a_shared_call_that_fails_raises_here_and_stops_the_others(monkeypatch, helper):
+    monkeypatch.setattr(_threads, "helper_available", lambda: helper)
+    done: list[int] = []
+
+    def fail_at_three(k: int) -> None:
+        if k == 3:
+            raise ValueError("part 3")
+        done.append(k)
+
+    with pytest.raises(ValueError, match="part 3"):
+        _threads.share_with_helper(fail_at_three, 50)
+    assert 3 not in done and len(done) < 49
+
+
+@pytest.mark.parametrize("helper", [True, False])
+def test_a_shared_heightmap_score_is_the_whole_score(monkeypatch, helper):
+    """Scored in parts on two threads (three parts and a short one), every cell's score
+    and count are those of one call over all the cells."""
+    from skelgrasp.boundary import _SHARED_CELLS, boundary_score_heightmap
+
+    monkeypatch.setattr(_threads, "helper_available", lambda: helper)
+    rng = np.random.default_rng(3)
+    side = int(np.ceil(np.sqrt(3.5 * _SHARED_CELLS)))
+    h = (rng.random((side, side)) * 0.05).astype(np.float32)
+    h[20:60, 30:80] += 0.04
+    known = rng.random(h.shape) > 0.1
+    whole = boundary_score_heightmap(h, known, cell_m=0.0025)
+    shared = boundary_score_heightmap(h, known, cell_m=0.0025, shared=True)
+    np.testing.assert_array_equal(shared[0], whole[0])
+    np.testing.assert_array_equal(shared[1], whole[1])
+    assert (whole[0] > 0.35).any() and (whole[0] <= 0.35).any()

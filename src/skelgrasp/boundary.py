@@ -41,6 +41,7 @@ import math
 import numba as nb
 import numpy as np
 
+from ._threads import share_with_helper
 from .camera import DEPTH_RANGE_M, Intrinsics
 from .errors import InputError
 
@@ -564,6 +565,7 @@ def boundary_score_kdtree(
 
 
 _UNKNOWN_HEIGHT = np.float32(-1e4)  # farther than any radius from every known height
+_SHARED_CELLS = 4096  # cells per part of a shared score (a multiple of _LANES)
 
 
 @nb.njit(cache=True, fastmath=_FASTMATH, error_model="numpy", inline="always")
@@ -712,6 +714,7 @@ def boundary_score_heightmap(
     radius_m: float = 0.02,
     wanted: np.ndarray | None = None,
     threshold: float | None = None,
+    shared: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Exact boundary score of the points of an orthographic height map.
 
@@ -720,7 +723,9 @@ def boundary_score_heightmap(
     ones) are scored; the others score 0. With ``threshold``, a cell whose whole disc
     of neighbours is seen and whose :func:`flat_bound` or :func:`noise_bound` is below
     ``threshold`` is left at 0 too: its score is provably below the threshold, so the
-    labels ``score > threshold`` are those of the full computation.
+    labels ``score > threshold`` are those of the full computation. ``shared`` scores
+    the cells in parts of ``_SHARED_CELLS`` on this thread and the helper thread
+    (:func:`~skelgrasp._threads.share_with_helper`); the scores are the same.
     Returns ``(score, count)``, both ``(R, C)``, like :func:`boundary_score`.
     """
     radius_m = _check_radius(radius_m)
@@ -737,9 +742,22 @@ def boundary_score_heightmap(
     ii, jj = np.nonzero(want)
     cells = (ii + pad) * stride + (jj + pad)
     flat = padded.reshape(-1)
-    values, counts = _score_cells(
-        flat, cells, flat[cells], off_r * stride + off_c, off_r, off_c, float(cell_m), radius_m
-    )
+    centres, steps = flat[cells], off_r * stride + off_c
+    values = np.empty(len(cells), dtype=np.float32)
+    counts = np.empty(len(cells), dtype=np.int32)
+
+    def score_part(k: int) -> None:
+        part = slice(k * _SHARED_CELLS, (k + 1) * _SHARED_CELLS)
+        values[part], counts[part] = _score_cells(
+            flat, cells[part], centres[part], steps, off_r, off_c, float(cell_m), radius_m
+        )
+
+    if shared:
+        share_with_helper(score_part, -(-len(cells) // _SHARED_CELLS))
+    else:
+        values, counts = _score_cells(
+            flat, cells, centres, steps, off_r, off_c, float(cell_m), radius_m
+        )
     score = np.zeros((rows, cols), dtype=np.float32)
     count = np.zeros((rows, cols), dtype=np.int32)
     score[ii, jj] = values

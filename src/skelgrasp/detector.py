@@ -389,7 +389,7 @@ def _detect_on_support(
         )
         score, _ = boundary_score_heightmap(
             hm.height_m, hm.known, cell_m=cell, radius_m=config.boundary.radius_m,
-            wanted=near, threshold=prune,
+            wanted=near, threshold=prune, shared=True,
         )  # fmt: skip
     with timer.stage("cleanup"):
         raw = score > config.boundary.threshold
