@@ -24,6 +24,7 @@ import cv2
 import numba as nb
 import numpy as np
 
+from ._threads import share_with_helper
 from .camera import pixels_for
 from .cleanup import component_areas
 from .config import LoopConfig
@@ -256,7 +257,8 @@ def _walk_curves(
     if len(rows) == 0:
         return []
     z = points_cam[rows, cols, 2]
-    order = np.lexsort((cols, rows, z))  # nearest first; ties in raster order
+    # Nearest first; np.nonzero gives raster order, so the stable sort keeps it for ties.
+    order = np.argsort(z, kind="stable")
     starts = np.stack([rows[order], cols[order]], axis=1).astype(np.int64)
     link2 = float(config.link_radius_m) ** 2
     flat, offsets = _walk_all(
@@ -290,6 +292,17 @@ def footprint_loops(footprint: np.ndarray, depth: np.ndarray, config: LoopConfig
         if len(z):
             loops.append(Loop(pix, float(z.min()), True))
     return loops
+
+
+def _thin_both(rim: np.ndarray, rest: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Both layers thinned, one on this thread and one on the helper when it is free."""
+    masks, thinned = (rim, rest), [rim, rest]
+
+    def one(k: int) -> None:
+        thinned[k] = thin(masks[k])
+
+    share_with_helper(one, 2)
+    return thinned[0], thinned[1]
 
 
 def find_loops(
@@ -341,8 +354,8 @@ def find_loops(
         curves = thin_components(labels)
         rim_curves = curves & rim
     else:
-        rim_curves = thin(rim)
-        curves = rim_curves | thin(rest)
+        rim_curves, rest_curves = _thin_both(rim, rest)
+        curves = rim_curves | rest_curves
     limit = 4 * config.max_objects if max_loops is None else max_loops
     loops = _walk_curves(curves, rim_curves, points_cam, config, limit)
     if footprint is not None:
