@@ -50,6 +50,17 @@ def test_no_helper_on_one_thread_or_on_the_workqueue_layer(monkeypatch):
     assert _threads.helper_available() is False
 
 
+def test_the_helper_hands_itself_no_work(monkeypatch):
+    """On the helper's own thread there is no helper: work it handed itself would wait
+    behind the work handing it."""
+    monkeypatch.setattr(_threads.numba, "get_num_threads", lambda: 2)
+    monkeypatch.setattr(_threads.numba, "threading_layer", lambda: "omp")
+    assert _threads.helper_available()
+    assert _threads.run_beside(_threads.helper_available).result() is False
+    inner = lambda: _threads.run_beside(divmod, 17, 5).result()  # noqa: E731
+    assert _threads.run_beside(inner).result(timeout=10) == (3, 2)
+
+
 @pytest.mark.skipif(not hasattr(os, "fork"), reason="needs fork")
 def test_a_forked_child_starts_its_own_helper(monkeypatch):
     monkeypatch.setattr(_threads, "helper_available", lambda: True)

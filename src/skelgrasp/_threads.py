@@ -30,6 +30,11 @@ _T = TypeVar("_T")
 
 _SAFE_LAYERS = ("omp", "tbb")
 _helper: ThreadPoolExecutor | None = None
+_on_helper = threading.local()  # .is_set on the helper's own thread
+
+
+def _mark_helper() -> None:
+    _on_helper.is_set = True
 
 
 def _forget_helper() -> None:
@@ -55,9 +60,10 @@ def helper_available() -> bool:
     """Whether :func:`run_beside` runs its work on a second thread.
 
     numba knows its threading layer only after its first parallel kernel; before
-    that, there is no helper.
+    that, there is no helper. On the helper's own thread there is none either: work it
+    handed itself would wait behind the work handing it.
     """
-    if numba.get_num_threads() < 2:
+    if getattr(_on_helper, "is_set", False) or numba.get_num_threads() < 2:
         return False
     try:
         layer = numba.threading_layer()
@@ -76,7 +82,9 @@ def run_beside(fn: Callable[..., _T], *args: Any) -> Future[_T]:
     if not helper_available():
         return _Done(fn, args)
     if _helper is None:
-        _helper = ThreadPoolExecutor(max_workers=1, thread_name_prefix="skelgrasp")
+        _helper = ThreadPoolExecutor(
+            max_workers=1, thread_name_prefix="skelgrasp", initializer=_mark_helper
+        )
     return _helper.submit(fn, *args)
 
 
