@@ -44,7 +44,6 @@ from skelgrasp.plan import (
     _frame_from_plane,
     _local_normals,
     _on_patch,
-    _pixel_points,
     _smooth_support,
     _surface_normal,
     _valid_samples,
@@ -56,6 +55,19 @@ from skelgrasp.plan import (
 from skelgrasp.region import fill_holes
 
 INTR = Intrinsics(220.0, 220.0, 99.5, 74.5, 200, 150)
+
+
+def _pixel_points(
+    depth: np.ndarray, intrinsics: Intrinsics, rows: np.ndarray, cols: np.ndarray
+) -> np.ndarray:
+    """The reference deprojection: camera-frame points ``(N, 3)`` (float64) of the
+    pixels ``(rows, cols)``."""
+    z = depth[rows, cols].astype(np.float64)
+    x = (cols - intrinsics.cx) / intrinsics.fx * z
+    y = (rows - intrinsics.cy) / intrinsics.fy * z
+    return np.stack([x, y, z], axis=1)
+
+
 TABLE = (-0.6, 0.6, -0.6, 0.6, -0.05, 0.0)  # a box: xmin, xmax, ymin, ymax, zmin, zmax
 
 

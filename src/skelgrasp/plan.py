@@ -134,8 +134,8 @@ def _invert(pose: np.ndarray) -> np.ndarray:
 @nb.njit(cache=True, nogil=True)
 def _sample_region(depth, r0, r1, c0, c1, step, count, fx, fy, cx, cy):  # pragma: no cover
     """Every ``step``-th of the ``count`` valid pixels of ``depth[r0:r1, c0:c1]``, in
-    raster order: their camera-frame points ``(N, 3)`` (float64, as
-    :func:`_pixel_points` makes them) and flat indices."""
+    raster order: their camera-frame points ``(N, 3)`` and flat indices. The points
+    are float64, ``((c - cx) / fx * z, (r - cy) / fy * z, z)``."""
     w = depth.shape[1]
     m = (count + step - 1) // step
     idx = np.empty(m, dtype=np.int64)
@@ -179,16 +179,6 @@ def _valid_samples(
             _sample_region(depth, r0, h - r0, c0, w - c0, step, count, k.fx, k.fy, k.cx, k.cy)
         )
     return samples
-
-
-def _pixel_points(
-    depth: np.ndarray, intrinsics: Intrinsics, rows: np.ndarray, cols: np.ndarray
-) -> np.ndarray:
-    """The camera-frame points ``(N, 3)`` (float64) of the pixels ``(rows, cols)``."""
-    z = depth[rows, cols].astype(np.float64)
-    x = (cols - intrinsics.cx) / intrinsics.fx * z
-    y = (rows - intrinsics.cy) / intrinsics.fy * z
-    return np.stack([x, y, z], axis=1)
 
 
 @nb.njit(cache=True, nogil=True, parallel=True)
@@ -253,8 +243,8 @@ def _local_normals(depth, pixels, s, fx, fy, cx, cy, normal, min_dot):  # pragma
     ``pixels`` (those ``s`` pixels inside the image, with four valid neighbours),
     turned towards ``normal``, and only those within ``min_dot`` of it: the cross
     product of the steps between the points ``s`` pixels to either side along the
-    columns and along the rows, in :func:`_pixel_points`'s and ``np.cross``'s
-    arithmetic."""
+    columns and along the rows, the points deprojected as in :func:`_sample_region`
+    and crossed as by ``np.cross``."""
     h, w = depth.shape
     out = np.empty((pixels.shape[0], 3))
     m = 0
