@@ -287,20 +287,29 @@ def test_the_boundary_skips_its_proof_where_few_cells_are_open_or_the_support_is
     assert threshold(0.001 * stripes, known, footprint) == config.threshold
 
 
+_BIN_TOP = 0.02  # the bin's floor is this thick
+_BIN_WALLS = [
+    (-0.17, -0.155, -0.13, 0.13, 0.0, 0.14),
+    (0.155, 0.17, -0.13, 0.13, 0.0, 0.14),
+    (-0.17, 0.17, -0.13, -0.115, 0.0, 0.14),
+    (-0.17, 0.17, 0.115, 0.13, 0.0, 0.14),
+]
+
+
+def bin_scene() -> list[tuple[float, ...]]:
+    """A bin with a 2 cm thick floor and 12 cm walls on a table that shows around it,
+    and two boxes on its floor."""
+    floor = (-0.17, 0.17, -0.13, 0.13, 0.0, _BIN_TOP)
+    lift = np.array([0, 0, 0, 0, _BIN_TOP, _BIN_TOP])
+    return [TABLE, floor, *_BIN_WALLS, tuple(np.array(LOW) + lift),
+            tuple(np.array((0.06, 0.12, 0.03, 0.07, 0.0, 0.04)) + lift)]  # fmt: skip
+
+
 def test_bin_walls_are_outside_the_workspace_and_grasps_are_inside():
-    """A bin with a 2 cm thick floor and 12 cm walls on a table that shows around it:
-    the support is the bin's floor, the walls and the table are not in the workspace."""
-    top, wall_h = 0.02, 0.14
-    walls = [
-        (-0.17, -0.155, -0.13, 0.13, 0.0, wall_h),
-        (0.155, 0.17, -0.13, 0.13, 0.0, wall_h),
-        (-0.17, 0.17, -0.13, -0.115, 0.0, wall_h),
-        (-0.17, 0.17, 0.115, 0.13, 0.0, wall_h),
-    ]
-    floor = (-0.17, 0.17, -0.13, 0.13, 0.0, top)
-    lift = np.array([0, 0, 0, 0, top, top])
-    boxes = [TABLE, floor, *walls, tuple(np.array(LOW) + lift),
-             tuple(np.array((0.06, 0.12, 0.03, 0.07, 0.0, 0.04)) + lift)]  # fmt: skip
+    """The support is the bin's floor, the walls and the table are not in the
+    workspace."""
+    top, walls = _BIN_TOP, _BIN_WALLS
+    boxes = bin_scene()
     pose = look_down(math.radians(8))
     det = detect(render(boxes, pose), INTR, cam_to_base=pose)
     assert det.support.model == "plane"
@@ -317,6 +326,39 @@ def test_bin_walls_are_outside_the_workspace_and_grasps_are_inside():
     for g in det.grasps:
         x, y = g.position_base_m[:2]
         assert abs(x) < 0.15 and abs(y) < 0.11
+
+
+def test_only_cells_near_the_objects_are_scored_and_the_grasps_are_those_of_all(
+    monkeypatch,
+):
+    """In the bin, the walls' and the floor's cells farther than the score's radius from
+    every object score 0, the objects' own boundary is there, and the grasps are those
+    found when every cell is scored."""
+    pose = look_down(math.radians(8))
+    depth = render(bin_scene(), pose)
+    det = detect(depth, INTR, cam_to_base=pose)
+    hm, cell = det.heightmap, det.heightmap.cell_m
+    reach = math.ceil(DetectorConfig().boundary.radius_m / cell)
+    objects = hm.known & (hm.height_m > 0.01) & hm.workspace
+    far = cv2.distanceTransform((~objects).astype(np.uint8), cv2.DIST_C, 3) > reach
+    assert far.any() and not det.boundary_score[far].any()
+    # The walls stand higher than anything in the bin: their rims were boundary before.
+    walls = hm.known & (hm.height_m > 0.1)
+    assert walls.any() and not det.boundary[walls].any()
+    assert det.boundary[~far].sum() > 100  # the two boxes' outlines
+    monkeypatch.setattr(
+        "skelgrasp.detector._near_objects", lambda fp, kernel: np.ones(fp.shape, dtype=bool)
+    )
+    every = detect(depth, INTR, cam_to_base=pose)
+    assert every.boundary[walls].any()
+    assert [g.to_dict() for g in every.grasps] == [g.to_dict() for g in det.grasps]
+
+
+def test_a_table_with_nothing_on_it_has_no_boundary_and_no_grasp():
+    pose = look_down(math.radians(5))
+    det = detect(render([TABLE], pose), INTR)
+    assert not det.boundary.any() and not det.grasps
+    assert det.reason == "nothing stands above the support in the workspace"
 
 
 def test_table_edge_with_the_floor_beyond_gives_objects_on_the_table_only():

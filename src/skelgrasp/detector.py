@@ -381,9 +381,8 @@ def _detect_on_support(
         job = run_beside(_footprint_branch, hm, depth_g, footprint, config, color, branch)
     with timer.stage("boundary"):
         reach = int(np.ceil(config.boundary.radius_m / cell))
-        # Only the workspace and a disc around it can hold an object's boundary.
         kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (2 * reach + 1, 2 * reach + 1))
-        near = cv2.dilate(hm.workspace.astype(np.uint8), kernel).astype(bool)
+        near = _near_objects(footprint, kernel)
         prune = _pruning_threshold(
             hm.height_m, hm.known, footprint, near, kernel, config.boundary, cell
         )
@@ -505,6 +504,17 @@ def _pruning_threshold(
     if np.count_nonzero(steps > spread / 2) > _MAX_ROUGH_SHARE * steps.size:
         return None
     return config.threshold
+
+
+def _near_objects(footprint: np.ndarray, kernel: np.ndarray) -> np.ndarray:
+    """The cells to score: those with a footprint cell in their ``kernel`` (a square
+    that holds the score's disc).
+
+    Objects are what rises above the support in the workspace, so only such a cell can
+    lie on an object's boundary. The others score 0: the support's noise, a bin's walls
+    and the workspace's edge are not objects, and the walk does not run over them.
+    """
+    return cv2.dilate(np.ascontiguousarray(footprint).view(np.uint8), kernel).view(bool)
 
 
 class _Split(NamedTuple):
