@@ -342,7 +342,7 @@ def test_only_cells_near_the_objects_are_scored_and_the_grasps_are_those_of_all(
     objects = hm.known & (hm.height_m > 0.01) & hm.workspace
     far = cv2.distanceTransform((~objects).astype(np.uint8), cv2.DIST_C, 3) > reach
     assert far.any() and not det.boundary_score[far].any()
-    # The walls stand higher than anything in the bin: their rims were boundary before.
+    # The walls stand higher than anything in the bin; scored, their rims are boundary.
     walls = hm.known & (hm.height_m > 0.1)
     assert walls.any() and not det.boundary[walls].any()
     assert det.boundary[~far].sum() > 100  # the two boxes' outlines
