@@ -178,3 +178,30 @@ def test_hand_body_options_reach_the_detector():
         _build_parser().parse_args(["detect", "--depth", "d.npy", "--no-palm-check"])
     )
     assert not off.selection.palm_check
+
+
+@pytest.mark.parametrize("command", [["detect", "--depth", "d.npy"], ["demo"]])
+def test_set_changes_any_field_on_the_detector_commands(command):
+    from skelgrasp.cli.app import _build_parser
+    from skelgrasp.options import config_from_args
+
+    argv = [*command, "--radius-m", "0.03", "--set", "boundary.radius_m=0.015",
+            "--set", "edges.color=false", "--set", "plan.workspace_box=-0.2,0.2,-0.1,0.1,0,0.3",
+            "--set", "plan.table_z_m=none"]  # fmt: skip
+    config = config_from_args(_build_parser().parse_args(argv))
+    assert config.boundary.radius_m == 0.015  # --set has the last word
+    assert config.edges.color is False and config.plan.table_z_m is None
+    assert config.plan.workspace_box == (-0.2, 0.2, -0.1, 0.1, 0.0, 0.3)
+
+
+def test_set_on_detect_changes_the_detection(files, tmp_path, capsys):
+    base = ["detect", "--depth", str(files / "depth.npy"), "--intrinsics", str(files / "cam.json")]
+    assert main([*base, "--json", str(tmp_path / "a.json")]) == 0
+    assert main([*base, "--set", "gripper.max_opening_m=0.05",
+                 "--json", str(tmp_path / "b.json")]) == 0  # fmt: skip
+    a, b = (json.loads((tmp_path / n).read_text()) for n in ("a.json", "b.json"))
+    assert a["grasps"] and b["grasps"] != a["grasps"]
+    assert all(g["opening_m"] <= 0.05 for g in b["grasps"])
+    assert main([*base, "--set", "boundary.bogus=1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith("error: unknown detector setting") and "bogus" in err[-1]

@@ -70,22 +70,33 @@ _MOST_LENGTH_M = 10.0  # any other length (a cell, a gripper and its table fit i
 
 def parse_setting(text: str) -> tuple[str, Any]:
     """Parse ``GROUP.FIELD=VALUE`` (as the CLIs' ``--set`` takes it) into the keyword
-    ``GROUP__FIELD`` of :meth:`DetectorConfig.with_options` and a bool, int, float or str."""
+    ``GROUP__FIELD`` of :meth:`DetectorConfig.with_options` and its value (see
+    :func:`_setting_value`)."""
     key, sep, raw = text.partition("=")
     if not sep or not key:
         raise InputError(f"expected GROUP.FIELD=VALUE, got {text!r}")
-    value: Any
+    return key.replace(".", "__"), _setting_value(raw)
+
+
+def _setting_value(raw: str) -> Any:
+    """``true``/``false``, ``none``, an int, a float, numbers separated by commas (a
+    tuple, as ``plan.workspace_box`` takes), else the text itself."""
     if raw.lower() in ("true", "false"):
-        value = raw.lower() == "true"
-    else:
+        return raw.lower() == "true"
+    if raw.lower() in ("none", "null"):
+        return None
+    if "," in raw:
+        parts = [_setting_value(p.strip()) for p in raw.split(",")]
+        if all(isinstance(p, (int, float)) and not isinstance(p, bool) for p in parts):
+            return tuple(float(p) for p in parts)
+        return raw
+    try:
+        return int(raw)
+    except ValueError:
         try:
-            value = int(raw)
+            return float(raw)
         except ValueError:
-            try:
-                value = float(raw)
-            except ValueError:
-                value = raw
-    return key.replace(".", "__"), value
+            return raw
 
 
 @dataclass(frozen=True)

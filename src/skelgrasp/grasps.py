@@ -147,10 +147,26 @@ def base_pose(g: Grasp) -> TriedGrasp:
     return g.position_base_m, float(g.yaw_base_rad)
 
 
+def _in_the_base(
+    pose_cam: np.ndarray, cam_to_base: np.ndarray | None, *, approach: bool
+) -> dict[str, Any]:
+    """A grasp's ``*_base`` fields (none without ``cam_to_base``); ``approach``: also the
+    approach direction (the support path's grasps approach along the support's normal)."""
+    if cam_to_base is None:
+        return {}
+    pose_base = cam_to_base @ pose_cam
+    fields: dict[str, Any] = {
+        "pose_base": pose_base,
+        "position_base_m": pose_base[:3, 3].copy(),
+        "yaw_base_rad": math.atan2(pose_base[1, 0], pose_base[0, 0]),
+    }
+    if approach:
+        fields["approach_base"] = pose_base[:3, 2].copy()
+    return fields
+
 
 def _deproject(u: float, v: float, z: float, intr: Intrinsics) -> np.ndarray:
     return np.array([(u - intr.cx) / intr.fx * z, (v - intr.cy) / intr.fy * z, z])
-
 
 
 def make_grasp(
@@ -169,14 +185,7 @@ def make_grasp(
     closing = (ahead - position) / np.linalg.norm(ahead - position)
     approach = np.array([0.0, 0.0, 1.0])
     pose_cam = gripper_pose(position, closing, approach)
-    extra: dict[str, object] = {}
-    if cam_to_base is not None:
-        pose_base = cam_to_base @ pose_cam
-        extra = {
-            "pose_base": pose_base,
-            "position_base_m": pose_base[:3, 3].copy(),
-            "yaw_base_rad": float(np.arctan2(pose_base[1, 0], pose_base[0, 0])),
-        }
+    extra = _in_the_base(pose_cam, cam_to_base, approach=False)
     return Grasp(
         u_px=u,
         v_px=v,
@@ -196,7 +205,6 @@ def make_grasp(
         ranking=ranking,
         **extra,  # type: ignore[arg-type]
     )
-
 
 
 def make_grasp_on_support(
@@ -248,15 +256,7 @@ def make_grasp_on_support(
     (u5, v5), (u6, v6) = pixel(0.0, half_b), pixel(0.0, -half_b)
     angle = math.atan2(v1 - v2, u1 - u2)
     angle = (angle + math.pi / 2) % math.pi - math.pi / 2  # [-pi/2, pi/2)
-    extra: dict[str, object] = {}
-    if cam_to_base is not None:
-        pose_base = cam_to_base @ pose_cam
-        extra = {
-            "pose_base": pose_base,
-            "position_base_m": pose_base[:3, 3].copy(),
-            "yaw_base_rad": math.atan2(pose_base[1, 0], pose_base[0, 0]),
-            "approach_base": pose_base[:3, 2].copy(),
-        }
+    extra = _in_the_base(pose_cam, cam_to_base, approach=True)
     return Grasp(
         u_px=centre_uv[0],
         v_px=centre_uv[1],
@@ -279,7 +279,6 @@ def make_grasp_on_support(
         ranking=ranking,
         **extra,  # type: ignore[arg-type]
     )
-
 
 
 def grasps_of(

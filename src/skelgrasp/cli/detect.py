@@ -23,7 +23,6 @@ def add_demo_arguments(p: argparse.ArgumentParser) -> None:
     add_detector_options(p)
 
 
-
 def add_detect_arguments(p: argparse.ArgumentParser) -> None:
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--depth", type=Path, help="depth image: .png (16-bit), .npy, .tiff, .pcd")

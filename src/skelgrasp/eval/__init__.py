@@ -1,4 +1,4 @@
-"""Evaluation on real sensor data (issue 5).
+"""Evaluation on real sensor data.
 
 * :mod:`~skelgrasp.eval.metrics`: the Cornell rectangle metric (angle < 30 deg, IoU > 0.25);
 * :mod:`~skelgrasp.eval.cornell`: Cornell layout, loaders and the top-1 evaluation;

@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from ..core.errors import InputError
-from ..options import add_ranking_options, ranking_changes
+from ..options import add_ranking_options, add_set_option, ranking_changes, settings_changes
 from ..options import positive_float as _positive
 
 __all__ = ["add_arguments", "run"]
@@ -34,15 +34,6 @@ def _ids(text: str) -> list[int]:
     return out
 
 
-def _setting(text: str) -> tuple[str, Any]:
-    from ..config import parse_setting
-
-    try:
-        return parse_setting(text)
-    except InputError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
-
-
 def _detector_options(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("detector")
     g.add_argument("--strategy", choices=_STRATEGIES, default="skeleton")
@@ -52,16 +43,8 @@ def _detector_options(p: argparse.ArgumentParser) -> None:
         choices=("support", "camera"),
         help="plan on a height map of the support (default), or in the image",
     )
-    g.add_argument(
-        "--set",
-        dest="settings",
-        type=_setting,
-        action="append",
-        default=[],
-        metavar="GROUP.FIELD=VALUE",
-        help="change one DetectorConfig field, e.g. boundary.radius_m=0.015 (repeatable)",
-    )
     add_ranking_options(g)
+    add_set_option(g)
 
 
 def _output_options(p: argparse.ArgumentParser, default_out: str) -> None:
@@ -110,7 +93,7 @@ def _config(args: argparse.Namespace) -> Any:
     from ..config import DetectorConfig
 
     base = DetectorConfig.paper(args.strategy) if args.paper else DetectorConfig(args.strategy)
-    settings = dict(args.settings)
+    settings = settings_changes(args)
     if args.plan_in is not None:
         settings["plan_in"] = args.plan_in
     settings.update(ranking_changes(args))
@@ -165,7 +148,7 @@ def _run_cornell(args: argparse.Namespace) -> int:
         "intrinsics": intr.to_dict(),
         "length": args.length,
         "paper": bool(args.paper),
-        "settings": {k: v for k, v in args.settings},
+        "settings": settings_changes(args),
     }
     wanted = {"command": "cornell", "dir": str(args.dir.resolve()), "source": args.source,
               "samples": [s.sample_id for s in samples], "config": config.to_dict(),
@@ -227,7 +210,7 @@ def _run_frames(args: argparse.Namespace) -> int:
     intr = load_intrinsics(args.intrinsics)
     frames = find_frames(args.dir)
     extra = {"intrinsics": intr.to_dict(), "paper": bool(args.paper),
-             "settings": {k: v for k, v in args.settings}}  # fmt: skip
+             "settings": settings_changes(args)}  # fmt: skip
     wanted = {"command": "frames", "dir": str(args.dir.resolve()), "depth_scale": args.depth_scale,
               "frames": [f.name for f in frames], "stages": bool(args.stages),
               "config": config.to_dict(), **extra}  # fmt: skip

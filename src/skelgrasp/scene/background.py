@@ -120,7 +120,6 @@ def height_above_background(depth: np.ndarray, window_px: int) -> np.ndarray:
     return np.where(valid & (smooth > 0), background - smooth, 0.0).astype(np.float32)
 
 
-
 def support_height(
     depth: np.ndarray,
     points_cam: np.ndarray,

@@ -20,18 +20,8 @@ from .plane import _best_level, _frame_from_plane, _on_patch, _refit_on_patch
 __all__: list[str] = []
 
 
-
-_WALL_MIN_M = 0.03  # a bin's wall rises at least this far above its floor
-
-
 _WALL_MIN_M = 0.03  # a bin's wall rises at least this far above its floor
 _WALL_RING_M = 0.04  # and stands within this of the floor's edge
-
-
-_WALL_RING_M = 0.04  # and stands within this of the floor's edge
-_BIN_CELL_M = 0.01  # grid of the wall test
-
-
 _BIN_CELL_M = 0.01  # grid of the wall test
 _BIN_MAX_M = 3.0  # larger floors are not a bin's
 
@@ -40,7 +30,6 @@ _PATCH_GAP_M = 0.05  # pieces of the support closer than this (along x or y) are
 
 
 _DIP_MAX_FRACTION = 0.05  # a floor's outline holds at most this many points below it
-
 
 
 def _bin_floor(
@@ -68,7 +57,6 @@ def _bin_floor(
     return (n2, d2, on2) if _walls_around(view, n2, d2, support.inlier_m) else None
 
 
-
 def _walls_around(sample: np.ndarray, normal: np.ndarray, offset: float, inlier_m: float) -> bool:
     """Whether walls surround a plane's inliers: on most sides, sampled points within
     ``_WALL_RING_M`` outside their convex hull stand ``_WALL_MIN_M`` above the plane. A
@@ -92,7 +80,6 @@ def _walls_around(sample: np.ndarray, normal: np.ndarray, offset: float, inlier_
     sides = _walled_sides(local, on, cx, cy, hull, grown, -2 * inlier_m, _WALL_MIN_M,
                           _DIP_MAX_FRACTION)  # fmt: skip
     return sides >= 6
-
 
 
 @nb.njit(cache=True, nogil=True)
@@ -123,7 +110,6 @@ def _floor_grid(local, on, margin, cell, largest):  # pragma: no cover
         cx[k] = np.int64(np.floor((local[near[k], 0] - lo0) / cell))
         cy[k] = np.int64(np.floor((local[near[k], 1] - lo1) / cell))
     return near, cx, cy
-
 
 
 @nb.njit(cache=True, nogil=True)

@@ -36,7 +36,6 @@ __all__ = ["TOP_M", "HeightMap", "build_heightmap", "grid_frame", "hidden_height
 TOP_M = 10.0
 
 
-
 @dataclass(frozen=True, eq=False)
 class HeightMap:
     """An orthographic height map over the support, in the support frame.
@@ -171,9 +170,7 @@ class HeightMap:
         }
 
 
-
 _GRID_PARTS = 2  # bands of image rows gridded in parallel, then merged in order
-
 
 
 @nb.njit(cache=True, nogil=True, parallel=True)
@@ -245,7 +242,6 @@ def _grid_points(
     )
 
 
-
 @nb.njit(cache=True, nogil=True)
 def _fill_pinholes(height, known):  # pragma: no cover
     """Unknown cells between two seen cells (left and right, above and below, or across
@@ -277,7 +273,6 @@ def _fill_pinholes(height, known):  # pragma: no cover
                 out_h[i, j] = top
                 out_k[i, j] = True
     return out_h, out_k
-
 
 
 @nb.njit(cache=True, nogil=True, parallel=True)
@@ -314,7 +309,6 @@ def _hidden_heights(height, known, cam_u, cam_v, cam_h, top, max_steps):  # prag
     return out
 
 
-
 def hidden_heights(
     height_m: np.ndarray,
     known: np.ndarray,
@@ -341,7 +335,6 @@ def hidden_heights(
     return _hidden_heights(height_m, known, float(u), float(v), float(cam_h), top, steps)
 
 
-
 def _grid_extent(
     lo: np.ndarray, hi: np.ndarray, margin_m: float, cell_m: float, max_cells: int
 ) -> tuple[float, float, int, int]:
@@ -359,23 +352,12 @@ def _grid_extent(
     return float(lo[0]), float(hi[1]), max(rows, 1), max(cols, 1)
 
 
-
-_MAX_CELLS = 4_000_000
-
-
 _MAX_CELLS = 4_000_000
 # A grid far larger than the view's pixels is a view the plane does not describe (a few
 # points spread wide): it would hold almost nothing but unknown cells.
 _CELLS_PER_PIXEL = 16
-
-
-_CELLS_PER_PIXEL = 16
-_HIDDEN_REACH_M = 0.3  # a line of sight is followed this far towards the camera
-
-
 _HIDDEN_REACH_M = 0.3  # a line of sight is followed this far towards the camera
 _MIN_CELLS = 250_000
-
 
 
 def grid_frame(

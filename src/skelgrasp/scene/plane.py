@@ -19,7 +19,6 @@ from ..core.columns import column_mean
 __all__ = ["ransac_plane"]
 
 
-
 @nb.njit(cache=True, nogil=True)
 def _sample_region(depth, r0, r1, c0, c1, step, count, fx, fy, cx, cy):  # pragma: no cover
     """Every ``step``-th of the ``count`` valid pixels of ``depth[r0:r1, c0:c1]``, in
@@ -48,7 +47,6 @@ def _sample_region(depth, r0, r1, c0, c1, step, count, fx, fy, cx, cy):  # pragm
     return points, idx
 
 
-
 def _valid_samples(
     depth: np.ndarray, intrinsics: Intrinsics, n: int, regions: tuple[float, ...]
 ) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -71,7 +69,6 @@ def _valid_samples(
     return samples
 
 
-
 @nb.njit(cache=True, nogil=True, parallel=True)
 def _msac_costs(points, normals, offsets, t2):  # pragma: no cover
     """Sum over ``points`` of min(distance², t2) to each plane ``normals . p = offsets``,
@@ -85,7 +82,6 @@ def _msac_costs(points, normals, offsets, t2):  # pragma: no cover
             total += min(e * e, t2)
         cost[h] = total
     return cost
-
 
 
 def ransac_plane(
@@ -124,25 +120,11 @@ def ransac_plane(
     return normal, offset, np.abs(sample @ normal + offset) <= config.inlier_m
 
 
-
-_NORMAL_STEP_PX = 6  # pixel step of the local normals
-
-
 _NORMAL_STEP_PX = 6  # pixel step of the local normals
 _NORMAL_PIXELS = 1000  # about this many of them, evenly spaced
-
-
-_NORMAL_PIXELS = 1000  # about this many of them, evenly spaced
 _NORMAL_CONE_RAD = np.radians(30.0)  # local normals this far from the plane's are dropped
-
-
-_NORMAL_CONE_RAD = np.radians(30.0)  # local normals this far from the plane's are dropped
-_LEVEL_PEAKS = 8  # levels tried along the normal: the most populated bins
-
-
 _LEVEL_PEAKS = 8  # levels tried along the normal: the most populated bins
 _BRIDGE_RAD = np.radians(1.0)  # a plane this far from its inliers' surface normal bridges two
-
 
 
 @nb.njit(cache=True, nogil=True)
@@ -185,7 +167,6 @@ def _local_normals(depth, pixels, s, fx, fy, cx, cy, normal, min_dot):  # pragma
     return out[:m]
 
 
-
 def _surface_normal(
     depth: np.ndarray, intrinsics: Intrinsics, pixels: np.ndarray, normal: np.ndarray
 ) -> np.ndarray:
@@ -210,7 +191,6 @@ def _surface_normal(
     # The median of each component: robust to the normals of edges and corners.
     middle = np.array([np.median(local[:, k]) for k in range(3)])
     return middle / np.linalg.norm(middle)
-
 
 
 def _best_level(
@@ -244,7 +224,6 @@ def _best_level(
     return -level, np.abs(along - level) <= band
 
 
-
 def _most_populated(bins: np.ndarray, k: int) -> np.ndarray:
     """The ``k`` most populated of the bins ``bins (N,)`` (non-negative whole numbers as
     floats), in increasing order, ties to the lower bin, empty bins last: what
@@ -254,7 +233,6 @@ def _most_populated(bins: np.ndarray, k: int) -> np.ndarray:
     top = values[np.lexsort((values, -counts))[:k]]
     empty = (b for b in itertools.count() if not np.isin(b, values))
     return np.sort(np.concatenate([top, list(itertools.islice(empty, k - len(top)))]))
-
 
 
 def _refit_on_patch(
@@ -272,7 +250,6 @@ def _refit_on_patch(
     refit = vt[2] if vt[2][2] <= 0 else -vt[2]
     refit_offset = float(-refit @ centre)
     return refit, refit_offset, np.abs(points @ refit + refit_offset) <= config.inlier_m
-
 
 
 def _frame_from_plane(normal: np.ndarray, offset: float) -> np.ndarray:
@@ -310,18 +287,13 @@ def _on_patch(local: np.ndarray, on: np.ndarray) -> np.ndarray:
     return _patch_kernel(np.ascontiguousarray(local), on, _PATCH_CELL_M)
 
 
-
 # The patch test counts points per cell on a dense grid over the points' extent while it
 # holds at most this many cells per point (and at least the floor below, whatever the
 # sample): a view of a few points spread over kilometres would need a grid of billions
 # of cells. Beyond it the cells are counted on the sorted cell numbers: the same cells
 # and counts, in memory of the points' number.
 _PATCH_CELLS_PER_POINT = 64
-
-
-_PATCH_CELLS_PER_POINT = 64
 _PATCH_MIN_CELLS = 65_536
-
 
 
 @nb.njit(cache=True, nogil=True)

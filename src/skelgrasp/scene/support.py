@@ -48,9 +48,7 @@ if TYPE_CHECKING:
 __all__ = ["SUPPORT_MODELS", "Support", "find_support", "settle_support"]
 
 
-
 SUPPORT_MODELS = ("plane", "smooth", "given")
-
 
 
 @dataclass(frozen=True, eq=False)
@@ -113,7 +111,6 @@ class Support:
             "walled": bool(self.walled),
             "cam_to_support": np.round(self.cam_to_support, 6).tolist(),
         }
-
 
 
 def find_support(
@@ -197,7 +194,6 @@ def find_support(
     )
 
 
-
 def _smooth_support(height: np.ndarray, known: np.ndarray, plan: PlanConfig) -> np.ndarray:
     """A smooth support under everything: the grey opening of the height map over
     ``smooth_window_m`` (min filter, then max filter), on a 4x subsampled grid, without
@@ -219,9 +215,7 @@ def _smooth_support(height: np.ndarray, known: np.ndarray, plan: PlanConfig) -> 
     ).astype(np.float32)
 
 
-
 _SURFACE_STEP_M = 0.01  # neighbouring coarse cells this far apart lie on different surfaces
-
 
 
 def _below_the_support(coarse: np.ndarray, big: np.float32, kernel: np.ndarray) -> np.ndarray:
@@ -257,7 +251,6 @@ def _below_the_support(coarse: np.ndarray, big: np.float32, kernel: np.ndarray) 
     below = share[labels] > 0.5
     below[rim] = lower[rim]
     return below
-
 
 
 def settle_support(

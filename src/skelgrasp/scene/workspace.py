@@ -34,7 +34,6 @@ _BIN_MAX_M = 3.0  # larger floors are not a bin's
 _PATCH_GAP_M = 0.05  # pieces of the support closer than this (along x or y) are one
 
 
-
 def _view_edge(
     intrinsics: Intrinsics,
     support: Support,
@@ -84,14 +83,12 @@ def _view_edge(
     return edge.astype(bool)
 
 
-
 def _inside_walls(height: np.ndarray, known: np.ndarray) -> np.ndarray | None:
     """What a closed ring of walls (cells ``_WALL_MIN_M`` above the floor) encloses, or
     None when the walls do not close (a bin cut by the view)."""
     walls = known & (height > _WALL_MIN_M)
     inside = fill_holes(walls) & ~walls
     return inside if inside.sum() > 0.05 * known.sum() else None
-
 
 
 def _support_hull(
@@ -124,14 +121,12 @@ def _support_hull(
     return hull.astype(bool)
 
 
-
 def _shrink(mask: np.ndarray, cells: float) -> np.ndarray:
     k = int(round(cells))
     if k <= 0 or not mask.any():
         return mask
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * k + 1, 2 * k + 1))
     return cv2.erode(mask.astype(np.uint8), kernel, borderValue=0).astype(bool)
-
 
 
 def _box_extent(
@@ -144,7 +139,6 @@ def _box_extent(
         b2s = support.cam_to_support @ invert_transform(cam_to_base)
         corners = corners @ b2s[:3, :3].T + b2s[:3, 3]
     return column_min(corners[:, :2]), column_max(corners[:, :2])
-
 
 
 def _box_cells(
@@ -171,7 +165,6 @@ def _box_cells(
     bz0 = float(np.median(s2b[2, 0] * x + s2b[2, 1] * y + s2b[2, 3]))
     scale = s2b[2, 2] if abs(s2b[2, 2]) > 1e-6 else 1.0
     return inside, ((box[4] - bz0) / scale, (box[5] - bz0) / scale)
-
 
 
 def workspace_cells(
@@ -205,7 +198,6 @@ def workspace_cells(
     else:
         workspace = _shrink(hull, plan.wall_margin_m / plan.cell_m)
     return workspace, z_limits
-
 
 
 def check_workspace_mask(mask: object, shape: tuple[int, ...]) -> np.ndarray | None:

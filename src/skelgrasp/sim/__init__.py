@@ -1,4 +1,4 @@
-"""Simulated pick-and-place benchmark on MuJoCo (issue 3).
+"""Simulated pick-and-place benchmark on MuJoCo.
 
 A table, a tote, a top-down Kinect-like camera and a floating WSG-50-like hand. The
 detector sees a rendered depth frame and the hand runs the paper's motion cycle

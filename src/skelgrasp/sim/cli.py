@@ -9,6 +9,8 @@ import argparse
 from collections.abc import Callable
 from pathlib import Path
 
+from ..options import add_set_option, settings_changes
+
 __all__ = ["add_arguments", "main", "run"]
 
 
@@ -42,14 +44,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         choices=("support", "camera"),
         help="plan on the support's height map (the default) or in the camera image",
     )
-    parser.add_argument(
-        "--set",
-        dest="settings",
-        action="append",
-        default=[],
-        metavar="GROUP.FIELD=VALUE",
-        help="change one DetectorConfig field for every strategy (repeatable)",
-    )
+    add_set_option(parser)
     parser.add_argument(
         "--max-consecutive-failures",
         default=None,
@@ -92,9 +87,7 @@ def _out_folder(args: argparse.Namespace) -> Path:
 
 def _settings(args: argparse.Namespace) -> tuple[tuple[str, object], ...]:
     """The ``--set`` changes, ``--plan-in`` first when given."""
-    from ..config import parse_setting
-
-    settings = tuple(parse_setting(text) for text in args.settings)
+    settings = tuple(settings_changes(args).items())
     if args.plan_in is not None:
         settings = (("plan_in", args.plan_in), *settings)
     return settings

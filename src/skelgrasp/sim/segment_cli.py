@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import argparse
 
+from ..options import add_set_option
+
 __all__ = ["add_arguments", "main", "run"]
 
 
@@ -46,14 +48,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         choices=("support", "camera"),
         help="the base detector plans on the support (default) or the image",
     )
-    parser.add_argument(
-        "--set",
-        dest="settings",
-        action="append",
-        default=[],
-        metavar="GROUP.FIELD=VALUE",
-        help="change one DetectorConfig field of the base detector (repeatable)",
-    )
+    add_set_option(parser)
     parser.add_argument(
         "--variant",
         dest="variants",

@@ -1,4 +1,4 @@
-"""Stage 1: boundary score of every point (paper Sec. III-A 1, eq. (1)-(4)).
+"""Stage 1, boundary: the score of every point (paper Sec. III-A 1, eq. (1)-(4)).
 
 For a point p with neighbours n_1..n_k within ``radius_m``, the paper averages the dot
 product of each unit direction unit(n_j - p) with their normalized sum R̂. Since
@@ -949,17 +949,12 @@ _PROBE_ROWS = 4
 _PROBE_MIN_CLEARED = 0.3
 
 
-
 # Proving cells below the threshold pays where at least this share of the cells to score
 # is open (seen, off the footprint) ...
-_MIN_OPEN_SHARE = 0.4
-
-
 _MIN_OPEN_SHARE = 0.4
 # ... and at most this share of neighbouring cells differ by over half the flat bound's
 # spread: beyond it only the noise bound clears cells, at about what scoring them costs.
 _MAX_ROUGH_SHARE = 0.3
-
 
 
 def pruning_threshold(
@@ -991,7 +986,6 @@ def pruning_threshold(
     if np.count_nonzero(steps > spread / 2) > _MAX_ROUGH_SHARE * steps.size:
         return None
     return config.threshold
-
 
 
 def cells_near_objects(footprint: np.ndarray, kernel: np.ndarray) -> np.ndarray:

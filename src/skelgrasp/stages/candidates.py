@@ -1,4 +1,5 @@
-"""Stage 3: grasp candidates in the image (paper Sec. III-C, IV-E 2).
+"""Stage 7, candidates: grasp rectangles along the skeleton, or the baselines' (paper
+Sec. III-C, IV-E 2).
 
 Each candidate is a centre ``(u, v)`` in pixels and the closing angle ``angle_rad`` of the
 gripper in the image: the angle of the closing direction from the +u axis (right) towards
@@ -309,7 +310,6 @@ def _axis_points(region, mu, mv, cos_a, sin_a, step, n):  # pragma: no cover
     return out[:m]
 
 
-
 def strategy_candidates(
     config: DetectorConfig, region: np.ndarray, skeleton: np.ndarray, centroid: tuple[float, float]
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -326,7 +326,6 @@ def strategy_candidates(
         "pca": lambda: pca_candidates(region, config.candidates),
     }
     return makers[config.strategy]()
-
 
 
 def every_angle_candidates(

@@ -1,4 +1,4 @@
-"""Stage 1b: removal of false boundary points (ours; not in the paper).
+"""Stage 2, cleanup: false boundary points removed (ours; not in the paper).
 
 The raw score (eq. 4) is high wherever a point's neighbourhood is one-sided. Depth noise
 lifts single pixels out of flat surfaces; their near neighbours then all lie on one side,

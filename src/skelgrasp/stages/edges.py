@@ -1,4 +1,5 @@
-"""Crease and colour edges that separate touching objects (ours; not in the paper).
+"""Stage 3, edges: crease and colour edges that separate touching objects (ours; not in
+the paper).
 
 The paper's boundary score (eq. 1-4) marks depth steps. Two objects that touch at about
 the same height have none between them, so one closed loop surrounds both and the

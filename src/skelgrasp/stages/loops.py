@@ -1,4 +1,4 @@
-"""Stage 1c: closed loops of boundary points (paper Sec. III-A 2).
+"""Stage 4, loops: closed loops of boundary points (paper Sec. III-A 2).
 
 The paper walks from the boundary point nearest the camera to its nearest neighbour,
 removes visited points, backtracks at dead ends, and stops when the walk returns to its

@@ -1,4 +1,5 @@
-"""Stage 4, the choice: which valid candidate of an object wins (ours).
+"""Stage 9, ranking: which valid candidate of an object wins (ours; the paper takes the
+one nearest the centroid).
 
 The paper takes the valid candidate nearest the region's centroid (Sec. III-D). That
 is no measure of holding: on an L, T or U shape the valid candidate nearest the
@@ -426,10 +427,8 @@ def ranking_record(terms: RankingTerms, i: int, method: str) -> dict[str, Any]:
     }
 
 
-
 # Builds candidate i of an object as a grasp, with its ranking record.
 GraspMaker = Callable[[ObjectRegion, int, "dict[str, Any] | None"], Grasp]
-
 
 
 def best_grasps(
@@ -450,12 +449,10 @@ def best_grasps(
     return [grasps[i] for i in keep]
 
 
-
 def ranked_candidates(obj: ObjectRegion, config: DetectorConfig) -> np.ndarray:
     """Indices of an object's valid candidates, best first, by ``config.ranking``."""
     weight = config.selection.opening_weight
     return rank_order(obj.candidates, obj.ranking, opening_weight=weight, config=config.ranking)
-
 
 
 def ranked_grasp(

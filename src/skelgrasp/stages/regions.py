@@ -1,4 +1,5 @@
-"""Stage 2: object region, centroid (paper Sec. III-A 3, III-B 1, IV-D ii).
+"""Stage 5, regions: each loop's object region, its centroid, and which regions are
+objects (paper Sec. III-A 3, III-B 1, IV-D ii).
 
 * ``flood`` (the paper): draw the loop, flood-fill from the mean loop pixel, and invert the
   mask when it covers more than half the image. A seed that falls outside a non-convex
@@ -120,9 +121,7 @@ def region_centroid(region: np.ndarray) -> tuple[float, float]:
     return m["m10"] / m["m00"], m["m01"] / m["m00"]
 
 
-
 EDGE_BAND_CELLS = 3  # a rim loop runs this far inside its object's edge, at most
-
 
 
 def reach_the_edges(
@@ -155,14 +154,12 @@ def reach_the_edges(
     return out
 
 
-
 def inside_grid(shape: tuple[int, int], reach: int) -> np.ndarray:
     """Cells whose score disc lies wholly in the grid (the others lack neighbours)."""
     rows, cols = shape
     inside = np.zeros(shape, dtype=bool)
     inside[reach : rows - reach, reach : cols - reach] = True
     return inside
-
 
 
 def components_touching(mask: np.ndarray, seeds: np.ndarray) -> np.ndarray | None:
@@ -174,9 +171,7 @@ def components_touching(mask: np.ndarray, seeds: np.ndarray) -> np.ndarray | Non
     return np.isin(labels, touching[touching > 0])
 
 
-
 Window = tuple[slice, slice]
-
 
 
 def accept_regions(
@@ -226,7 +221,6 @@ def accept_regions(
         taken[win] |= part
         accepted.append((loop, region, win))
     return accepted
-
 
 
 def _touches_border(region: np.ndarray, border_px: int) -> bool:

@@ -1,4 +1,4 @@
-"""Stage 4: validity of each candidate and the final choice (paper Sec. III-D, IV-D v).
+"""Stage 8, selection: the validity of each candidate (paper Sec. III-D, IV-D v).
 
 A candidate's rectangle lies along its closing direction. Sampled on a one-pixel grid it
 splits into the object part and two finger regions. A candidate is valid when
@@ -748,7 +748,6 @@ def _test_rectangles(
 
 # The same kernel on one thread (``prange`` runs as ``range``).
 _test_rectangles_serial = nb.njit(cache=True, nogil=True)(_test_rectangles.py_func)
-
 
 
 def joined_candidates(first: CandidateSet, second: CandidateSet) -> CandidateSet:

@@ -1,4 +1,4 @@
-"""Stage 2b: skeleton of an object region (paper Sec. III-B 2, IV-D iii).
+"""Stage 6, skeleton: the skeleton of an object region (paper Sec. III-B 2, IV-D iii).
 
 * ``morphological``: the paper's skeleton from OpenCV erosion and opening with a 3x3 cross
   (Lantuéjoul's formula). It is not always connected and it is sensitive to noise.
