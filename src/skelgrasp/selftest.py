@@ -1325,7 +1325,7 @@ def run(args: argparse.Namespace) -> int:
             print(one.line(seed, wall=False))
     print(s.line(args.seed[0] if len(args.seed) == 1 else ",".join(map(str, args.seed))))
     if args.json is not None:
-        from .io.output import save_json
+        from .io.atomic import save_json
 
         def plain(summary: FuzzSummary) -> dict[str, Any]:
             doc = {k: v for k, v in summary.__dict__.items() if k not in ("failures", "seeds")}

@@ -680,7 +680,7 @@ def _run_compare(args: argparse.Namespace, frames: list[Frame], path: str) -> in
     env = _environment()
     print(f"environment: {env}")
     if args.json is not None:
-        from ..io.output import save_json
+        from ..io.atomic import save_json
 
         save_json(args.json, {"compare": args.compare, "path": path, "environment": env,
                               "frames": [{**asdict(r), "ratio": r.ratio} for r in rows]})
@@ -742,7 +742,7 @@ def run(args: argparse.Namespace) -> int:
             "cloud": cloud,
             "environment": env,
         }
-        from ..io.output import save_json
+        from ..io.atomic import save_json
 
         save_json(args.json, out)
     return 0

@@ -209,7 +209,7 @@ def run(args: argparse.Namespace) -> int:
     """``skelgrasp bench stability``: measure, write ``stability_<scenario>_<method>.json``,
     print a table."""
     from ..config import DetectorConfig
-    from ..io.output import save_json
+    from ..io.atomic import save_json
 
     if args.out.exists() and not args.out.is_dir():
         raise InputError(f"--out {str(args.out)!r} exists and is not a folder")

@@ -131,8 +131,8 @@ def _check_json(path: Path | None) -> None:
 
 
 def _run_cornell(args: argparse.Namespace) -> int:
+    from ..io.atomic import save_json
     from ..io.files import load_color
-    from ..io.output import save_json
     from ..io.viz import depth_to_bgr, save_png
     from .cornell import evaluate_sample, find_cornell_samples, load_cornell_depth, summary
     from .gallery import tile_grid
@@ -196,9 +196,9 @@ def _run_cornell(args: argparse.Namespace) -> int:
 
 
 def _run_frames(args: argparse.Namespace) -> int:
+    from ..io.atomic import save_json
     from ..io.files import load_color
     from ..io.intrinsics import load_intrinsics
-    from ..io.output import save_json
     from ..io.viz import depth_to_bgr, save_png, stages_image
     from .frames import evaluate_frame, find_frames, frames_summary, load_segmask
     from .report import frames_gallery, frames_tile, write_csv

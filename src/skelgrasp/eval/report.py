@@ -16,7 +16,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from ..io.output import write_atomic
+from ..io.atomic import write_atomic
 from .cornell import CornellResult
 from .frames import FrameResult
 from .gallery import CYAN, GREEN, RED, crop_box, draw_polygon, tile_grid

@@ -23,7 +23,7 @@ import cv2
 import numpy as np
 
 from ..core.errors import InputError
-from ..io.output import write_atomic
+from ..io.atomic import write_atomic
 
 __all__ = ["SampleStore", "StoredResult"]
 

@@ -4,6 +4,7 @@ ROS messages (:mod:`.messages`), frame sources and their loop (:mod:`.frames`,
 stages picture (:mod:`.viz`). The file loaders are also importable from here, as
 ``skelgrasp.io.load_depth`` and so on."""
 
+from .atomic import save_json, write_files
 from .files import (
     decode_image,
     fit_color,
@@ -14,7 +15,6 @@ from .files import (
     load_transform,
 )
 from .intrinsics import load_intrinsics
-from .output import save_json, write_files
 
 __all__ = [
     "decode_image",

@@ -20,7 +20,8 @@ import numpy as np
 
 from ..core.camera import Intrinsics
 from ..core.errors import InputError
-from .output import JsonLinesWriter, grasp_line, write_outputs
+from .atomic import JsonLinesWriter
+from .output import grasp_line, write_outputs
 
 if TYPE_CHECKING:
     from ..config import DetectorConfig

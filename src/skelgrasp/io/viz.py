@@ -27,7 +27,7 @@ import numpy as np
 from ..core.errors import InputError
 from ..result import Detection, rectangle_corners
 from ..stages.selection import REASONS
-from .output import write_atomic
+from .atomic import write_atomic
 
 __all__ = ["depth_to_bgr", "draw_grasp", "heightmap_to_bgr", "save_png", "stages_image"]
 

@@ -28,8 +28,8 @@ import numpy as np
 from .._version import __version__
 from ..core.camera import Intrinsics
 from ..core.errors import InputError
+from ..io.atomic import save_json, write_files
 from ..io.intrinsics import CameraFile, read_camera_file
-from ..io.output import save_json, write_files
 from .base import Arm
 from .cameras import ros_fresh_message, ros_message
 from .charuco import BoardSpec, board_pose

@@ -113,7 +113,7 @@ def run_board(args: argparse.Namespace) -> int:
     import cv2
 
     from ..core.errors import InputError
-    from ..io.output import write_files
+    from ..io.atomic import write_files
     from .charuco import board_image
 
     board = _board(args)

@@ -149,9 +149,9 @@ def _frame_files(args: argparse.Namespace, tmp: Path) -> tuple[Path, Path]:
 
 def run(args: argparse.Namespace) -> int:
     """Entry point of ``skelgrasp bench serve``; returns the exit code."""
+    from ..io.atomic import save_json
     from ..io.files import load_depth
     from ..io.intrinsics import load_intrinsics
-    from ..io.output import save_json
 
     try:
         import aiohttp  # noqa: F401

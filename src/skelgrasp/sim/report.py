@@ -9,7 +9,7 @@ from collections.abc import Iterable
 from pathlib import Path
 
 from ..eval.segmentation import summarize
-from ..io.output import write_atomic
+from ..io.atomic import write_atomic
 from .protocol import RoundResult
 
 __all__ = ["CSV_FIELDS", "segmentation_table", "write_report"]

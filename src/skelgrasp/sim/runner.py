@@ -24,7 +24,7 @@ from typing import Any
 
 from ..core.errors import InputError
 from ..eval.store import refuse_other_settings
-from ..io.output import write_atomic
+from ..io.atomic import write_atomic
 from .config import SCENARIOS, SimConfig
 from .protocol import ObjectSource, RoundResult
 

@@ -28,7 +28,7 @@ from .. import DetectorConfig, detect
 from ..config import parse_setting
 from ..core.errors import InputError
 from ..eval.segmentation import SegmentationConfig, score_segmentation
-from ..io.output import write_atomic
+from ..io.atomic import write_atomic
 from .config import SCENARIOS, SimConfig
 from .protocol import ObjectSource, build_round_scene, detector_config, noise_seed, with_workspace
 from .runner import STRATEGY_CHOICES, map_unordered, prepare_folder, progress_bar

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from ..eval.segmentation import summarize
-from ..io.output import write_atomic
+from ..io.atomic import write_atomic
 from .report import segmentation_table
 
 __all__ = ["SCENE_FIELDS", "load_scenes", "per_kind", "scene_name", "worst_scenes", "write_report"]
