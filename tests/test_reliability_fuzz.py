@@ -38,6 +38,13 @@ def test_fuzz_cases_end_in_a_result_or_a_clean_error(seed, index):
     assert outcome.status in ("result", "error"), outcome
 
 
+@pytest.mark.parametrize("index", [7549, 8873])
+def test_a_ros1_bag_failing_the_readers_integrity_assert_is_a_clean_error(index):
+    # Seed 105's damaged ROS 1 bags trip rosbags' ``assert`` on an index or chunk record.
+    outcome = run_case(105, index)
+    assert outcome.status == "error", outcome
+
+
 def test_fuzz_generator_is_deterministic():
     a, b = make_case(7, 123), make_case(7, 123)
     assert (a.kind, a.what) == (b.kind, b.what)

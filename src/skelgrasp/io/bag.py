@@ -104,13 +104,17 @@ def _bag_path(path: Path) -> Path:
 
 
 def _caught(errors: tuple[type[BaseException], ...]) -> tuple[type[BaseException], ...]:
-    """What the reader and the deserializer raise on corrupt data."""
+    """What the reader and the deserializer raise on corrupt data (rosbags checks some of
+    a ROS 1 bag's index and chunk records with ``assert``)."""
     return (
         *errors, OSError, EOFError, ValueError, KeyError, IndexError, sqlite3.Error, struct.error,
+        AssertionError,
     )  # fmt: skip
 
 
 def _one_line(exc: BaseException) -> str:
+    if isinstance(exc, AssertionError) and not str(exc):
+        return "an inconsistent record (the reader's integrity check failed)"
     detail = " ".join(str(exc).split()) or type(exc).__name__
     return detail if len(detail) <= 200 else detail[:200] + " ..."
 
