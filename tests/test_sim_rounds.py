@@ -166,6 +166,7 @@ class _StillScene:
         self.objects = [replace(protocol.builtin_object("box", np.random.default_rng(0)), kind=k)
                         for k in ("box", "cube")]  # fmt: skip
         self.bin = None
+        self.cam_to_world = CFG.camera.cam_to_world
 
     def active(self):
         return [0, 1]

@@ -8,10 +8,14 @@ from __future__ import annotations
 import argparse
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from ..options import add_set_option, settings_changes
 
-__all__ = ["add_arguments", "main", "run"]
+if TYPE_CHECKING:
+    from .config import CameraConfig, SceneConfig
+
+__all__ = ["add_arguments", "add_bin_arguments", "bin_configs", "main", "run"]
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -39,6 +43,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="all = skeleton, centroid and pca; paper = the literal paper method (default all)",
     )
     parser.add_argument("--seed", default="0", metavar="S", help="seed of the scenes (0)")
+    add_bin_arguments(parser)
     parser.add_argument(
         "--plan-in",
         choices=("support", "camera"),
@@ -57,6 +62,62 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default=None, metavar="DIR", help="output folder (required)")
     parser.add_argument("--resume", action="store_true", help="continue a run in --out")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def add_bin_arguments(parser: argparse.ArgumentParser) -> None:
+    """The dense bin's and the tilted camera's options (``--scenario bin``), which
+    ``bench sim`` and ``bench segment`` share (read by :func:`bin_configs`)."""
+    parser.add_argument(
+        "--layout",
+        default="pile",
+        metavar="pile|packed",
+        help="bin: the objects dropped as a pile, or standing upright side by side (pile)",
+    )
+    parser.add_argument(
+        "--flat-boxes",
+        default="0",
+        metavar="N",
+        help="bin: N thin boxes (15-30 cm, 1.5-4 cm high) on the floor, below the rest (0)",
+    )
+    parser.add_argument(
+        "--leaning",
+        default="0",
+        metavar="N",
+        help="bin: N long boxes or cylinders (30-40 cm) leaning from the floor on the rim (0)",
+    )
+    parser.add_argument(
+        "--camera-tilt-deg",
+        default="0",
+        metavar="A",
+        help="bin: tilt each round's camera by a seeded 0..A deg towards the bin (0, most 60)",
+    )
+
+
+def bin_configs(args: argparse.Namespace) -> tuple[SceneConfig, CameraConfig]:
+    """The simulator's ``(SceneConfig, CameraConfig)`` of :func:`add_bin_arguments`'s
+    options; raises InputError on a bad value."""
+    import math
+
+    from ..core.errors import InputError
+    from .config import BIN_LAYOUTS, MAX_CAMERA_TILT_RAD, CameraConfig, SceneConfig
+
+    if args.layout not in BIN_LAYOUTS:
+        raise InputError(f"--layout must be one of {', '.join(BIN_LAYOUTS)}, got {args.layout!r}")
+    try:
+        tilt_deg = float(args.camera_tilt_deg)
+    except ValueError:
+        raise InputError(
+            f"--camera-tilt-deg must be a number, got {args.camera_tilt_deg!r}"
+        ) from None
+    most = math.degrees(MAX_CAMERA_TILT_RAD)
+    if not 0 <= tilt_deg <= most:
+        raise InputError(f"--camera-tilt-deg must be within 0 and {most:g}, got {tilt_deg:g}")
+    scene = SceneConfig(
+        bin_layout=args.layout,
+        flat_boxes=_int(args, "flat_boxes", minimum=0),
+        leaning_objects=_int(args, "leaning", minimum=0),
+    )
+    return scene, CameraConfig(max_tilt_rad=math.radians(tilt_deg))
 
 
 def _int(args: argparse.Namespace, name: str, *, minimum: int) -> int:
@@ -160,11 +221,12 @@ def run(args: argparse.Namespace) -> int:
     from .runner import BenchSpec, run_benchmark
 
     settings = _settings(args)
+    scene, camera = bin_configs(args)
     urdfs, names = _urdfs(args.objects)
     spec = BenchSpec(
         args.scenario, args.objects, rounds, k, strategies, seed, urdfs,
         noise=not args.no_noise, settings=settings, urdf_names=names,
-        max_consecutive_failures=max_failures,
+        max_consecutive_failures=max_failures, scene=scene, camera=camera,
     )  # fmt: skip
     for s in strategies:
         detector_config(s, settings)  # an unknown field fails here, before any work

@@ -20,22 +20,33 @@ from ..core.errors import InputError
 from ..grasps import RetryRule
 
 __all__ = [
+    "BIN_LAYOUTS",
     "SCENARIOS",
+    "BinFillConfig",
     "CameraConfig",
     "HandConfig",
     "MotionConfig",
     "SceneConfig",
     "SimConfig",
+    "check_bin_options",
 ]
 
 SCENARIOS = ("isolated", "clutter", "bin")
+BIN_LAYOUTS = ("pile", "packed")
+
+# A tilt of the camera beyond this hides much of the bin's floor behind its walls.
+MAX_CAMERA_TILT_RAD = math.radians(60.0)
 
 
 @dataclass(frozen=True)
 class CameraConfig:
-    """The fixed top-down camera at the view pose (Kinect-like, paper Sec. IV).
+    """The top-down camera at the view pose (Kinect-like, paper Sec. IV).
 
     ``noise`` switches the Kinect noise model on (see :mod:`skelgrasp.sim.noise`).
+    ``max_tilt_rad`` (``bin`` scenario only): each round's camera is tilted by a seeded
+    angle drawn uniformly from ``[0, max_tilt_rad]`` about a seeded horizontal axis,
+    aimed at the point on the table below the bin's centre from ``height_m`` away
+    (:mod:`skelgrasp.sim.camera`); 0 keeps the straight camera of :attr:`cam_to_world`.
     """
 
     height_m: float = 0.8
@@ -46,9 +57,11 @@ class CameraConfig:
     baseline_m: float = 0.075
     disparity_step_px: float = 0.125
     edge_dropout: float = 0.5
+    max_tilt_rad: float = 0.0
 
     def __post_init__(self) -> None:
         positive_fields(self, "height_m", "width_px", "height_px", "focal_px", "baseline_m")
+        positive_fields(self, "max_tilt_rad", most=MAX_CAMERA_TILT_RAD, zero_ok=True)
 
     @property
     def intrinsics(self) -> Intrinsics:
@@ -67,8 +80,9 @@ class CameraConfig:
 
     @property
     def cam_to_world(self) -> np.ndarray:
-        """Optical frame (x right, y down, z forward) in the world: looking straight down,
-        image +u along world +x, image +v along world -y."""
+        """The straight camera's optical frame (x right, y down, z forward) in the world:
+        looking straight down, image +u along world +x, image +v along world -y. A round
+        with a tilted camera has its own pose (``SimScene.cam_to_world``)."""
         pose = np.diag([1.0, -1.0, -1.0, 1.0])
         pose[2, 3] = self.height_m
         return pose
@@ -167,6 +181,84 @@ class MotionConfig:
             raise InputError("held_rise_m must not exceed lift_height_m")
 
 
+def _check_range(obj: object, name: str) -> None:
+    lo, hi = getattr(obj, name)
+    if not (isinstance(lo, (int, float)) and isinstance(hi, (int, float)) and 0 < lo <= hi):
+        raise InputError(f"{name} must be (low, high) with 0 < low <= high, got {(lo, hi)!r}")
+
+
+@dataclass(frozen=True)
+class BinFillConfig:
+    """How the ``bin`` scenario fills its bin (:mod:`skelgrasp.sim.bin_fill`).
+
+    Attributes
+    ----------
+    drop_margin_m : float
+        A pile of more than ``SceneConfig.pile_radius_objects`` objects drops into an
+        ellipse of the pile's disc's area, shaped like the bin's floor and kept this far
+        from the walls (piles of up to that many drop into their disc, which fits).
+    wave_objects : int
+        A pile drops in waves of this many objects; before each wave after the first the
+        scene settles for ``wave_settle_s`` and the wave drops from above its top, so a
+        large pile is not dropped as one tower.
+    wall_gap_m : float
+        The gap packed objects, flat boxes and leaning objects keep to the walls (and
+        leaning objects to each other).
+    packed_gap_m, packed_jitter_m, packed_cell_m : float
+        ``packed`` layout: the gap between neighbouring objects' footprints, a random
+        extra gap up to ``packed_jitter_m``, and the cell of the floor's grid on which
+        the footprints are laid out.
+    flat_box_side_range_m, flat_box_height_range_m : (low, high)
+        Flat boxes: each side and the height are drawn from these, the sides then cut to
+        the box's cell of the floor.
+    flat_box_max_yaw_rad, flat_box_gap_m, flat_box_density_kg_m3 : float
+        Flat boxes: the largest yaw off the bin's axes, the gap between boxes (and to the
+        walls), and the density (a cardboard box).
+    leaning_length_range_m, leaning_thickness_range_m : (low, high)
+        Leaning objects: the length, and the side of a long box or diameter of a long
+        cylinder.
+    leaning_rim_fraction_range : (low, high)
+        Where the rim holds a leaning object, as a fraction of its length from its floor
+        end (above one half: the centre of mass lies inside the bin).
+    leaning_max_yaw_rad, leaning_density_kg_m3 : float
+        Leaning objects: the largest yaw off the wall's normal, and the density.
+    """
+
+    drop_margin_m: float = 0.03
+    wave_objects: int = 5
+    wave_settle_s: float = 0.5
+    wall_gap_m: float = 0.005
+    packed_gap_m: float = 0.004
+    packed_jitter_m: float = 0.006
+    packed_cell_m: float = 0.002
+    flat_box_side_range_m: tuple[float, float] = (0.15, 0.30)
+    flat_box_height_range_m: tuple[float, float] = (0.015, 0.04)
+    flat_box_max_yaw_rad: float = math.radians(10.0)
+    flat_box_gap_m: float = 0.01
+    flat_box_density_kg_m3: float = 150.0
+    leaning_length_range_m: tuple[float, float] = (0.30, 0.40)
+    leaning_thickness_range_m: tuple[float, float] = (0.03, 0.05)
+    leaning_rim_fraction_range: tuple[float, float] = (0.6, 0.85)
+    leaning_max_yaw_rad: float = math.radians(15.0)
+    leaning_density_kg_m3: float = 300.0
+
+    def __post_init__(self) -> None:
+        positive_fields(self, "wave_objects", "wave_settle_s", "packed_cell_m",
+                        "flat_box_density_kg_m3", "leaning_density_kg_m3")  # fmt: skip
+        positive_fields(self, "drop_margin_m", "wall_gap_m", "packed_gap_m",
+                        "packed_jitter_m", "flat_box_max_yaw_rad", "flat_box_gap_m",
+                        "leaning_max_yaw_rad", zero_ok=True)  # fmt: skip
+        for name in ("flat_box_side_range_m", "flat_box_height_range_m",
+                     "leaning_length_range_m", "leaning_thickness_range_m",
+                     "leaning_rim_fraction_range"):  # fmt: skip
+            _check_range(self, name)
+        if not 0.5 < self.leaning_rim_fraction_range[0] <= self.leaning_rim_fraction_range[1] < 1:
+            raise InputError(
+                "leaning_rim_fraction_range must lie within (0.5, 1), got "
+                f"{self.leaning_rim_fraction_range!r}"
+            )
+
+
 @dataclass(frozen=True)
 class SceneConfig:
     """Table, tote, the ``bin`` scenario's bin, and where objects are dropped.
@@ -188,7 +280,15 @@ class SceneConfig:
 
     A ``clutter`` or ``bin`` pile of K objects is dropped within ``pile_radius_m`` of a
     seeded centre when K <= ``pile_radius_objects``, and within
-    ``pile_radius_m * sqrt(K / pile_radius_objects)`` beyond: the same ground per object.
+    ``pile_radius_m * sqrt(K / pile_radius_objects)`` beyond: the same ground per object
+    (in a bin, an area of that size fitted to its floor: :class:`BinFillConfig`).
+
+    What fills the bin (``bin`` scenario only; :mod:`skelgrasp.sim.bin_fill`):
+    ``bin_layout`` is ``"pile"`` (the K objects dropped as a pile) or ``"packed"`` (the K
+    objects standing upright side by side in rows over the floor, random yaw, nearly
+    touching; those that do not fit are left out), ``flat_boxes`` thin boxes lie on the
+    floor below them, and ``leaning_objects`` long boxes or cylinders lean from the floor
+    on the rim. All of them are objects to clear; ``bin_fill`` holds their geometry.
     """
 
     table_half_m: tuple[float, float] = (1.0, 0.6)
@@ -207,12 +307,24 @@ class SceneConfig:
     bin_wall_thickness_m: float = 0.015
     bin_floor_thickness_m: float = 0.01
     wall_grasp_tolerance_m: float = 0.015
+    bin_layout: str = "pile"
+    flat_boxes: int = 0
+    leaning_objects: int = 0
+    bin_fill: BinFillConfig = field(default_factory=BinFillConfig)
 
     def __post_init__(self) -> None:
         positive_fields(
             self, "bin_wall_thickness_m", "bin_floor_thickness_m", "wall_grasp_tolerance_m",
             "pile_radius_m", "pile_radius_objects", "workspace_margin_m",
         )  # fmt: skip
+        if self.bin_layout not in BIN_LAYOUTS:
+            raise InputError(
+                f"bin_layout must be one of {', '.join(BIN_LAYOUTS)}, got {self.bin_layout!r}"
+            )
+        for name in ("flat_boxes", "leaning_objects"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                raise InputError(f"{name} must be a whole number >= 0, got {value!r}")
         if not all(v > 0 for v in self.workspace_half_m):
             raise InputError(f"workspace_half_m must be positive, got {self.workspace_half_m!r}")
         lo, hi = self.bin_wall_height_range_m
@@ -231,6 +343,21 @@ class SceneConfig:
     def pile_radius_for(self, k: int) -> float:
         """Radius in metres of the disc a pile of ``k`` objects is dropped into."""
         return self.pile_radius_m * math.sqrt(max(k / self.pile_radius_objects, 1.0))
+
+    @property
+    def fills_bin_densely(self) -> bool:
+        """Whether any option of a dense bin is set (those need the ``bin`` scenario)."""
+        return self.bin_layout != "pile" or self.flat_boxes > 0 or self.leaning_objects > 0
+
+
+def check_bin_options(scenario: str, scene: SceneConfig, camera: CameraConfig) -> None:
+    """InputError when a dense bin's option or a tilted camera is asked for a scenario
+    other than ``bin`` (the table scenarios' workspace assumes the straight camera)."""
+    if scenario != "bin" and (scene.fills_bin_densely or camera.max_tilt_rad > 0):
+        raise InputError(
+            "--layout, --flat-boxes, --leaning and --camera-tilt-deg need --scenario bin, "
+            f"got --scenario {scenario}"
+        )
 
 
 @dataclass(frozen=True)

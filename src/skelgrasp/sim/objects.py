@@ -24,6 +24,7 @@ __all__ = [
     "builtin_object",
     "box_object",
     "part_volume_m3",
+    "quat_axis",
 ]
 
 BUILTIN_KINDS = ("ball", "cylinder", "dumbbell", "gun", "box", "L", "T", "U", "mug")
@@ -89,7 +90,7 @@ class ObjectModel:
         return replace(self, name=name)
 
 
-def _quat_axis(axis: str) -> tuple[float, float, float, float]:
+def quat_axis(axis: str) -> tuple[float, float, float, float]:
     """Quaternion turning the local z axis onto world ``axis`` ('x', 'y' or 'z')."""
     h = math.sqrt(0.5)
     return {"x": (h, 0.0, h, 0.0), "y": (h, -h, 0.0, 0.0), "z": _IDENTITY_QUAT}[axis]
@@ -142,7 +143,7 @@ def _cylinder(rng: np.random.Generator) -> tuple[tuple[Part, ...], float]:
 def _dumbbell(rng: np.random.Generator) -> tuple[tuple[Part, ...], float]:
     bar_r, bar_l = rng.uniform(0.012, 0.018), rng.uniform(0.08, 0.12)
     end_r, end_l = rng.uniform(0.03, 0.04), rng.uniform(0.02, 0.035)
-    qx = _quat_axis("x")
+    qx = quat_axis("x")
     x_end = bar_l / 2 + end_l / 2
     return (
         Part("cylinder", (bar_r, bar_l / 2 + 0.002), (0, 0, end_r), qx),
@@ -159,7 +160,7 @@ def _gun(rng: np.random.Generator) -> tuple[tuple[Part, ...], float]:
     hh = bh * 0.8
     return (
         Part("box", (bl / 2, bw / 2, bh / 2), (0, 0, bh / 2)),
-        Part("cylinder", (nr, nl / 2), (bl / 2 + nl / 2 - 0.005, 0, nr), _quat_axis("x")),
+        Part("cylinder", (nr, nl / 2), (bl / 2 + nl / 2 - 0.005, 0, nr), quat_axis("x")),
         Part("box", (hw / 2, hl / 2, hh / 2), (-bl / 4, bw / 2 + hl / 2 - 0.005, hh / 2)),
     ), 350.0
 

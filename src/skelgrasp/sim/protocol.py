@@ -1,7 +1,9 @@
 """The clutter-removal protocol (VGN, Breyer et al. 2020, experiments/clutter_removal.py).
 
 A round spawns objects (one in ``isolated``, K dropped as a pile in ``clutter``, K
-dropped as the same pile into a bin with seeded 10-15 cm walls in ``bin``) and repeats
+dropped as the same pile into a bin with seeded 10-15 cm walls in ``bin``, or a dense
+bin: packed upright, over flat boxes, with objects leaning on the rim, seen by a tilted
+camera, :mod:`.bin_fill` and :mod:`.camera`) and repeats
 view -> detect -> pick-and-place until the table (or bin) is empty, no grasp is left
 (the detector finds none, or every valid one repeats a grasp that failed earlier in the
 round, see :mod:`skelgrasp.grasps`), ``max_consecutive_failures`` attempts in a row
@@ -18,6 +20,7 @@ any process.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -25,6 +28,8 @@ import numpy as np
 from .. import DetectorConfig, detect
 from ..eval.segmentation import score_segmentation
 from ..grasps import NO_UNTRIED_GRASP, TriedGrasp, base_pose
+from . import bin_fill
+from .camera import camera_tilt_rad, round_camera
 from .config import SceneConfig, SimConfig
 from .cycle import execute_grasp, sweep
 from .noise import kinect_noise
@@ -41,6 +46,7 @@ __all__ = [
     "with_workspace",
     "noise_seed",
     "round_bin",
+    "round_extras",
     "round_objects",
     "run_round",
 ]
@@ -130,6 +136,7 @@ class RoundResult:
     pictures: dict = field(default_factory=dict, repr=False)
     bin_wall_height_m: float | None = None
     left: int = 0
+    camera_tilt_rad: float | None = None
 
     def to_dict(self) -> dict:
         keys = ("round", "strategy", "spawned", "cleared", "left", "end")
@@ -139,6 +146,8 @@ class RoundResult:
         d["attempts"] = [a.__dict__ for a in self.attempts]
         if self.bin_wall_height_m is not None:
             d["bin_wall_height_m"] = round(self.bin_wall_height_m, 4)
+        if self.camera_tilt_rad is not None:
+            d["camera_tilt_rad"] = round(self.camera_tilt_rad, 4)
         return d
 
     @classmethod
@@ -147,7 +156,7 @@ class RoundResult:
             d["round"], d["strategy"], d["spawned"], d["cleared"], d["end"],
             tuple(AttemptRecord(**a) for a in d["attempts"]), tuple(d["objects"]),
             d.get("wall_s", 0.0), bin_wall_height_m=d.get("bin_wall_height_m"),
-            left=d.get("left", 0),
+            left=d.get("left", 0), camera_tilt_rad=d.get("camera_tilt_rad"),
         )  # fmt: skip
 
 
@@ -156,8 +165,15 @@ def noise_seed(seed: int, round_index: int, attempt: int) -> int:
     return int(np.random.SeedSequence([seed, round_index, attempt, 7]).generate_state(1)[0])
 
 
-def _round_rng(seed: int, round_index: int) -> np.random.Generator:
-    return np.random.default_rng(np.random.SeedSequence([seed, round_index, 0x5C3E]))
+def _round_rng(seed: int, round_index: int, stream: int = 0x5C3E) -> np.random.Generator:
+    """The random stream of a round's objects (the default), or of another part of its
+    scene: each part has its own, so that one option does not move another's draws."""
+    return np.random.default_rng(np.random.SeedSequence([seed, round_index, stream]))
+
+
+_FLAT_BOX_STREAM, _LEANING_STREAM = 0xF1A7, 0x1EA2
+
+Pose = tuple[float, float, float, tuple]  # x, y about the drop centre, z lift, quat (w, x, y, z)
 
 
 def _bottom_z(obj: ObjectModel) -> float:
@@ -206,49 +222,120 @@ def round_objects(
     k: int,
     *,
     scene: SceneConfig = SceneConfig(),
-) -> tuple[list[ObjectModel], list[tuple[float, float, float, tuple]]]:
+    keep_out: Sequence[np.ndarray] = (),
+) -> tuple[list[ObjectModel], list[Pose | None]]:
     """The objects of a round and their drop poses ``(x, y, z_lift, quat)`` (x, y about
-    the drop centre: the table's origin, or the bin's centre); a pile lies within
-    ``scene.pile_radius_for(k)`` of a seeded centre."""
+    the drop centre: the table's origin, or the bin's centre).
+
+    A pile lies within ``scene.pile_radius_for(k)`` of a seeded centre; in a bin, a pile
+    of more than ``scene.pile_radius_objects`` in the ellipse :func:`.bin_fill.fitted_pile`
+    makes of that disc. A ``packed`` bin (``scene.bin_layout``) has the same objects
+    standing upright where :func:`.bin_fill.packed_layout` puts them, clear of the
+    ``keep_out`` polygons (``z_lift`` 0), and None for those that do not fit.
+    """
     rng = _round_rng(seed, round_index)
     n = 1 if scenario == "isolated" else k
     objs = source.sample(rng, n)
-    poses = []
+    if scenario == "bin" and scene.bin_layout == "packed":
+        return objs, [
+            None if p is None else (p[0], p[1], 0.0, bin_fill.yaw_quat(p[2]))
+            for p in bin_fill.packed_layout(objs, rng, scene, keep_out)
+        ]
+    poses: list[Pose | None] = []
     centre = rng.uniform(-0.05, 0.05, size=2)
     radius = scene.pile_radius_for(n)
+    stretch = np.ones(2)
+    if scenario == "bin" and n > scene.pile_radius_objects:
+        margin = scene.bin_fill.drop_margin_m
+        centre, stretch = bin_fill.fitted_pile(centre, radius, scene.bin_inner_half_m, margin)
     for _ in objs:
         if scenario == "isolated":
             xy = rng.uniform(-0.1, 0.1, size=2)
             quat = random_quat_yaw(rng)
         else:
             r, a = radius * math.sqrt(rng.uniform()), rng.uniform(-math.pi, math.pi)
-            xy = centre + r * np.array([math.cos(a), math.sin(a)])
+            xy = centre + r * np.array([math.cos(a), math.sin(a)]) * stretch
             quat = random_quat_yaw(rng, tilt_rad=0.5)
         poses.append((float(xy[0]), float(xy[1]), float(rng.uniform(0.0, 0.02)), quat))
     return objs, poses
+
+
+def round_extras(seed: int, round_index: int, bin: Bin, scene: SceneConfig) -> bin_fill.BinExtras:
+    """A ``bin`` round's flat boxes and leaning objects (:func:`.bin_fill.bin_extras`),
+    each from its own random stream: the round's objects do not depend on them."""
+    return bin_fill.bin_extras(
+        _round_rng(seed, round_index, _FLAT_BOX_STREAM),
+        _round_rng(seed, round_index, _LEANING_STREAM), bin, scene,
+    )  # fmt: skip
 
 
 def build_round_scene(
     scenario: str, source: ObjectSource, seed: int, round_index: int, k: int, cfg: SimConfig
 ) -> SimScene:
     """The settled scene of a round; objects that fell off the table (or out of the bin)
-    are removed."""
-    objs, poses = round_objects(scenario, source, seed, round_index, k, scene=cfg.scene)
-    storage = [Placement((5.0 + 0.5 * i, 5.0, 1.0)) for i in range(len(objs))]
+    are removed.
+
+    The scene's objects are the round's (:func:`round_objects`) and then, in a dense bin,
+    its flat boxes and leaning objects (:func:`round_extras`): the boxes are laid first,
+    then the leaning objects, each settled, then the round's objects, a pile in waves of
+    ``BinFillConfig.wave_objects``. The view camera is the round's
+    (:func:`.camera.round_camera`)."""
+    s = cfg.scene
     bin = round_bin(seed, round_index, cfg) if scenario == "bin" else None
-    scene = SimScene(cfg, objs, storage, bin=bin)
-    for i in range(len(objs)):
+    extras = round_extras(seed, round_index, bin, s) if bin is not None else bin_fill.BinExtras()
+    keep_out = extras.keep_out(bin, s.bin_fill.packed_cell_m) if bin is not None else []
+    objs, poses = round_objects(scenario, source, seed, round_index, k, scene=s, keep_out=keep_out)
+    models = objs + extras.models
+    storage = [Placement((5.0 + 0.5 * i, 5.0, 1.0)) for i in range(len(models))]
+    centre = bin.center_m if bin is not None else (0.0, 0.0)
+    camera = round_camera(seed, round_index, cfg.camera, centre)
+    scene = SimScene(cfg, models, storage, bin=bin, cam_to_world=camera.cam_to_world)
+    for i in range(len(models)):
         scene.remove(i)
-    ox, oy = bin.center_m if bin is not None else (0.0, 0.0)
-    pile_top = scene.floor_z_m
+    first = len(objs)
+    for group in (extras.flat, extras.leaning):
+        for j, (_, place) in enumerate(group):
+            if place is not None:  # else a leaning object that did not fit: left out
+                scene.restore(first + j, place.pos, place.quat)
+        if group:
+            scene.settle(s.bin_fill.wave_settle_s, cfg.motion.settle_speed_m_s)
+        first += len(group)
+    if bin is not None and s.bin_layout == "packed":
+        _stand_packed(scene, objs, poses)
+    else:
+        _drop_pile(scene, scenario, objs, poses, cfg)
+    scene.settle(1.0 if scenario == "isolated" else 2.0, cfg.motion.settle_speed_m_s)
+    sweep(scene, cfg)
+    return scene
+
+
+def _drop_pile(scene: SimScene, scenario: str, objs, poses, cfg: SimConfig) -> None:
+    """Drop the objects one above the other from their poses; in a bin in waves of
+    ``BinFillConfig.wave_objects``, each wave from above the settled scene's top."""
+    ox, oy = scene.bin.center_m if scene.bin is not None else (0.0, 0.0)
+    fill = cfg.scene.bin_fill
+    wave = fill.wave_objects if scene.bin is not None else len(objs)
+    pile_top = scene.top_z_m()
     for i, (x, y, lift, quat) in enumerate(poses):
+        if i and i % wave == 0:
+            scene.settle(fill.wave_settle_s, cfg.motion.settle_speed_m_s)
+            pile_top = scene.top_z_m()
         z = pile_top - _bottom_z(objs[i]) + 0.005 + lift
         scene.restore(i, (ox + x, oy + y, z), quat)
         if scenario != "isolated":
             pile_top = max(pile_top, z + _radius(objs[i]) * 0.5)
-    scene.settle(1.0 if scenario == "isolated" else 2.0, cfg.motion.settle_speed_m_s)
-    sweep(scene, cfg)
-    return scene
+
+
+def _stand_packed(scene: SimScene, objs, poses) -> None:
+    """Stand the packed objects where their poses say, on what lies below them."""
+    assert scene.bin is not None
+    ox, oy = scene.bin.center_m
+    for i, pose in enumerate(poses):
+        if pose is not None:  # else it did not fit the floor: left out
+            x, y, _, quat = pose
+            xy = (ox + x, oy + y)
+            z = bin_fill.resting_z(objs[i], xy, quat, lambda p: scene.height_below(p)[0])
+            scene.restore(i, (*xy, z), quat)
 
 
 def detector_config(strategy: str, settings: tuple[tuple[str, object], ...] = ()) -> DetectorConfig:
@@ -302,13 +389,13 @@ def run_round(
         labels = scene.render_labels()
         depth = kinect_noise(exact, cam, noise_seed(seed, round_index, len(attempts)))
         rgb = scene.render_rgb() if detector.edges.color else None  # for colour edges
-        det = detect(depth, intr, config=detector, cam_to_base=cam.cam_to_world, color=rgb)
+        det = detect(depth, intr, config=detector, cam_to_base=scene.cam_to_world, color=rgb)
         seg = score_segmentation(labels, det.region_masks(), valid=det.depth > 0)
         if not det.grasps:
             end = f"no grasp: {det.reason}"
             break
         g = cfg.retry.choose(
-            det, failed, detector=detector, cam_to_base=cam.cam_to_world,
+            det, failed, detector=detector, cam_to_base=scene.cam_to_world,
             just_failed=failed[-1] if consecutive else None,
         )  # fmt: skip
         if g is None:
@@ -368,9 +455,10 @@ def run_round(
     left = len(scene.active())
     scene.close()
     wall_height = scene.bin.wall_height_m if scene.bin is not None else None
+    tilt = camera_tilt_rad(scene.cam_to_world) if cfg.camera.max_tilt_rad > 0 else None
     return RoundResult(
         round_index, strategy, spawned, cleared, end, tuple(attempts), names,
-        time.perf_counter() - start, pictures, wall_height, left,
+        time.perf_counter() - start, pictures, wall_height, left, tilt,
     )  # fmt: skip
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+import math
 from collections.abc import Iterable
 from pathlib import Path
 
@@ -12,7 +13,7 @@ from ..eval.segmentation import summarize
 from ..io.atomic import write_atomic
 from .protocol import RoundResult
 
-__all__ = ["CSV_FIELDS", "segmentation_table", "write_report"]
+__all__ = ["CSV_FIELDS", "dense_bin_line", "segmentation_table", "write_report"]
 
 CSV_FIELDS = (
     "round", "attempt", "strategy", "object", "success", "reason", "hit",
@@ -110,12 +111,25 @@ def segmentation_table(summaries: dict[str, dict], first: str) -> list[str]:
     return lines
 
 
+def dense_bin_line(sim) -> list[str]:
+    """The report's line on a dense bin and a tilted camera (``SimConfig`` ``sim``), if any."""
+    s, cam = sim.scene, sim.camera
+    if not s.fills_bin_densely and cam.max_tilt_rad <= 0:
+        return []
+    parts = [f"layout {s.bin_layout}", f"{s.flat_boxes} flat box(es)",
+             f"{s.leaning_objects} leaning object(s)"]  # fmt: skip
+    if cam.max_tilt_rad > 0:
+        parts.append(f"camera tilted 0-{math.degrees(cam.max_tilt_rad):g} deg per round")
+    return ["", "Bin: " + ", ".join(parts) + " (docs/sim.md)."]
+
+
 def _markdown(spec, strategies: dict, results: list[RoundResult], plots: list[str]) -> str:
     lines = [
         f"# Simulated pick-and-place: {spec.scenario}, objects {spec.objects}",
         "",
         f"{spec.rounds} rounds, {1 if spec.scenario == 'isolated' else spec.objects_per_round} "
         f"object(s) per round, seed {spec.seed}, depth noise {'on' if spec.noise else 'off'}.",
+        *dense_bin_line(spec.sim_config),
         "",
         "| strategy | rounds | attempts | successes | grasp success | objects | cleared "
         "| % cleared | wall grasps |",
@@ -128,6 +142,10 @@ def _markdown(spec, strategies: dict, results: list[RoundResult], plots: list[st
             f"{v['percent_cleared']:.1f} % | {v['wall_grasps']} "
             f"({100 * v['wall_grasp_rate']:.1f} %) |"
         )
+    tilts = sorted(r.camera_tilt_rad for r in results if r.camera_tilt_rad is not None)
+    if tilts:
+        lines += ["", f"Camera tilts {math.degrees(tilts[0]):.1f}-{math.degrees(tilts[-1]):.1f} "
+                  "deg from straight down (seeded per round)."]  # fmt: skip
     heights = sorted(r.bin_wall_height_m for r in results if r.bin_wall_height_m is not None)
     if heights:
         lines += ["", f"Bin walls {100 * heights[0]:.1f}-{100 * heights[-1]:.1f} cm high "

@@ -18,14 +18,14 @@ import json
 import sys
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 from ..core.errors import InputError
 from ..eval.store import refuse_other_settings
 from ..io.atomic import write_atomic
-from .config import SCENARIOS, SimConfig
+from .config import SCENARIOS, CameraConfig, SceneConfig, SimConfig, check_bin_options
 from .protocol import ObjectSource, RoundResult
 
 __all__ = [
@@ -46,6 +46,9 @@ class BenchSpec:
 
     ``urdf_names`` are the object names of ``urdfs`` (:func:`~.urdf.urdf_names`);
     ``max_consecutive_failures`` overrides :attr:`SimConfig.max_consecutive_failures`.
+    ``scene`` and ``camera`` are the simulator's (a dense bin, a tilted camera:
+    ``bin`` only), ``noise`` overriding ``camera.noise``; they are recorded under
+    ``"sim"`` in :meth:`to_dict`.
     """
 
     scenario: str
@@ -60,6 +63,8 @@ class BenchSpec:
     settings: tuple[tuple[str, Any], ...] = ()
     urdf_names: tuple[str, ...] = ()
     max_consecutive_failures: int = SimConfig.max_consecutive_failures
+    scene: SceneConfig = field(default_factory=SceneConfig)
+    camera: CameraConfig = field(default_factory=CameraConfig)
 
     def __post_init__(self) -> None:
         if self.scenario not in SCENARIOS:
@@ -77,6 +82,7 @@ class BenchSpec:
                 raise InputError(
                     f"unknown strategy {s!r}; choose from {', '.join(STRATEGY_CHOICES)}, all"
                 )  # noqa: E501
+        check_bin_options(self.scenario, self.scene, self.camera)
 
     @property
     def source(self) -> ObjectSource:
@@ -84,16 +90,17 @@ class BenchSpec:
 
     @property
     def sim_config(self) -> SimConfig:
-        from dataclasses import replace
-
-        cfg = SimConfig(max_consecutive_failures=self.max_consecutive_failures)
-        return replace(cfg, camera=replace(cfg.camera, noise=self.noise))
+        return SimConfig(
+            camera=replace(self.camera, noise=self.noise), scene=self.scene,
+            max_consecutive_failures=self.max_consecutive_failures,
+        )  # fmt: skip
 
     def to_dict(self) -> dict:
         d = asdict(self)
         d["strategies"] = list(self.strategies)
         d["urdfs"] = len(self.urdfs)
-        del d["urdf_names"]  # follow from the URDFs
+        for name in ("urdf_names", "scene", "camera"):
+            del d[name]  # follow from the URDFs; in "sim"
         d["sim"] = self.sim_config.to_dict()
         from .. import __version__
         from .protocol import detector_config

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ._mujoco import import_mujoco
+from .camera import mujoco_camera_attrs
 from .config import SimConfig
 from .objects import ObjectModel, part_volume_m3
 
@@ -221,9 +222,12 @@ def scene_xml(
     *,
     cone: str = "elliptic",
     bin: Bin | None = None,
+    cam_to_world: np.ndarray | None = None,
 ) -> str:
-    """The MJCF of the scene with ``objects`` at ``placements`` (and ``bin``, if given)."""
+    """The MJCF of the scene with ``objects`` at ``placements`` (and ``bin``, if given),
+    its view camera at ``cam_to_world (4, 4)`` (default: the straight camera)."""
     s, cam = cfg.scene, cfg.camera
+    view = mujoco_camera_attrs(cam.cam_to_world if cam_to_world is None else cam_to_world)
     tx, ty = s.tote_center_m
     half, wall_h, wall_t = s.tote_inner_half_m, s.tote_wall_height_m, 0.01
     blue = 'rgba="0.2 0.4 0.8 1"'
@@ -267,7 +271,7 @@ def scene_xml(
 <geom name="table" type="box" size="{tx_half:.6g} {ty_half:.6g} 0.02" pos="0 0 -0.02"
       rgba="0.85 0.8 0.7 1"/>
 {chr(10).join(tote + (_bin_xml(bin) if bin is not None else []))}
-<camera name="view" pos="0 0 {cam.height_m:.6g}" fovy="{cam.fovy_deg:.6g}" xyaxes="1 0 0 0 1 0"/>
+<camera name="view" {view} fovy="{cam.fovy_deg:.6g}"/>
 {hand_body}
 {chr(10).join(bodies)}
 </worldbody>
@@ -287,6 +291,10 @@ class SimScene:
         Friction cone; pyramidal only for the measurement that justifies elliptic.
     bin : Bin or None
         The bin that holds the pile (``bin`` scenario), static like the table.
+    cam_to_world : (4, 4) array or None
+        The view camera's optical frame in the world (:mod:`skelgrasp.sim.camera`);
+        None: the straight camera, ``cfg.camera.cam_to_world``. The attribute of the
+        same name is the pose to give the detector as ``cam_to_base``.
     """
 
     def __init__(
@@ -297,13 +305,15 @@ class SimScene:
         *,
         cone: str = "elliptic",
         bin: Bin | None = None,
+        cam_to_world: np.ndarray | None = None,
     ) -> None:
         mj = import_mujoco()
         self.mj = mj
         self.cfg = cfg
         self.bin = bin
+        self.cam_to_world = cfg.camera.cam_to_world if cam_to_world is None else cam_to_world
         self.objects = list(objects)
-        xml = scene_xml(cfg, objects, placements, cone=cone, bin=bin)
+        xml = scene_xml(cfg, objects, placements, cone=cone, bin=bin, cam_to_world=cam_to_world)
         self.model = mj.MjModel.from_xml_string(xml)
         self.data = mj.MjData(self.model)
         m = self.model
@@ -517,6 +527,23 @@ class SimScene:
         """Ground truth: the first surface straight below world ``(x, y)``, seen from
         above the whole scene (the hand is ignored), one of :data:`SURFACES`. A grasp
         whose centre gives ``"wall"`` is a grasp on the bin's walls or rim."""
+        hit = self._first_below(xy)
+        if hit is None:
+            return "nothing"
+        g = hit[1]
+        if self.object_of_body(self.body_of_geom(g)) is not None:
+            return "object"
+        mj, m = self.mj, self.model
+        name = mj.mj_id2name(m, mj.mjtObj.mjOBJ_GEOM, g) or ""
+        if name.startswith("bin_wall"):
+            return "wall"
+        if name == "bin_floor":
+            return "floor"
+        return "tote" if name.startswith("tote") else "table" if name == "table" else "nothing"
+
+    def _first_below(self, xy) -> tuple[float, int] | None:
+        """(world z, geom) of the first surface straight below world ``(x, y)``, seen from
+        above the whole scene (the hand is ignored); None when there is nothing."""
         mj, m, d = self.mj, self.model, self.data
         start = np.array([float(xy[0]), float(xy[1]), 2.0])
         down = np.array([0.0, 0.0, -1.0])
@@ -524,19 +551,34 @@ class SimScene:
         while True:
             dist = mj.mj_ray(m, d, start, down, None, 1, -1, geomid)
             if dist < 0:
-                return "nothing"
+                return None
             g = int(geomid[0])
             if g not in self.hand_geoms:
-                break
+                return float(start[2] - dist), g
             start = start + down * (dist + 1e-6)  # look past the hand
-        if self.object_of_body(self.body_of_geom(g)) is not None:
-            return "object"
-        name = mj.mj_id2name(m, mj.mjtObj.mjOBJ_GEOM, g) or ""
-        if name.startswith("bin_wall"):
-            return "wall"
-        if name == "bin_floor":
-            return "floor"
-        return "tote" if name.startswith("tote") else "table" if name == "table" else "nothing"
+
+    def height_below(self, xy) -> tuple[float, int | None]:
+        """World z of the first surface straight below world ``(x, y)`` (as
+        :meth:`surface_below` finds it; -inf for nothing) and the object it belongs to
+        (None: not an object)."""
+        hit = self._first_below(xy)
+        if hit is None:
+            return -math.inf, None
+        return hit[0], self.object_of_body(self.body_of_geom(hit[1]))
+
+    def top_z_m(self) -> float:
+        """Highest world z of the objects in the scene (their geoms' bounding boxes), or
+        the floor's height without any."""
+        m, d = self.model, self.data
+        top = self.floor_z_m
+        bodies = {self.obj_body[i] for i in self.active()}
+        for g in range(m.ngeom):
+            if int(m.geom_bodyid[g]) in bodies:
+                centre, half = m.geom_aabb[g, :3], m.geom_aabb[g, 3:]
+                rot = d.geom_xmat[g].reshape(3, 3)
+                z = d.geom_xpos[g, 2] + rot[2] @ centre + np.abs(rot[2]) @ half
+                top = max(top, float(z))
+        return top
 
     def hand_contacts(self, *, fingers_only: bool = False) -> list[tuple[int, int]]:
         """(hand geom, other geom) for every active contact of the hand."""

@@ -29,7 +29,7 @@ from ..config import parse_setting
 from ..core.errors import InputError
 from ..eval.segmentation import SegmentationConfig, score_segmentation
 from ..io.atomic import write_atomic
-from .config import SCENARIOS, SimConfig
+from .config import SCENARIOS, CameraConfig, SceneConfig, SimConfig, check_bin_options
 from .protocol import ObjectSource, build_round_scene, detector_config, noise_seed, with_workspace
 from .runner import STRATEGY_CHOICES, map_unordered, prepare_folder, progress_bar
 from .segment_report import load_scenes, scene_name, write_report
@@ -91,7 +91,8 @@ def check_variant(variant: Variant) -> Variant:
 @dataclass(frozen=True)
 class SegmentSpec:
     """What a segmentation benchmark computes: scenes ``0 .. scenes - 1`` of ``bench sim``'s
-    ``(scenario, objects, objects_per_round, seed)``, scored for every variant."""
+    ``(scenario, objects, objects_per_round, seed)`` and simulator ``scene`` and
+    ``camera`` (``noise`` overriding ``camera.noise``), scored for every variant."""
 
     scenario: str
     objects: str
@@ -103,6 +104,8 @@ class SegmentSpec:
     noise: bool = True
     scoring: SegmentationConfig = field(default_factory=SegmentationConfig)
     urdf_names: tuple[str, ...] = ()
+    scene: SceneConfig = field(default_factory=SceneConfig)
+    camera: CameraConfig = field(default_factory=CameraConfig)
 
     def __post_init__(self) -> None:
         if self.scenario not in SCENARIOS:
@@ -120,11 +123,11 @@ class SegmentSpec:
             raise InputError(f"--variant names must differ, got {', '.join(names)}")
         for v in self.variants:
             check_variant(v)
+        check_bin_options(self.scenario, self.scene, self.camera)
 
     @property
     def sim_config(self) -> SimConfig:
-        cfg = SimConfig()
-        return replace(cfg, camera=replace(cfg.camera, noise=self.noise))
+        return SimConfig(camera=replace(self.camera, noise=self.noise), scene=self.scene)
 
     def to_dict(self) -> dict:
         from .. import __version__
@@ -151,10 +154,13 @@ class SegmentSpec:
         }
 
 
-def _detect(depth: np.ndarray, rgb: np.ndarray, config: DetectorConfig, cfg: SimConfig):
-    """The detector on one rendered frame, with its colour image (for colour edges)."""
-    cam = cfg.camera
-    return detect(depth, cam.intrinsics, config=config, cam_to_base=cam.cam_to_world, color=rgb)
+def _detect(
+    depth: np.ndarray, rgb: np.ndarray, config: DetectorConfig, cfg: SimConfig, cam_to_world
+):
+    """The detector on one rendered frame, with its colour image (for colour edges) and
+    the scene's camera pose ``cam_to_world (4, 4)``."""
+    intr = cfg.camera.intrinsics
+    return detect(depth, intr, config=config, cam_to_base=cam_to_world, color=rgb)
 
 
 def region_labels(masks: np.ndarray) -> np.ndarray:
@@ -187,6 +193,7 @@ def run_scene(spec: SegmentSpec, index: int) -> tuple[dict, dict[str, np.ndarray
         bgr = np.ascontiguousarray(rgb[:, :, ::-1])  # for the pictures
         names = [o.kind for o in scene.objects]  # true label i is object i
         kinds = [names[i] for i in scene.active()]
+        cam_to_world = scene.cam_to_world
     finally:
         scene.close()
     depth = kinect_noise_of(exact, cfg, spec.seed, index)
@@ -199,7 +206,7 @@ def run_scene(spec: SegmentSpec, index: int) -> tuple[dict, dict[str, np.ndarray
         t0 = time.perf_counter()
         try:
             detector = with_workspace(v.detector(), spec.scenario, cfg)
-            masks = _detect(depth, rgb, detector, cfg).region_masks()
+            masks = _detect(depth, rgb, detector, cfg, cam_to_world).region_masks()
             failed = None
         except InputError as exc:  # e.g. no support found: no regions, said in the row
             masks, failed = np.zeros((0, *depth.shape), dtype=bool), str(exc)

@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 
 from ..options import add_set_option
+from .cli import add_bin_arguments
 
 __all__ = ["add_arguments", "main", "run"]
 
@@ -36,6 +37,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--objects-per-round", default="5", metavar="K", help="objects per clutter or bin scene (5)"
     )
     parser.add_argument("--seed", default="0", metavar="S", help="seed of the scenes (0)")
+    add_bin_arguments(parser)
     parser.add_argument(
         "--strategy",
         default="skeleton",
@@ -74,7 +76,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Run the segmentation benchmark described by ``args``; raises InputError on bad input."""
     from ._mujoco import import_mujoco
-    from .cli import _int, _out_folder, _settings, _urdfs
+    from .cli import _int, _out_folder, _settings, _urdfs, bin_configs
 
     out = _out_folder(args)
     scenes = _int(args, "scenes", minimum=1)
@@ -95,6 +97,7 @@ def run(args: argparse.Namespace) -> int:
 
     base = check_variant(Variant(BASE_VARIANT, args.strategy, _settings(args)))
     variants = (base, *(parse_variant(text, base) for text in args.variants))
+    scene, camera = bin_configs(args)
     urdfs, names = _urdfs(args.objects)
     spec = SegmentSpec(
         args.scenario,
@@ -107,6 +110,8 @@ def run(args: argparse.Namespace) -> int:
         noise=not args.no_noise,
         scoring=SegmentationConfig(min_visible_px=min_px),
         urdf_names=names,
+        scene=scene,
+        camera=camera,
     )
     doc = run_segment_bench(spec, out, resume=args.resume, progress=not args.quiet, workers=workers)
     for name, g in doc["variants"].items():

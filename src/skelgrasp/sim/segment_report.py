@@ -15,7 +15,7 @@ import numpy as np
 
 from ..eval.segmentation import summarize
 from ..io.atomic import write_atomic
-from .report import segmentation_table
+from .report import dense_bin_line, segmentation_table
 
 __all__ = ["SCENE_FIELDS", "load_scenes", "per_kind", "scene_name", "worst_scenes", "write_report"]
 
@@ -119,7 +119,7 @@ def scene_picture(arrays, row: dict, variants: list[str]) -> bytes:
     rows, cols = np.nonzero(arrays["labels"] >= 0)
     h, w = arrays["valid"].shape
     pad = 60
-    crop = np.s_[:, :]
+    crop: tuple[slice, slice] = np.s_[:, :]
     if len(rows):  # the part of the frame around the true objects
         top, left = max(rows.min() - pad, 0), max(cols.min() - pad, 0)
         bottom, right = min(rows.max() + pad, h), min(cols.max() + pad, w)
@@ -155,6 +155,7 @@ def _markdown(spec, doc: dict, rows: list[dict], pictures: list[tuple[str, dict]
         f"# Segmentation: {spec.scenario}, objects {spec.objects}", "",
         f"{spec.scenes} scenes (the piles of `bench sim` rounds 0-{spec.scenes - 1}), {k} "
         f"object(s) per scene, seed {spec.seed}, depth noise {'on' if spec.noise else 'off'}.",
+        *dense_bin_line(spec.sim_config),
         "",
         "A region matches a true object at mask IoU > "
         f"{spec.scoring.min_iou:g} (one to one, greedy by IoU); true objects with fewer than "
