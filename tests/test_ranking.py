@@ -22,7 +22,13 @@ from skelgrasp.config import (
 )
 from skelgrasp.core.camera import Intrinsics
 from skelgrasp.core.errors import InputError
-from skelgrasp.stages.candidates import pca_candidates, skeleton_candidates, wrap_angle
+from skelgrasp.stages.candidates import (
+    pca_candidates,
+    roundness,
+    skeleton_candidates,
+    strategy_candidates,
+    wrap_angle,
+)
 from skelgrasp.stages.ranking import object_order, rank_order, ranking_terms
 from skelgrasp.stages.regions import region_centroid
 from skelgrasp.stages.selection import evaluate_candidates
@@ -299,12 +305,13 @@ def test_object_order_puts_confident_objects_first_each_group_nearest_first():
 
 @pytest.fixture(scope="module")
 def square_above_cube():
-    """A tall 8.5 cm square box, graspable only across a corner (low score), and a
+    """A tall 8.6 cm square box, graspable only across a corner (low score): square on
+    it needs 10.6 cm of the 10 cm opening; and a
     lower 5 cm cube beside it with a square grasp."""
     from skelgrasp.synthetic import NoiseModel, SceneObject, render_scene
 
     objects = [
-        SceneObject("box", -0.06, 0.0, 0.4, (0.085, 0.085, 0.08)),
+        SceneObject("box", -0.06, 0.0, 0.4, (0.086, 0.086, 0.08)),
         SceneObject("box", 0.10, 0.03, 0.0, (0.05, 0.05, 0.04)),
     ]
     return render_scene(objects, noise=NoiseModel(enabled=False))
@@ -427,3 +434,66 @@ def test_the_kernel_scores_every_candidate_as_score_terms(demo, placement):
         )
         checked += int(valid.sum())
     assert checked > 0
+
+
+# -- objects without an axis ------------------------------------------------------------------
+
+
+def test_roundness_of_known_shapes():
+    yy, xx = np.mgrid[:81, :81]
+    disc = (xx - 40) ** 2 + (yy - 40) ** 2 <= 30**2
+    assert roundness(disc) == pytest.approx(1.0, abs=1e-3)
+    square = np.zeros((50, 50), dtype=bool)
+    square[10:40, 10:40] = True
+    assert roundness(square) == pytest.approx(1.0)
+    bar = np.zeros((50, 50), dtype=bool)
+    bar[20:30, 5:25] = True  # 20 x 10: second moments 20^2 : 10^2
+    assert roundness(bar) == pytest.approx(0.25, abs=0.01)
+    line = np.zeros((10, 10), dtype=bool)
+    line[5, 1:9] = True
+    assert roundness(line) == 0.0
+    assert roundness(np.zeros((5, 5), dtype=bool)) == 0.0
+
+
+def _round_choice(region, config=DetectorConfig()):
+    """The closing angle the detector's skeleton strategy and ranking choose on
+    ``region``, a 5 cm tall object on the floor."""
+    level = np.where(region, TOP, FLOOR).astype(np.float32)
+    skel = skeletonize(region, SkeletonConfig())
+    centroid = region_centroid(region)
+    centres, angles = strategy_candidates(config, region, skel, centroid)
+    h, w = region.shape
+    cands = evaluate_candidates(
+        centres, angles, region=region, depth=level, intrinsics=Intrinsics(1.0, 1.0, 0, 0, w, h),
+        centroid_uv=centroid, config=config.selection, px_per_m=PX_PER_M,
+    )  # fmt: skip
+    terms = ranking_terms(cands, region=region, skeleton=skel, level=level, centroid_uv=centroid,
+                          selection=config.selection, config=config.ranking)  # fmt: skip
+    ratio = config.candidates.round_ratio
+    without_axis = ratio is not None and roundness(region) >= ratio
+    order = rank_order(cands, terms, opening_weight=0.0, config=config.ranking,
+                       without_axis=without_axis)  # fmt: skip
+    return float(cands.angles_rad[order[0]]), terms.score[order[0]]
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_a_ragged_disc_is_grasped_along_the_column_axis_whatever_its_noise(seed):
+    # A 6 cm disc (24 cells) whose outline loses and gains random cells, as sensor
+    # noise does: its skeleton's direction is noise, every direction holds it alike.
+    rng = np.random.default_rng(seed)
+    yy, xx = np.mgrid[:100, :100]
+    r = np.hypot(xx - 50, yy - 50)
+    region = (r <= 12) | ((r <= 13.5) & (rng.random(r.shape) < 0.5))
+    region &= ~((r > 10.5) & (rng.random(r.shape) < 0.3))
+    angle, _ = _round_choice(region)
+    assert abs(math.sin(angle)) < math.sin(math.radians(12))  # the 16 angles' nearest to 0
+    # Without the rule the highest score wins, and its direction follows the noise.
+
+
+def test_the_highest_score_wins_on_an_object_with_an_axis():
+    # A 4 x 12 cm bar: not round; it is closed across its middle as before.
+    region, _ = scene([(30, 46, 26, 74)])
+    angle, score = _round_choice(region)
+    off = DetectorConfig().with_options(ranking__tie_score=0.0, candidates__round_ratio=None)
+    assert (angle, score) == _round_choice(region, off)
+    assert abs(math.cos(angle)) < 1e-9  # across the bar: closing along v

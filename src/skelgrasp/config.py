@@ -363,6 +363,12 @@ class CandidateConfig:
         candidates is valid also gets ``n_angles`` orientations at its skeleton pixel
         nearest the centroid. A ball against a bin's wall has a short skeleton that
         closes towards the wall; closing along the wall holds it.
+    round_ratio : float or None
+        ``skeleton`` strategy, ours: a region whose second moments are nearly equal
+        (minor over major principal moment at least this) has no axis: the direction of
+        its skeleton and of its principal axis is sensor noise. It also gets ``n_angles``
+        orientations at its skeleton pixel nearest the centroid, among which the ranking
+        takes a steady one (``RankingConfig.tie_score``). None: never.
     """
 
     fit_radius_px: float = 10.0
@@ -371,9 +377,12 @@ class CandidateConfig:
     pca_step_px: float = 2.0
     with_principal_axis: bool = True
     every_angle_fallback: bool = True
+    round_ratio: float | None = 0.8
 
     def __post_init__(self) -> None:
         positive_fields(self, "fit_radius_px", most=_MOST_FIT_RADIUS_PX)
+        if self.round_ratio is not None:
+            positive_fields(self, "round_ratio", most=1.0)
         positive_fields(self, "pca_step_px")
         if self.pca_step_px < _LEAST_PCA_STEP_PX:
             raise InputError(
@@ -523,6 +532,12 @@ class RankingConfig:
         least this come first, then the others, each group nearest (highest) object
         first. 0 keeps the paper's nearest-first order; the default was chosen on
         development sets (``docs/ranking.md``).
+    tie_score : float
+        ``"geometric"`` only, on an object without an axis (``CandidateConfig.round_ratio``:
+        a ball, a can standing), whose closing directions hold alike: candidates scoring
+        within this of the best are equal, and the one nearest the centroid and closing
+        nearest the grid's column axis wins, so that sensor noise in the scores does not
+        turn the grasp from frame to frame. 0 takes the highest score.
     """
 
     method: Literal["geometric", "paper"] = "geometric"
@@ -534,11 +549,14 @@ class RankingConfig:
     skeleton_scale_rad: float = math.pi / 2
     normal_sigma_px: float = 1.5
     confident_score: float = 0.55
+    tie_score: float = 0.1
 
     def __post_init__(self) -> None:
         _check_choice("ranking method", self.method, ("geometric", "paper"))
-        if not 0 <= self.confident_score <= 1:
-            raise InputError(f"confident_score must be in [0, 1], got {self.confident_score!r}")
+        for name in ("confident_score", "tie_score"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and 0 <= value <= 1):
+                raise InputError(f"{name} must be in [0, 1], got {value!r}")
         positive_fields(
             self, "antipodality_scale_rad", "width_scale", "centroid_scale_m",
             "free_margin_scale_m", "skeleton_scale_rad", "normal_sigma_px",
@@ -781,7 +799,8 @@ class DetectorConfig:
             region=RegionConfig(method="flood", border_px=0),
             skeleton=SkeletonConfig(method="morphological"),
             candidates=CandidateConfig(
-                line_fit="paper", with_principal_axis=False, every_angle_fallback=False
+                line_fit="paper", with_principal_axis=False, every_angle_fallback=False,
+                round_ratio=None,
             ),
             selection=SelectionConfig(
                 clearance_reference="centroid",

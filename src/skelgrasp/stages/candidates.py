@@ -26,6 +26,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 
+import cv2
 import numba as nb
 import numpy as np
 
@@ -35,6 +36,7 @@ __all__ = [
     "centroid_candidates",
     "line_angle_paper",
     "line_angle_tls",
+    "roundness",
     "pca_candidates",
     "skeleton_candidates",
     "wrap_angle",
@@ -314,11 +316,15 @@ def strategy_candidates(
     config: DetectorConfig, region: np.ndarray, skeleton: np.ndarray, centroid: tuple[float, float]
 ) -> tuple[np.ndarray, np.ndarray]:
     def skeleton_and_axis() -> tuple[np.ndarray, np.ndarray]:
-        centres, angles = skeleton_candidates(skeleton, config.candidates)
-        if not config.candidates.with_principal_axis:
-            return centres, angles
-        axis_centres, axis_angles = pca_candidates(region, config.candidates)
-        return np.concatenate([centres, axis_centres]), np.concatenate([angles, axis_angles])
+        parts = [skeleton_candidates(skeleton, config.candidates)]
+        if config.candidates.with_principal_axis:
+            parts.append(pca_candidates(region, config.candidates))
+        ratio = config.candidates.round_ratio
+        if ratio is not None and roundness(region) >= ratio:
+            parts.append(every_angle_candidates(skeleton, centroid, config))
+        if len(parts) == 1:
+            return parts[0]
+        return np.concatenate([c for c, _ in parts]), np.concatenate([a for _, a in parts])
 
     makers: dict[str, Callable[[], tuple[np.ndarray, np.ndarray]]] = {
         "skeleton": skeleton_and_axis,
@@ -326,6 +332,16 @@ def strategy_candidates(
         "pca": lambda: pca_candidates(region, config.candidates),
     }
     return makers[config.strategy]()
+
+
+def roundness(region: np.ndarray) -> float:
+    """Minor over major principal second moment of ``region`` (1 for a disc or a square,
+    0 for a line or an empty region)."""
+    m = cv2.moments(region.view(np.uint8), binaryImage=True)
+    half_sum = (m["mu20"] + m["mu02"]) / 2
+    half_diff = math.hypot((m["mu20"] - m["mu02"]) / 2, m["mu11"])
+    major = half_sum + half_diff
+    return float((half_sum - half_diff) / major) if major > 0 else 0.0
 
 
 def every_angle_candidates(

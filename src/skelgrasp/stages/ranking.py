@@ -65,7 +65,7 @@ from ..config import (
     SelectionConfig,
 )
 from ..result import Grasp, ObjectRegion
-from .candidates import tls_scalar, wrap_scalar
+from .candidates import roundness, tls_scalar, wrap_scalar
 from .selection import CandidateSet
 
 __all__ = ["RankingTerms", "object_order", "rank_order", "ranking_record", "ranking_terms"]
@@ -384,15 +384,38 @@ def _terms_kernel(
 
 
 def rank_order(cands: CandidateSet, terms: RankingTerms | None, *, opening_weight: float,
-               config: RankingConfig) -> np.ndarray:  # fmt: skip
-    """Indices of the valid candidates, best first, by ``config.method``."""
+               config: RankingConfig, without_axis: bool = False) -> np.ndarray:  # fmt: skip
+    """Indices of the valid candidates, best first, by ``config.method``. On an object
+    ``without_axis`` (round: :func:`~.candidates.roundness`) the first is the one steady
+    under noise (:func:`steady_choice`) when ``config.tie_score`` is positive."""
     if config.method == "paper" or terms is None:
         return cands.ranking(opening_weight)
     idx = np.flatnonzero(cands.valid)
     # Rounded, so that float noise in the score cannot reorder equal candidates.
     score = np.round(terms.score[idx], 9)
     keys = (idx, cands.opening_px[idx], np.round(cands.centroid_distance_px[idx], 9), -score)
-    return idx[np.lexsort(keys)]
+    order = idx[np.lexsort(keys)]
+    if without_axis and config.tie_score > 0 and len(order) > 1:
+        first = steady_choice(order, terms, cands.angles_rad, config)
+        order = np.concatenate([[first], order[order != first]])
+    return order
+
+
+def steady_choice(order: np.ndarray, terms: RankingTerms, angles_rad: np.ndarray,
+                  config: RankingConfig) -> int:  # fmt: skip
+    """The candidate that wins on an object without an axis (a ball, a can standing),
+    among those scoring within ``config.tie_score`` of the best (``order`` holds the
+    valid candidates, best first).
+
+    Every closing direction holds such an object alike, and sensor noise reorders their
+    scores frame by frame; the choice among them is made by geometry that noise hardly
+    moves instead: the least ``centroid_distance_m / centroid_scale_m`` plus the closing
+    angle from the grid's column axis over pi / 2. Ties go to the better-ranked one."""
+    best = terms.score[order[0]]
+    tied = order[np.round(terms.score[order], 9) >= np.round(best - config.tie_score, 9)]
+    turn = np.abs(np.mod(angles_rad[tied] + np.pi / 2, np.pi) - np.pi / 2)
+    cost = terms.centroid_distance_m[tied] / config.centroid_scale_m + turn / (np.pi / 2)
+    return int(tied[np.argmin(np.round(cost, 9))])
 
 
 def object_order(best_scores: np.ndarray, *, confident_score: float) -> np.ndarray:
@@ -452,7 +475,10 @@ def best_grasps(
 def ranked_candidates(obj: ObjectRegion, config: DetectorConfig) -> np.ndarray:
     """Indices of an object's valid candidates, best first, by ``config.ranking``."""
     weight = config.selection.opening_weight
-    return rank_order(obj.candidates, obj.ranking, opening_weight=weight, config=config.ranking)
+    ratio = config.candidates.round_ratio
+    without_axis = ratio is not None and roundness(obj.region) >= ratio
+    return rank_order(obj.candidates, obj.ranking, opening_weight=weight,
+                      config=config.ranking, without_axis=without_axis)  # fmt: skip
 
 
 def ranked_grasp(
