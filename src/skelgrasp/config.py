@@ -650,6 +650,12 @@ class PlanConfig:
     workspace_box : six floats or None
         ``(xmin, xmax, ymin, ymax, zmin, zmax)`` in metres: the base frame when
         ``cam_to_base`` is given, else the support frame. None finds the workspace.
+    max_height_m : float
+        Nothing higher than this above the support is an object: the tallest object
+        that may stand in the workspace (a bin's rim included), above which a robot's arm,
+        a cable or a gripper in view is seen. It is still an obstacle to the fingers and
+        the palm. A ``workspace_box``'s zmax replaces it. In the camera image
+        (``plan_in="camera"``) it holds with ``SupportConfig.method="plane"`` only.
     """
 
     cell_m: float = 0.0025
@@ -663,14 +669,16 @@ class PlanConfig:
     wall_margin_m: float = 0.01
     table_z_m: float | None = None
     workspace_box: tuple[float, float, float, float, float, float] | None = None
+    max_height_m: float = 0.4
 
     def __post_init__(self) -> None:
         positive_fields(self, "cell_m", most=0.05)
         if self.cell_m < _MIN_CELL_M:  # finer than any depth camera resolves
             raise InputError(f"cell_m must be at least {_MIN_CELL_M} m, got {self.cell_m!r}")
         positive_fields(
-            self, "margin_m", "smooth_window_m", "extent_band_m", "max_deviation_m", most=10.0
-        )
+            self, "margin_m", "smooth_window_m", "extent_band_m", "max_deviation_m",
+            "max_height_m", most=10.0,
+        )  # fmt: skip
         positive_fields(self, "min_plane_fraction", "fit_region", "view_region", most=1.0)
         if not (math.isfinite(self.wall_margin_m) and 0 <= self.wall_margin_m <= 1.0):
             raise InputError(f"wall_margin_m must lie in [0, 1], got {self.wall_margin_m!r}")

@@ -63,7 +63,12 @@ from .stages.regions import (
     reach_the_edges,
     region_centroid,
 )
-from .stages.selection import CandidateSet, evaluate_candidates, joined_candidates
+from .stages.selection import (
+    CandidateSet,
+    evaluate_candidates,
+    inside_workspace,
+    joined_candidates,
+)
 from .stages.skeleton import skeletonize
 
 __all__ = ["detect", "detect_cloud"]
@@ -276,7 +281,7 @@ def _detect_on_support(
         loops, curves, accepted = [], np.zeros(hm.shape, dtype=bool), []
     level = (TOP_M - hm.hidden_m).astype(np.float32)  # unknown cells: their hidden height
     objects = _objects_on_two_threads(
-        accepted, depth_g, intrinsics, config, level, timer, 1.0 / cell
+        accepted, depth_g, intrinsics, config, level, timer, 1.0 / cell, hm.workspace
     )
     support_to_cam = support.support_to_cam
 
@@ -326,6 +331,7 @@ def _objects_on_two_threads(
     level: np.ndarray,
     timer: StageTimer,
     px_per_m: float,
+    workspace: np.ndarray | None = None,
 ) -> list[ObjectRegion]:
     """:func:`_object` of every accepted region, in order; this thread and the helper
     take the next one in turn (objects are independent: each reads the shared maps
@@ -337,7 +343,8 @@ def _objects_on_two_threads(
         while (i := next(order)) < len(accepted):
             loop, region, win = accepted[i]
             objects[i] = _object(
-                i, loop, region, win, depth, intrinsics, config, level, stage_timer, px_per_m
+                i, loop, region, win, depth, intrinsics, config, level, stage_timer, px_per_m,
+                workspace,
             )
 
     helper_timer = StageTimer()
@@ -360,8 +367,10 @@ def _object(
     level: np.ndarray | None,
     timer: StageTimer,
     px_per_m: float | None = None,
+    workspace: np.ndarray | None = None,
 ) -> ObjectRegion:
-    """Centroid, skeleton and evaluated candidates of one object region."""
+    """Centroid, skeleton and evaluated candidates of one object region; on the height
+    map no grasp centre lies outside ``workspace``."""
     part = region[win]
     # The later stages work in the window, in its own pixel coordinates.
     offset = np.array([win[1].start or 0, win[0].start or 0], dtype=np.float64)
@@ -379,10 +388,11 @@ def _object(
             centroid_uv=centroid, gripper=config.gripper, config=config.selection,
             level=level, px_per_m=px_per_m,
         )  # fmt: skip
-        cands = evaluate(centres, angles)
+        cands = inside_workspace(evaluate(centres, angles), workspace)
         if _wants_fallback(config, cands):
             centres, angles = every_angle_candidates(skeleton[win], (u, v), config)
-            cands = joined_candidates(cands, evaluate(centres + offset, angles))
+            more = inside_workspace(evaluate(centres + offset, angles), workspace)
+            cands = joined_candidates(cands, more)
     with timer.stage("ranking"):
         terms = ranking_terms(
             cands, region=region, skeleton=skeleton, level=depth if level is None else level,

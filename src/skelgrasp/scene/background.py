@@ -144,7 +144,8 @@ def image_footprint(
 ) -> tuple[np.ndarray | None, np.ndarray | None, np.ndarray | None]:
     """The camera path's objects: ``(above, cut, level)``, or Nones without a support.
 
-    ``above``: the pixels more than ``min_height_m`` above the support or background;
+    ``above``: the pixels more than ``min_height_m`` above the support or background,
+    and no more than ``plan.max_height_m`` above a support plane;
     ``cut``: those of them on parts that reach the image border (often the robot);
     ``level``: with ``clearance_along="support"``, a depth-like image of the height
     (``TOP_M - height``, larger = lower) for the clearance test.
@@ -153,6 +154,8 @@ def image_footprint(
     if height is None:
         return None, None, None
     above = (depth > 0) & (height > config.support.min_height_m)
+    if config.support.method == "plane":  # a local background's height is no height limit
+        above &= height <= config.plan.max_height_m
     cut = border_components(above, config.region.border_px)
     level = None
     if config.selection.clearance_along == "support":

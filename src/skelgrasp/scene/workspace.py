@@ -176,7 +176,8 @@ def workspace_cells(
     workspace_mask_px: np.ndarray | None = None,
 ) -> tuple[np.ndarray, tuple[float, float]]:
     """The workspace's cells ``(R, C)`` bool and the heights (support frame) outside
-    which nothing is an object: from the mask, the box, or the support's extent."""
+    which nothing is an object: from the mask, the box, or the support's extent; the
+    heights from the box, else up to ``plan.max_height_m``."""
     height, known = grid.height_m, grid.known
     seen = known
     if support.walled:  # the floor inside the walls, not the table around the bin
@@ -184,7 +185,7 @@ def workspace_cells(
         if inside is not None:
             seen = known & inside
     hull = _support_hull(height, seen, support_config.inlier_m, plan.cell_m)
-    z_limits = (-np.inf, np.inf)
+    z_limits = (-np.inf, plan.max_height_m)
     box = plan.workspace_box
     if workspace_mask_px is not None:
         flat_mask = workspace_mask_px.reshape(-1)

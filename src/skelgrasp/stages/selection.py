@@ -36,7 +36,7 @@ import numpy as np
 from ..config import GripperConfig, SelectionConfig
 from ..core.camera import Intrinsics
 
-__all__ = ["CandidateSet", "REASONS", "evaluate_candidates", "focal_along"]
+__all__ = ["CandidateSet", "REASONS", "evaluate_candidates", "focal_along", "inside_workspace"]
 
 REASONS = (
     "",  # valid
@@ -47,6 +47,7 @@ REASONS = (
     "outside_image",
     "degenerate_fit",
     "palm_collision",
+    "outside_workspace",
 )
 
 
@@ -753,3 +754,20 @@ _test_rectangles_serial = nb.njit(cache=True, nogil=True)(_test_rectangles.py_fu
 def joined_candidates(first: CandidateSet, second: CandidateSet) -> CandidateSet:
     """The candidates of ``first`` followed by those of ``second``."""
     return CandidateSet(*(np.concatenate([a, b]) for a, b in zip(first, second)))
+
+
+def inside_workspace(cands: CandidateSet, workspace: np.ndarray | None) -> CandidateSet:
+    """``cands`` with every valid candidate whose centre's cell ``(row, col)`` lies outside
+    ``workspace`` (or outside the grid) rejected as ``outside_workspace``: an object may
+    reach beyond the workspace's edge, its grasp may not. None keeps them all."""
+    if workspace is None or not len(cands.reason):
+        return cands
+    rows, cols = workspace.shape
+    c = np.rint(cands.centres_uv[:, 0]).astype(np.int64)
+    r = np.rint(cands.centres_uv[:, 1]).astype(np.int64)
+    on_grid = (r >= 0) & (r < rows) & (c >= 0) & (c < cols)
+    inside = np.zeros(len(r), dtype=bool)
+    inside[on_grid] = workspace[r[on_grid], c[on_grid]]
+    reason = cands.reason.copy()
+    reason[(reason == 0) & ~inside] = REASONS.index("outside_workspace")
+    return cands._replace(reason=reason)
