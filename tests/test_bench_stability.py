@@ -101,3 +101,23 @@ def test_stability_command_writes_rates(tmp_path, capsys):
     assert all(0 <= v <= 1 for v in doc["same_rate"].values())
     assert len(doc["per_scene"][0]["per_frame"]) == 2
     assert "isolated" in capsys.readouterr().out
+
+
+def test_stability_command_on_a_stream_and_with_settings(tmp_path, capsys):
+    from skelgrasp.cli import main
+    from skelgrasp.sim._mujoco import mujoco_available
+
+    if not mujoco_available():
+        pytest.skip("MuJoCo is not installed: pip install 'skelgrasp[sim]'")
+    argv = ["bench", "stability", "--frames", "3", "--stream", "--strategy", "centroid",
+            "--set", "ranking.tie_score=0", "--out", str(tmp_path)]  # fmt: skip
+    assert main(argv) == 0
+    import json
+
+    doc = json.loads((tmp_path / "stability_isolated_centroid-stream.json").read_text())
+    assert doc["stream"] is True and doc["plan_in"] == "support"
+    assert "centroid-stream" in capsys.readouterr().out
+    argv = ["bench", "stability", "--frames", "2", "--plan-in", "camera", "--out", str(tmp_path)]
+    assert main(argv) == 0
+    doc = json.loads((tmp_path / "stability_isolated_skeleton-camera.json").read_text())
+    assert doc["plan_in"] == "camera" and doc["stream"] is False

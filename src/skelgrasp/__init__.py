@@ -30,6 +30,7 @@ from .detector import detect, detect_cloud
 from .grasps import grasps_of
 from .io.intrinsics import load_intrinsics
 from .result import Detection, Grasp, ObjectRegion
+from .stream import Stream
 
 __all__ = [
     "BoundaryConfig",
@@ -49,6 +50,7 @@ __all__ = [
     "RegionConfig",
     "SelectionConfig",
     "SkeletonConfig",
+    "Stream",
     "SupportConfig",
     "__version__",
     "detect",

@@ -41,7 +41,7 @@ from .result import Detection, Grasp, ObjectRegion, no_grasp_reason
 from .scene.background import image_footprint
 from .scene.heightmap import TOP_M, build_heightmap
 from .scene.splat import splat_cloud
-from .scene.support import find_support
+from .scene.support import Support, find_support, keep_support
 from .scene.workspace import check_workspace_mask
 from .stages.boundary import (
     boundary_score_cloud,
@@ -82,6 +82,7 @@ def detect(
     cam_to_base: np.ndarray | None = None,
     workspace_mask: np.ndarray | None = None,
     color: np.ndarray | None = None,
+    support: Support | None = None,
 ) -> Detection:
     """Detect top-down grasps in one z-depth image.
 
@@ -102,6 +103,12 @@ def detect(
     color : (H, W, 3) uint8 array, optional
         RGB image registered to the depth, for the colour edges (``config.edges.color``);
         another size with the same aspect ratio is resized to the depth's.
+    support : Support, optional
+        Support planning, in a stream of frames of one view: an earlier frame's
+        ``Detection.support``. It is kept while this frame agrees with it
+        (:func:`~skelgrasp.scene.support.keep_support`; ``Detection.support.kept``), so
+        the plane and the grid's cells stay put, and fitted anew otherwise.
+        :class:`skelgrasp.stream.Stream` does this frame by frame.
 
     Returns
     -------
@@ -122,8 +129,12 @@ def detect(
     cam_to_base = None if cam_to_base is None else check_transform(cam_to_base, "cam_to_base")
     mask = check_workspace_mask(workspace_mask, depth.shape)
     rgb = None if color is None else check_color(color, depth.shape)
+    if support is not None and not isinstance(support, Support):
+        raise InputError(f"support must be a Detection's support, got {type(support).__name__}")
     if config.plan_in == "support":
-        return _detect_on_support(depth, intrinsics, config, cam_to_base, mask, timer, start, rgb)
+        return _detect_on_support(
+            depth, intrinsics, config, cam_to_base, mask, timer, start, rgb, support
+        )
     with timer.stage("boundary"):
         score = image_boundary(depth, intrinsics, config.boundary)
     return _detect_from_score(depth, intrinsics, score, config, cam_to_base, timer, start, rgb)
@@ -237,11 +248,20 @@ def _detect_on_support(
     timer: StageTimer,
     start: float,
     color: np.ndarray | None = None,
+    previous: Support | None = None,
 ) -> Detection:
     """The stages on a height map over the support (see the module docstring)."""
     plan = config.plan
     with timer.stage("support"):
-        support = find_support(depth, intrinsics, config.support, plan, cam_to_base, workspace_mask)
+        support = None
+        if previous is not None:
+            support = keep_support(
+                depth, intrinsics, previous, config.support, plan, workspace_mask
+            )
+        if support is None:
+            support = find_support(
+                depth, intrinsics, config.support, plan, cam_to_base, workspace_mask
+            )
     with timer.stage("heightmap"):
         hm, support = build_heightmap(
             depth, intrinsics, support, plan, config.support,

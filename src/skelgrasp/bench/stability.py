@@ -42,7 +42,7 @@ _SHIFTS = ((1, 0), (-1, 0), (0, 1), (0, -1))
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``skelgrasp bench stability``."""
-    from ..options import positive_float
+    from ..options import add_set_option, positive_float
 
     parser.add_argument("--scenario", default="isolated", help="isolated or clutter (isolated)")
     parser.add_argument("--frames", type=int, default=50, help="frames of the scene (50)")
@@ -55,6 +55,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--rotate-deg", type=positive_float, default=1.0, help="rotation (1)")
     parser.add_argument("--position-tol-m", type=positive_float, default=0.01, help="(0.01)")
     parser.add_argument("--angle-tol-deg", type=positive_float, default=10.0, help="(10)")
+    parser.add_argument("--plan-in", choices=("support", "camera"), default="support",
+                        help="plan on the support's height map (default) or in the image")
+    parser.add_argument("--stream", action="store_true",
+                        help="each sequence of frames (plain, shifted, rotated) through one "
+                        "skelgrasp.Stream, which keeps the support between frames")
+    add_set_option(parser)
     parser.add_argument("--out", type=Path, required=True, help="output folder")
 
 
@@ -114,11 +120,15 @@ def stability(
     rotate_deg: float = 1.0,
     position_tol_m: float = 0.01,
     angle_tol_deg: float = 10.0,
+    stream: bool = False,
 ) -> dict[str, Any]:
-    """Run the measurement; returns the JSON document (rates and every frame's grasps)."""
+    """Run the measurement; returns the JSON document (rates and every frame's grasps).
+
+    ``stream``: the scene's plain frames go through one :class:`~skelgrasp.stream.Stream`,
+    its shifted frames through another and its rotated ones through a third, as a
+    camera that keeps looking would; otherwise every frame is detected alone."""
 
     from ..core.camera import Intrinsics
-    from ..detector import detect
     from ..sim.config import SCENARIOS, SimConfig
     from ..sim.noise import kinect_noise
     from ..sim.protocol import ObjectSource, build_round_scene
@@ -144,21 +154,22 @@ def stability(
         finally:
             scene.close()
         rows: list[dict[str, Any]] = []
+        plain_d, shifted_d, rotated_d = (_detector(config, stream) for _ in range(3))
         for f in range(frames):
             noise_seed = int(np.random.SeedSequence([seed, index, f, 0x57AB]).generate_state(1)[0])
             depth = kinect_noise(exact, cam, noise_seed)
-            plain = _grasp(detect(depth, intr, config=config, cam_to_base=cam_to_world))
+            plain = _grasp(plain_d(depth, intr, cam_to_world))
             du, dv = (shift_px * k for k in _SHIFTS[f % len(_SHIFTS)])
             moved = _warp(depth, view_homography(intr, shift_px=(du, dv)))
             shifted_intr = Intrinsics(intr.fx, intr.fy, intr.cx + du, intr.cy + dv,
                                       intr.width, intr.height)  # fmt: skip
-            shifted = _grasp(_detect_or_none(detect, moved, shifted_intr, config, cam_to_world))
+            shifted = _grasp(_detect_or_none(shifted_d, moved, shifted_intr, cam_to_world))
             a = math.radians(rotate_deg) * (1 if f % 2 == 0 else -1)
             turned = _warp(depth, view_homography(intr, rotate_rad=a))
             c, s = math.cos(a), math.sin(a)
             rz_t = np.eye(4)
             rz_t[:2, :2] = [[c, s], [-s, c]]  # Rz(a) transposed
-            rotated = _grasp(_detect_or_none(detect, turned, intr, config, cam_to_world @ rz_t))
+            rotated = _grasp(_detect_or_none(rotated_d, turned, intr, cam_to_world @ rz_t))
             rows.append({
                 "frame": f, "grasp": plain, "shift_px": [du, dv], "shifted": shifted,
                 "rotate_deg": math.degrees(a), "rotated": rotated,
@@ -189,14 +200,32 @@ def stability(
         "scenario": scenario, "seed": seed, "scenes": scenes, "frames": frames,
         "strategy": config.strategy, "shift_px": shift_px, "rotate_deg": rotate_deg,
         "position_tol_m": position_tol_m, "angle_tol_deg": angle_tol_deg,
+        "plan_in": config.plan_in, "stream": stream,
         "same_rate": pooled, "per_scene": per_scene,
     }  # fmt: skip
 
 
-def _detect_or_none(detect: Any, depth: np.ndarray, intr: Any, config: Any, pose: np.ndarray):
+def _detector(config: Any, stream: bool) -> Any:
+    """``(depth, intrinsics, cam_to_base) -> Detection``: one frame alone, or the next
+    frame of a :class:`~skelgrasp.stream.Stream` (which keeps its support)."""
+    from ..detector import detect
+    from ..stream import Stream
+
+    if not stream:
+        return lambda depth, intr, pose: detect(depth, intr, config=config, cam_to_base=pose)
+    frames = Stream(config=config)
+
+    def next_frame(depth: np.ndarray, intr: Any, pose: np.ndarray) -> Any:
+        frames.cam_to_base = pose
+        return frames.detect(depth, intr)
+
+    return next_frame
+
+
+def _detect_or_none(detect: Any, depth: np.ndarray, intr: Any, pose: np.ndarray) -> Any:
     """Detect on a moved frame; a frame the move left without valid depth has no grasp."""
     try:
-        return detect(depth, intr, config=config, cam_to_base=pose)
+        return detect(depth, intr, pose)
     except InputError:
         return _NoGrasp()
 
@@ -210,19 +239,23 @@ def run(args: argparse.Namespace) -> int:
     print a table."""
     from ..config import DetectorConfig
     from ..io.atomic import save_json
+    from ..options import settings_changes
 
     if args.out.exists() and not args.out.is_dir():
         raise InputError(f"--out {str(args.out)!r} exists and is not a folder")
     if not args.out.parent.is_dir():
         raise InputError(f"the folder of --out, {str(args.out.parent)!r}, does not exist")
     config = DetectorConfig.paper(args.strategy) if args.paper else DetectorConfig(args.strategy)
+    config = config.with_options(plan_in=args.plan_in, **settings_changes(args))
     doc = stability(
         args.scenario, config, frames=args.frames, seed=args.seed, scenes=args.scenes,
         objects=args.objects,
         shift_px=args.shift_px, rotate_deg=args.rotate_deg,
         position_tol_m=args.position_tol_m, angle_tol_deg=args.angle_tol_deg,
+        stream=args.stream,
     )  # fmt: skip
     method = ("paper-" if args.paper else "") + args.strategy
+    method += ("-camera" if args.plan_in == "camera" else "") + ("-stream" if args.stream else "")
     doc["method"] = method
     args.out.mkdir(exist_ok=True)
     path = args.out / f"stability_{args.scenario}_{method}.json"

@@ -85,7 +85,8 @@ def detect_frames(
     workspace_mask: Path | None = None,
     keep_going: bool = False,
 ) -> Iterator[tuple[Frame, Detection] | BadFrame]:
-    """Detect grasps in every frame, in order; yields ``(frame, detection)``.
+    """Detect grasps in every frame, in order, through one :class:`~skelgrasp.stream.Stream`
+    (the support is kept while the frames agree with it); yields ``(frame, detection)``.
 
     ``workspace_mask`` is a mask PNG (non-zero = workspace) of the frames' size, as
     ``skelgrasp detect --workspace-mask`` takes it; it is read once. A source's
@@ -94,10 +95,11 @@ def detect_frames(
     on; without it the error ends the loop.
     """
     from ..config import DetectorConfig
-    from ..detector import detect
+    from ..stream import Stream
     from .files import load_mask
 
     config = config if config is not None else DetectorConfig()
+    stream = Stream(config=config, cam_to_base=cam_to_base)  # the support kept between frames
     mask: np.ndarray | None = None
     for frame in frames:
         if isinstance(frame, BadFrame):
@@ -105,10 +107,11 @@ def detect_frames(
             continue
         if workspace_mask is not None and (mask is None or mask.shape != frame.depth_m.shape):
             mask = load_mask(workspace_mask, frame.depth_m.shape)
+            stream.workspace_mask = mask
+            stream.reset()
         rgb = None if frame.color is None else frame.color[:, :, ::-1].copy()  # BGR -> RGB
         try:
-            det = detect(frame.depth_m, frame.intrinsics, config=config,
-                         cam_to_base=cam_to_base, workspace_mask=mask, color=rgb)  # fmt: skip
+            det = stream.detect(frame.depth_m, frame.intrinsics, color=rgb)
         except InputError as exc:
             if not keep_going:
                 raise

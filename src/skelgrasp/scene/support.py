@@ -45,7 +45,7 @@ from .plane import (
 if TYPE_CHECKING:
     from .grid import Grid
 
-__all__ = ["SUPPORT_MODELS", "Support", "find_support", "settle_support"]
+__all__ = ["SUPPORT_MODELS", "Support", "find_support", "keep_support", "settle_support"]
 
 
 SUPPORT_MODELS = ("plane", "smooth", "given")
@@ -79,6 +79,9 @@ class Support:
         support (of those in the workspace mask, when one is given): where the grid goes.
     walled : bool
         The support is a bin's floor: walls stand around it (:func:`find_support`).
+    kept : bool
+        The support is an earlier frame's, which this frame still agrees with
+        (:func:`keep_support`), not fitted anew.
     """
 
     model: str
@@ -90,6 +93,7 @@ class Support:
     sample_points: int
     extent_m: np.ndarray
     walled: bool = False
+    kept: bool = False
 
     @property
     def support_to_cam(self) -> np.ndarray:
@@ -109,6 +113,7 @@ class Support:
             "deviation_m": round(float(self.deviation_m), 4),
             "sample_points": int(self.sample_points),
             "walled": bool(self.walled),
+            "kept": bool(self.kept),
             "cam_to_support": np.round(self.cam_to_support, 6).tolist(),
         }
 
@@ -176,9 +181,27 @@ def find_support(
             walled = True
         fraction = float(np.mean(on_plane))
         model, cam_to_support = "plane", _frame_from_plane(normal, offset)
-    # The grid covers the support seen in the middle of the view (the view pose looks
-    # at the workspace; the table's far edges and the room beyond are not in it), or
-    # the workspace mask's points anywhere in the view.
+    extent = _extent(seen, view, view_px, normal, offset, cam_to_support, plan,
+                     workspace_mask_px)  # fmt: skip
+    return Support(
+        model, cam_to_support, normal, offset, fraction, 0.0, len(sample), extent, walled
+    )
+
+
+def _extent(
+    seen: np.ndarray,
+    view: np.ndarray,
+    view_px: np.ndarray,
+    normal: np.ndarray,
+    offset: float,
+    cam_to_support: np.ndarray,
+    plan: PlanConfig,
+    workspace_mask_px: np.ndarray | None,
+) -> np.ndarray:
+    """Where the grid goes: the support seen in the middle of the view (the view pose
+    looks at the workspace; the table's far edges and the room beyond are not in it),
+    or the workspace mask's points anywhere in the view; ``[[xmin, ymin], [xmax,
+    ymax]]`` in the support frame."""
     if workspace_mask_px is None:
         pts = seen[np.abs(seen @ normal + offset) <= plan.extent_band_m]
     else:
@@ -188,10 +211,46 @@ def find_support(
     if len(pts) == 0:
         pts = view  # nothing near the plane: every point
     xy = pts @ cam_to_support[:2, :3].T + cam_to_support[:2, 3]
-    extent = np.stack([column_min(xy), column_max(xy)])
-    return Support(
-        model, cam_to_support, normal, offset, fraction, 0.0, len(sample), extent, walled
+    return np.stack([column_min(xy), column_max(xy)])
+
+
+def keep_support(
+    depth: np.ndarray,
+    intrinsics: Intrinsics,
+    previous: Support,
+    support: SupportConfig,
+    plan: PlanConfig,
+    workspace_mask_px: np.ndarray | None = None,
+) -> Support | None:
+    """An earlier frame's support (``previous``, as :class:`Detection.support` holds it),
+    if this frame of the same view still agrees with it, else None.
+
+    It agrees when the frame's fit sample (:func:`find_support`'s) lies on its plane, to
+    ``support.inlier_m``, in at least :data:`_KEPT_SHARE` of the share that the plane
+    held when it was fitted (and ``plan.min_plane_fraction``): a camera or a table that
+    moves by more than the inlier band, or a pile that covers the support, refits it.
+    The plane, its frame and so the grid's cells stay those of the earlier frame; the
+    extent is this frame's; the smooth model is decided again on this frame's grid."""
+    (sample, _), (view, view_px), (seen, _) = _valid_samples(
+        depth, intrinsics, support.sample_points, (plan.fit_region, 1.0, plan.view_region)
     )
+    if len(sample) == 0:
+        return None
+    normal, offset = previous.normal_cam, previous.offset_m
+    fraction = float(np.mean(np.abs(sample @ normal + offset) <= support.inlier_m))
+    if fraction < max(plan.min_plane_fraction, _KEPT_SHARE * previous.inlier_fraction):
+        return None
+    extent = _extent(seen, view, view_px, normal, offset, previous.cam_to_support, plan,
+                     workspace_mask_px)  # fmt: skip
+    model = "given" if previous.model == "given" else "plane"
+    return Support(model, previous.cam_to_support, normal, offset, fraction, 0.0, len(sample),
+                   extent, previous.walled, kept=True)  # fmt: skip
+
+
+# An earlier support is kept while the frame's sample lies on it in this share of the
+# inlier share it was fitted with: sensor noise moves the share by a few points, a
+# camera moved past the inlier band drops it to near 0.
+_KEPT_SHARE = 0.8
 
 
 def _smooth_support(height: np.ndarray, known: np.ndarray, plan: PlanConfig) -> np.ndarray:

@@ -1,0 +1,85 @@
+"""Streams of frames of one view: the support kept while the frames agree with it."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from skelgrasp import DetectorConfig, InputError, Stream, detect
+from skelgrasp.synthetic import SceneObject, demo_scene, render_scene
+
+
+def _grasps(det):
+    return [g.to_dict() for g in det.grasps]
+
+
+@pytest.fixture(scope="module")
+def still_frames():
+    """Four frames of one scene with fresh sensor noise each."""
+    objects = [SceneObject("box", 0.03, 0.02, 0.3, (0.08, 0.03, 0.04)),
+               SceneObject("cylinder", -0.08, -0.04, 0.0, (0.05, 0.05, 0.07))]  # fmt: skip
+    return [render_scene(objects, seed=s) for s in range(4)]
+
+
+def test_the_support_is_kept_on_a_still_view_and_its_frame_stays(still_frames):
+    stream = Stream(cam_to_base=still_frames[0].cam_to_world)
+    dets = [stream.detect(sc.depth, sc.intrinsics) for sc in still_frames]
+    assert [d.support.kept for d in dets] == [False, True, True, True]
+    assert (stream.frames, stream.refits) == (4, 1)
+    first = dets[0].support.cam_to_support
+    assert all(np.array_equal(d.support.cam_to_support, first) for d in dets)
+    assert all(d.grasps for d in dets)
+
+
+def test_a_kept_support_on_its_own_frame_gives_the_same_detection(still_frames):
+    sc = still_frames[0]
+    alone = detect(sc.depth, sc.intrinsics, cam_to_base=sc.cam_to_world)
+    again = detect(sc.depth, sc.intrinsics, cam_to_base=sc.cam_to_world, support=alone.support)
+    assert again.support.kept and not alone.support.kept
+    assert _grasps(again) == _grasps(alone)
+    np.testing.assert_array_equal(again.heightmap.height_m, alone.heightmap.height_m)
+
+
+@pytest.mark.parametrize("move", ["camera raised 3 cm", "table tilted 2 degrees"])
+def test_a_camera_or_table_that_moves_is_fitted_anew(still_frames, move):
+    sc = still_frames[0]
+    if move == "camera raised 3 cm":
+        moved = np.where(sc.depth > 0, sc.depth + 0.03, 0).astype(np.float32)
+    else:  # depth grows along u: a plane turned by 2 degrees about the v axis
+        u = np.arange(sc.depth.shape[1]) - sc.intrinsics.cx
+        tilt = math.tan(math.radians(2)) * u / sc.intrinsics.fx
+        moved = np.where(sc.depth > 0, sc.depth * (1 + tilt[None, :]), 0).astype(np.float32)
+    stream = Stream()
+    stream.detect(sc.depth, sc.intrinsics)
+    det = stream.detect(moved, sc.intrinsics)
+    assert not det.support.kept and stream.refits == 2
+    fresh = detect(moved, sc.intrinsics)
+    assert _grasps(det) == _grasps(fresh)
+
+
+def test_new_intrinsics_fit_the_support_anew():
+    sc = demo_scene(0)
+    stream = Stream()
+    stream.detect(sc.depth, sc.intrinsics)
+    other = type(sc.intrinsics)(sc.intrinsics.fx + 1, sc.intrinsics.fy + 1, sc.intrinsics.cx,
+                                sc.intrinsics.cy, sc.intrinsics.width, sc.intrinsics.height)  # fmt: skip
+    assert not stream.detect(sc.depth, other).support.kept
+    assert stream.detect(sc.depth, other).support.kept
+    stream.reset()
+    assert not stream.detect(sc.depth, other).support.kept
+
+
+def test_a_support_that_is_no_support_is_refused():
+    sc = demo_scene(0)
+    with pytest.raises(InputError, match="support must be a Detection's support"):
+        detect(sc.depth, sc.intrinsics, support={"normal": [0, 0, 1]})
+
+
+def test_the_camera_path_ignores_the_support():
+    sc = demo_scene(0)
+    config = DetectorConfig(plan_in="camera")
+    stream = Stream(config=config)
+    dets = [stream.detect(sc.depth, sc.intrinsics) for _ in range(2)]
+    assert all(d.support is None for d in dets) and stream.refits == 0
