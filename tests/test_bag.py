@@ -23,7 +23,7 @@ from rosbags.rosbag2 import StoragePlugin  # noqa: E402
 from rosbags.rosbag2 import Writer as Writer2  # noqa: E402
 from rosbags.typesys import Stores, get_typestore  # noqa: E402
 
-from skelgrasp import Intrinsics, detect, load_intrinsics  # noqa: E402
+from skelgrasp import Intrinsics, Stream, detect, load_intrinsics  # noqa: E402
 from skelgrasp.cli import main  # noqa: E402
 from skelgrasp.core.errors import InputError  # noqa: E402
 from skelgrasp.io.bag import depth_from_image, read_bag  # noqa: E402
@@ -298,9 +298,15 @@ def test_cli_all_writes_json_lines(tmp_path, scenes, kind, capsys):
     lines = [json.loads(line) for line in out.read_text().splitlines()]
     assert [d["index"] for d in lines] == [0, 1, 2]
     assert [d["stamp_ns"] for d in lines] == [1_000_000_000, 1_100_000_000, 1_200_000_000]
+    # The frames go through one Stream: the first fits the support, the others keep it
+    # while they agree with it.
+    stream = Stream()
     for doc, scene in zip(lines, scenes):
-        want = detect(scene.depth, SMALL).to_dict(version="x")
+        want = stream.detect(scene.depth, SMALL).to_dict(version="x")
         assert doc["grasps"] == want["grasps"] and doc["objects"] == want["objects"]
+        assert doc["support"] == want["support"]
+    assert lines[0]["grasps"] == detect(scenes[0].depth, SMALL).to_dict(version="x")["grasps"]
+    assert [d["support"]["kept"] for d in lines] == [False, True, True]
     assert not list(tmp_path.glob(".*.tmp"))
     assert "3 frames in" in capsys.readouterr().out
 

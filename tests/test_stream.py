@@ -63,8 +63,8 @@ def test_new_intrinsics_fit_the_support_anew():
     sc = demo_scene(0)
     stream = Stream()
     stream.detect(sc.depth, sc.intrinsics)
-    other = type(sc.intrinsics)(sc.intrinsics.fx + 1, sc.intrinsics.fy + 1, sc.intrinsics.cx,
-                                sc.intrinsics.cy, sc.intrinsics.width, sc.intrinsics.height)  # fmt: skip
+    k = sc.intrinsics
+    other = type(k)(k.fx + 1, k.fy + 1, k.cx, k.cy, k.width, k.height)
     assert not stream.detect(sc.depth, other).support.kept
     assert stream.detect(sc.depth, other).support.kept
     stream.reset()
