@@ -228,10 +228,11 @@ def test_paths_option_times_each_path(dataset, tmp_path, monkeypatch):
         ("single/depth_0", "paper"), ("single/depth_0", "camera"),
         ("single/depth_1", "paper"), ("single/depth_1", "camera"),
     ]  # fmt: skip
-    assert speed.run(parser.parse_args(argv)) == 0  # default: every path
-    assert json.loads(out.read_text())["paths"] == ["support", "camera", "paper"]
+    assert speed.run(parser.parse_args(argv)) == 0  # default: support and camera
+    assert json.loads(out.read_text())["paths"] == ["support", "camera"]
     for bad in ("magic", "camera,magic", ","):
-        with pytest.raises(InputError, match="--paths takes names from support, camera, paper"):
+        with pytest.raises(InputError,
+                           match="--paths takes names from support, camera, stream, paper"):
             speed.run(parser.parse_args([*argv, "--paths", bad]))
 
 
@@ -277,3 +278,22 @@ def test_compare_frames_alternates_and_says_whether_detections_agree(dataset):
     assert "abcdef123456 ms" in table.splitlines()[0]
     assert table.splitlines()[-1].startswith("median ratio ")
     assert "the same detections on 2 of 2" in table
+
+
+def _parse(argv):
+    parser = argparse.ArgumentParser()
+    speed.add_arguments(parser)
+    return parser.parse_args(argv)
+
+
+def test_the_stream_path_keeps_the_support_between_runs(tmp_path):
+    out = tmp_path / "speed.json"
+    args = _parse(["--frames", "synthetic", "--paths", "support,stream", "--repeat", "2",
+                   "--warmup", "0", "--no-reference", "--cloud-voxel-m", "0",
+                   "--json", str(out)])  # fmt: skip
+    assert speed.run(args) == 0
+    data = json.loads(out.read_text())
+    assert [f["path"] for f in data["frames"]] == ["support", "stream"]
+    assert all(f["same_grasp"] for f in data["frames"])
+    with pytest.raises(InputError, match="not stream"):
+        speed.run(_parse(["--frames", "synthetic", "--paths", "stream", "--compare", "HEAD"]))

@@ -8,6 +8,10 @@ detector path of :data:`PATHS` it measures, after warm-up runs:
   ``--repeat`` runs, and the median of every stage the path reports;
 * ``same_grasp``: whether that path chooses the same grasp with the exact score;
 
+(the ``stream`` path, timed when ``--paths`` names it, is the support path with each run
+handed the run before's support, as :class:`skelgrasp.stream.Stream` does on a still
+view: its support stage checks the kept plane instead of fitting one);
+
 and once per frame, whatever the path:
 
 * the boundary stage alone, exact and pruned;
@@ -73,7 +77,11 @@ PATHS: dict[str, Callable[[DetectorConfig], DetectorConfig]] = {
     # the default: support fit, height map over the workspace, stages on its cells
     "support": lambda base: base.with_options(plan_in="support"),
     "camera": lambda base: base.with_options(plan_in="camera"),  # the camera's pixel grid
+    # the support path in a stream: each run keeps the previous run's support, as
+    # skelgrasp.Stream does on a still view (not timed unless --paths names it)
+    "stream": lambda base: base.with_options(plan_in="support"),
 }
+DEFAULT_PATHS = ("support", "camera")
 
 # Synthetic frames: name -> (intrinsics (fx, fy, cx, cy, width, height), camera height m).
 # ``synthetic`` is the demo's Kinect-like frame; ``synthetic-720p`` the same kind of
@@ -120,9 +128,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--paths",
-        default=",".join(PATHS),
+        default=",".join(DEFAULT_PATHS),
         metavar="NAME,...",
-        help=f"detector paths to time, from {', '.join(PATHS)} (default all)",
+        help=f"detector paths to time, from {', '.join(PATHS)} (default "
+        f"{','.join(DEFAULT_PATHS)}; stream: the support path keeping the last frame's "
+        "support)",
     )
     parser.add_argument("--repeat", type=int, default=20, help="timed runs per frame (20)")
     parser.add_argument("--warmup", type=int, default=2, help="untimed runs first (2)")
@@ -260,11 +270,13 @@ def synthetic_frame(name: str, seed: int = 0) -> Frame:
     return Frame(scene.depth, scene.intrinsics, name=name)
 
 
-def _detect(frame: Frame, config: DetectorConfig, method: str) -> Detection:
+def _detect(
+    frame: Frame, config: DetectorConfig, method: str, support: Any = None
+) -> Detection:
     from ..detector import detect
 
     cfg = config.with_options(boundary__method=method)
-    return detect(frame.depth_m, frame.intrinsics, config=cfg)
+    return detect(frame.depth_m, frame.intrinsics, config=cfg, support=support)
 
 
 def _quantile(values: list[float], q: float) -> float:
@@ -436,7 +448,7 @@ def time_frame(
     reference_pixels: int = 20000,
 ) -> list[FrameTiming]:
     """Time one frame (see the module docstring): one row per path of ``paths`` (default
-    every path of :data:`PATHS`); ``reference_repeat=0`` skips the k-d tree."""
+    path of :data:`DEFAULT_PATHS`); ``reference_repeat=0`` skips the k-d tree."""
     import numpy as np
 
     from ..config import DetectorConfig
@@ -474,21 +486,24 @@ def time_frame(
         speedup = whole_ms / float(np.median(fast_ms))
 
     rows = []
-    for path in paths or list(PATHS):
+    for path in paths or list(DEFAULT_PATHS):
         config = PATHS[path](base)
-        for _ in range(warmup):
-            _detect(frame, config, "pruned")
+        kept = None  # the stream path's support, from the run before
+        for _ in range(max(warmup, 1 if path == "stream" else 0)):
+            det = _detect(frame, config, "pruned", kept)
+            kept = det.support if path == "stream" else None
         totals: list[float] = []
         stages: dict[str, list[float]] = {}
         det_fast = None
         for _ in range(repeat):
             start = time.perf_counter()
-            det_fast = _detect(frame, config, "pruned")
+            det_fast = _detect(frame, config, "pruned", kept)
             totals.append((time.perf_counter() - start) * 1e3)
             for name, ms in det_fast.timings_ms.items():
                 stages.setdefault(name, []).append(ms)
+            kept = det_fast.support if path == "stream" else None
         assert det_fast is not None
-        det_exact = _detect(frame, config, "exact")
+        det_exact = _detect(frame, config, "exact", kept)
         rows.append(
             FrameTiming(
                 name=frame.name,
@@ -704,6 +719,8 @@ def run(args: argparse.Namespace) -> int:
     paths = _paths(args.paths)
     frames = find_frames(list(args.frames))
     if args.compare is not None:
+        if paths[0] == "stream":
+            raise InputError("--compare times the support or the camera path, not stream")
         return _run_compare(args, frames, paths[0])
     ref_repeat = 0 if args.no_reference else args.reference_repeat
     rows = []
