@@ -533,10 +533,11 @@ def test_cli_all_on_twenty_frames_with_two_corrupt_messages(tmp_path, capsys):
     lines = [json.loads(line) for line in out.read_text().splitlines()]
     assert [d["index"] for d in lines] == list(range(20))
     assert [d["index"] for d in lines if "error" in d] == [4, 11]
+    stream = Stream()  # --all's frames go through one
     for d in lines:
         if "error" not in d:
-            want = detect(frames[d["index"]] * np.float32(0.001), SMALL).to_dict(version="x")
-            assert d["grasps"] == want["grasps"]
+            det = stream.detect(frames[d["index"]] * np.float32(0.001), SMALL)
+            assert d["grasps"] == det.to_dict(version="x")["grasps"]
     assert "20 frames in" in captured.out and "2 could not be used" in captured.out
 
 

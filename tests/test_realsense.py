@@ -8,7 +8,7 @@ import json
 import numpy as np
 import pytest
 
-from skelgrasp import Intrinsics, detect
+from skelgrasp import Intrinsics, Stream, detect
 from skelgrasp.cli import main
 from skelgrasp.core.errors import InputError
 from skelgrasp.io.frames import Frame, run_frames
@@ -171,11 +171,12 @@ def test_software_device_detection_equals_detect_on_the_aligned_depth(rs, scenes
             results.append((frame, det))
     assert len(results) >= 2
     by_stamp = {round(n * PERIOD_MS * 1e6): n for n in range(len(units))}
+    stream = Stream()  # detect_frames sends the frames through one
     for frame, det in results:
         aligned = cam.aligned[frame.stamp_ns]
         # alignment to an identical camera moves at most a few edge pixels
         assert np.mean(aligned != units[by_stamp[frame.stamp_ns]]) < 0.02
-        want = detect(aligned.astype(np.float32) * np.float32(SCALE), SMALL)
+        want = stream.detect(aligned.astype(np.float32) * np.float32(SCALE), SMALL)
         got = det.to_dict(version="x")["grasps"]
         assert got and got == want.to_dict(version="x")["grasps"]
 

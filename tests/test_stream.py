@@ -83,3 +83,30 @@ def test_the_camera_path_ignores_the_support():
     stream = Stream(config=config)
     dets = [stream.detect(sc.depth, sc.intrinsics) for _ in range(2)]
     assert all(d.support is None for d in dets) and stream.refits == 0
+
+
+def test_the_held_grasp_stays_first_while_it_is_near_the_best():
+    # Two equal boxes at the same height: under fresh noise the best grasp jumps from one
+    # to the other; held, it stays on the first frame's box.
+    objects = [SceneObject("box", 0.06, 0.0, 0.0, (0.07, 0.03, 0.04)),
+               SceneObject("box", -0.06, 0.0, 0.0, (0.07, 0.03, 0.04))]  # fmt: skip
+    frames = [render_scene(objects, seed=s) for s in range(8)]
+    pose = frames[0].cam_to_world
+    held, free = Stream(cam_to_base=pose), Stream(cam_to_base=pose, hold_score=0.0)
+    held_x, free_x = [], []
+    for sc in frames:
+        a, b = held.detect(sc.depth, sc.intrinsics), free.detect(sc.depth, sc.intrinsics)
+        held_x.append(round(float(a.best.position_base_m[0]), 2))
+        free_x.append(round(float(b.best.position_base_m[0]), 2))
+        assert {g.object_id for g in a.grasps} == {g.object_id for g in b.grasps}
+        # Without holding, the stream's detection is detect's on the kept support.
+        alone = detect(sc.depth, sc.intrinsics, cam_to_base=pose, support=b.support)
+        assert _grasps(b) == _grasps(alone)
+    assert len(set(free_x)) == 2  # the free stream's grasp jumps between the boxes
+    assert set(held_x) == {free_x[0]} and held.holds >= 1 and free.holds == 0
+
+
+def test_hold_settings_are_checked():
+    for bad in (dict(hold_score=-0.1), dict(hold_m=float("nan")), dict(hold_rad="x")):
+        with pytest.raises(InputError, match="must be a number >= 0"):
+            Stream(**bad)

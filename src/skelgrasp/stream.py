@@ -7,18 +7,31 @@ fit sample lies on its plane, :func:`~skelgrasp.scene.support.keep_support`), th
 its frame and so the height map's cells stay those of the first frame, and the support's
 fit is skipped. A camera or a table that moves, or a new intrinsics, fits it anew.
 
+On a kept support the stream also holds its grasp (``hold_score``): when the previous
+frame's first grasp is still a valid candidate (its centre within ``hold_m`` and its
+closing direction within ``hold_rad``, in the support frame) scoring within
+``hold_score`` of this frame's best, it stays first, so that sensor noise that reorders
+equally good grasps does not make the robot's target jump.
+
 ``skelgrasp detect --all`` (bags, RealSense) runs its frames through one.
 """
 
 from __future__ import annotations
 
+import math
+from dataclasses import replace
+from typing import Any
+
 import numpy as np
 
 from .config import DetectorConfig
 from .core.camera import Intrinsics
+from .core.errors import InputError
 from .detector import detect
-from .result import Detection
+from .grasps import make_grasp_on_support
+from .result import Detection, Grasp, ObjectRegion
 from .scene.support import Support
+from .stages.ranking import ranked_grasp
 
 __all__ = ["Stream"]
 
@@ -30,6 +43,12 @@ class Stream:
     ----------
     config, cam_to_base, workspace_mask
         As :func:`~skelgrasp.detect` takes them, for every frame.
+    hold_score : float
+        The previous frame's grasp stays first while it scores within this of the best
+        (``"geometric"`` ranking only); 0 never holds it.
+    hold_m, hold_rad : float
+        How far its centre may move and its closing direction turn (modulo pi) and
+        still be the same grasp.
 
     Attributes
     ----------
@@ -37,6 +56,8 @@ class Stream:
         Frames detected on.
     refits : int
         Frames whose support was fitted anew (the first one included).
+    holds : int
+        Frames whose first grasp is the previous frame's, held over a better-scoring one.
     """
 
     def __init__(
@@ -45,14 +66,24 @@ class Stream:
         config: DetectorConfig = DetectorConfig(),
         cam_to_base: np.ndarray | None = None,
         workspace_mask: np.ndarray | None = None,
+        hold_score: float = 0.05,
+        hold_m: float = 0.01,
+        hold_rad: float = math.radians(10.0),
     ) -> None:
+        for name, value in (("hold_score", hold_score), ("hold_m", hold_m),
+                            ("hold_rad", hold_rad)):  # fmt: skip
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+                raise InputError(f"{name} must be a number >= 0, got {value!r}")
         self.config = config
         self.cam_to_base = cam_to_base
         self.workspace_mask = workspace_mask
+        self.hold_score, self.hold_m, self.hold_rad = hold_score, hold_m, hold_rad
         self.frames = 0
         self.refits = 0
+        self.holds = 0
         self._support: Support | None = None
         self._intrinsics: Intrinsics | None = None
+        self._held: Grasp | None = None
 
     def detect(
         self, depth: np.ndarray, intrinsics: Intrinsics, color: np.ndarray | None = None
@@ -68,8 +99,46 @@ class Stream:
         if det.support is not None:
             self.refits += not det.support.kept
             self._support, self._intrinsics = det.support, intrinsics
+            if det.support.kept and self._held is not None and self.hold_score > 0:
+                det = self._hold(det, self._held)
+        self._held = det.best
         return det
 
     def reset(self) -> None:
-        """Forget the support: the next frame fits it anew."""
-        self._support = self._intrinsics = None
+        """Forget the support and the held grasp: the next frame starts afresh."""
+        self._support = self._intrinsics = self._held = None
+
+    def _hold(self, det: Detection, held: Grasp) -> Detection:
+        """``det`` with ``held``'s candidate first, if one of this frame's objects still
+        has it (see the module docstring)."""
+        best = det.grasps[0] if det.grasps else None
+        if best is None or best.ranking is None or held.position_support_m is None:
+            return det
+        floor = best.ranking["score"] - self.hold_score
+        hm, support_to_cam, found = det.heightmap, det.support.support_to_cam, None
+
+        def make(obj: ObjectRegion, i: int, rank: dict[str, Any] | None) -> Grasp:
+            return make_grasp_on_support(obj, i, hm, support_to_cam, det.intrinsics,
+                                         self.cam_to_base, self.config, rank)  # fmt: skip
+
+        for obj in det.objects:
+            c = obj.candidates
+            if obj.ranking is None:
+                return det
+            near = np.linalg.norm(hm.cell_to_support(c.centres_uv[:, 0], c.centres_uv[:, 1])
+                                  - held.position_support_m[:2], axis=1) <= self.hold_m  # fmt: skip
+            for i in np.flatnonzero(near & c.valid & (obj.ranking.score >= floor)):
+                if found is not None and obj.ranking.score[i] <= found[1]:
+                    continue
+                g = ranked_grasp(obj, int(i), self.config, make)
+                turn = (g.yaw_support_rad - held.yaw_support_rad) % math.pi
+                if min(turn, math.pi - turn) <= self.hold_rad:
+                    found = (g, float(obj.ranking.score[i]))
+        if found is None:
+            return det
+        g, score = found
+        if g.object_id == best.object_id and score >= best.ranking["score"]:
+            return det  # this frame's best anyway
+        self.holds += 1
+        others = tuple(o for o in det.grasps if o.object_id != g.object_id)
+        return replace(det, grasps=(g, *others))
