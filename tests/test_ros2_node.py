@@ -36,6 +36,7 @@ from skelgrasp.service.ros_msgs import image_fields_from_depth  # noqa: E402
 DOMAIN = str(20 + os.getpid() % 180)
 # Generous: the whole suite on two busy cores once took a node past 30 s to answer.
 WAIT_S = 120.0
+START_S = 330.0
 
 
 @pytest.fixture(scope="module")
@@ -64,7 +65,8 @@ class Node:
             [sys.executable, "-m", "skelgrasp.cli", "ros2", *args],
             env=env, stdout=subprocess.PIPE, stderr=self.log, text=True,
         )  # fmt: skip
-        ready, _, _ = select.select([self.proc.stdout], [], [], WAIT_S)
+        # The node says ready once its detection worker has loaded (up to 300 s).
+        ready, _, _ = select.select([self.proc.stdout], [], [], START_S)
         line = self.proc.stdout.readline() if ready else ""
         if not line.startswith('{"ready"'):
             self.stop()

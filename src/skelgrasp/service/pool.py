@@ -190,6 +190,15 @@ class DetectionPool:
         with self._lock:
             return sum(w.ready for w in self._all)
 
+    def wait_ready(self, timeout_s: float) -> bool:
+        """Wait up to ``timeout_s`` for a worker to have loaded; whether one has."""
+        deadline = time.monotonic() + timeout_s
+        while self.ready == 0:
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(0.05)
+        return True
+
     def pids(self) -> list[int]:
         """The workers' process ids (for their memory, in tests and benchmarks)."""
         with self._lock:

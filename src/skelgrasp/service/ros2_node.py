@@ -43,6 +43,8 @@ from .ros_msgs import Found, detect_messages, grasp_boxes, plain_message, pose_f
 
 __all__ = ["FramePairing", "GraspNode2", "add_arguments", "detector_argv", "run"]
 
+_WORKER_START_S = 300.0  # the longest wait for the worker before announcing readiness
+
 #: A colour image belongs to the depth frame stamped within this many seconds of it.
 COLOR_SLOP_S = 0.05
 NODE_NAME = "skelgrasp"
@@ -355,6 +357,12 @@ def run(args: argparse.Namespace) -> int:
             color_topic=args.color_topic, cam_to_base=cam_to_base, base_frame=args.base_frame,
             detector=_detector_values(args), pool=pool,
         )  # fmt: skip
+        # Ready means able to answer: the worker has loaded (a cold numba cache takes a
+        # minute or more), as the HTTP service's /ready says.
+        if not pool.wait_ready(_WORKER_START_S):
+            node.node.get_logger().warning(
+                f"no detection worker loaded in {_WORKER_START_S:g} s; frames wait for one"
+            )
         node.node.get_logger().info(
             f"ready: {args.depth_topic} -> {node.node.get_fully_qualified_name()}/grasps"
         )
