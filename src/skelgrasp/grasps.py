@@ -31,7 +31,7 @@ from .core.transforms import check_transform, gripper_pose
 from .result import Detection, Grasp, ObjectRegion
 from .scene.heightmap import TOP_M, HeightMap
 from .stages.candidates import wrap_angle
-from .stages.ranking import ranked_candidates, ranked_grasp
+from .stages.ranking import GraspMaker, ranked_candidates, ranked_grasp
 from .stages.selection import CandidateSet
 
 __all__ = ["NO_UNTRIED_GRASP", "RetryRule", "TriedGrasp", "base_pose", "objects_near"]
@@ -322,6 +322,15 @@ def grasps_of(
         )
     cam_to_base = None if cam_to_base is None else check_transform(cam_to_base, "cam_to_base")
     obj = det.objects[object_id]
+    make = grasp_maker(det, config, cam_to_base)
+    return (ranked_grasp(obj, int(i), config, make) for i in ranked_candidates(obj, config))
+
+
+def grasp_maker(
+    det: Detection, config: DetectorConfig, cam_to_base: np.ndarray | None
+) -> GraspMaker:
+    """``make(obj, i, ranking) -> Grasp``: candidate ``i`` of one of ``det``'s objects as a
+    grasp, on the path ``det`` was planned on."""
     if det.plan_in == "support":
         hm, support_to_cam = det.heightmap, det.support.support_to_cam
 
@@ -334,4 +343,4 @@ def grasps_of(
         def make(o: ObjectRegion, i: int, rank: dict[str, Any] | None) -> Grasp:
             return make_grasp(o, i, det.intrinsics, cam_to_base, rank)
 
-    return (ranked_grasp(obj, int(i), config, make) for i in ranked_candidates(obj, config))
+    return make

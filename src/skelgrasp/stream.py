@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
-from typing import Any
 
 import numpy as np
 
@@ -28,8 +27,8 @@ from .config import DetectorConfig
 from .core.camera import Intrinsics
 from .core.errors import InputError
 from .detector import detect
-from .grasps import make_grasp_on_support
-from .result import Detection, Grasp, ObjectRegion
+from .grasps import grasp_maker
+from .result import Detection, Grasp
 from .scene.support import Support
 from .stages.ranking import ranked_grasp
 
@@ -115,12 +114,8 @@ class Stream:
         if best is None or best.ranking is None or held.position_support_m is None:
             return det
         floor = best.ranking["score"] - self.hold_score
-        hm, support_to_cam, found = det.heightmap, det.support.support_to_cam, None
-
-        def make(obj: ObjectRegion, i: int, rank: dict[str, Any] | None) -> Grasp:
-            return make_grasp_on_support(obj, i, hm, support_to_cam, det.intrinsics,
-                                         self.cam_to_base, self.config, rank)  # fmt: skip
-
+        hm, found = det.heightmap, None
+        make = grasp_maker(det, self.config, self.cam_to_base)
         for obj in det.objects:
             c = obj.candidates
             if obj.ranking is None:
