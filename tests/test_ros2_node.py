@@ -41,9 +41,15 @@ START_S = 330.0
 
 @pytest.fixture(scope="module")
 def ros_env():
-    env = dict(os.environ, ROS_DOMAIN_ID=DOMAIN, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
-    saved = {k: os.environ.get(k) for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE")}
-    os.environ.update(ROS_DOMAIN_ID=DOMAIN, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    # 640x480 float frames (1.2 MB) exceed Fast DDS's default shared-memory segment and go
+    # over UDP fragments, which a loaded machine drops; LARGE_DATA carries them over
+    # shared memory and TCP.
+    env = dict(os.environ, ROS_DOMAIN_ID=DOMAIN, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+               FASTDDS_BUILTIN_TRANSPORTS="LARGE_DATA")
+    names = ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTDDS_BUILTIN_TRANSPORTS")
+    saved = {k: os.environ.get(k) for k in names}
+    os.environ.update(ROS_DOMAIN_ID=DOMAIN, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+                      FASTDDS_BUILTIN_TRANSPORTS="LARGE_DATA")
     rclpy.init()
     client = rclpy.create_node("skelgrasp_test_client")
     yield env, client
