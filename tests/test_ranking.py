@@ -461,7 +461,7 @@ def _round_choice(region, config=DetectorConfig()):
     level = np.where(region, TOP, FLOOR).astype(np.float32)
     skel = skeletonize(region, SkeletonConfig())
     centroid = region_centroid(region)
-    centres, angles = strategy_candidates(config, region, skel, centroid)
+    centres, angles = strategy_candidates(config, region, skel, centroid, roundness(region))
     h, w = region.shape
     cands = evaluate_candidates(
         centres, angles, region=region, depth=level, intrinsics=Intrinsics(1.0, 1.0, 0, 0, w, h),

@@ -9,7 +9,9 @@ With ``DetectorConfig.plan_in="support"`` (the default):
    over the workspace and the support settled on it
    (:func:`~skelgrasp.scene.heightmap.build_heightmap`), the objects' footprint;
 2. stages: boundary score near the footprint, cleanup, then closed loops; beside them,
-   on a helper thread, the footprint's edges, cores and outlines; regions; then per
+   on a helper thread, the footprint's edges, cores and outlines, and the hidden heights
+   of the cells the camera did not see (:attr:`~.scene.heightmap.HeightMap.hidden_m`,
+   for the selection); regions; then per
    object skeleton, candidates, selection and ranking (the objects shared by both
    threads; the results do not depend on it);
 3. grasps: each object's best candidate as a pose in the camera, support and base frames
@@ -39,7 +41,7 @@ from .core.transforms import check_transform
 from .grasps import make_grasp, make_grasp_on_support
 from .result import Detection, Grasp, ObjectRegion, no_grasp_reason
 from .scene.background import image_footprint
-from .scene.heightmap import TOP_M, build_heightmap
+from .scene.heightmap import TOP_M, HeightMap, build_heightmap
 from .scene.splat import splat_cloud
 from .scene.support import Support, find_support, keep_support
 from .scene.workspace import check_workspace_mask
@@ -49,7 +51,7 @@ from .stages.boundary import (
     heightmap_boundary,
     image_boundary,
 )
-from .stages.candidates import every_angle_candidates, strategy_candidates
+from .stages.candidates import every_angle_candidates, roundness, strategy_candidates
 from .stages.cleanup import clean_boundary, inside_view
 from .stages.edges import check_color, cut_image_footprint, split_footprint, wants_edges
 from .stages.loops import Loop, find_loops, ordered_loops
@@ -277,8 +279,10 @@ def _detect_on_support(
     if stands:
         # What the footprint splits into (edges, cores, outlines) does not need the
         # boundary: on the helper thread it runs beside the boundary score and the walk.
-        branch = StageTimer()
+        branch, tracing = StageTimer(), StageTimer()
         job = run_beside(split_footprint, hm, depth_g, footprint, config, color, branch)
+        # Then the hidden heights, which only the selection needs.
+        hidden = run_beside(_trace_hidden, hm, tracing)
     with timer.stage("boundary"):
         score, reach = heightmap_boundary(hm, footprint, config.boundary)
     with timer.stage("cleanup"):
@@ -299,6 +303,9 @@ def _detect_on_support(
             accepted = reach_the_edges(accepted, footprint, EDGE_BAND_CELLS)
     else:
         loops, curves, accepted = [], np.zeros(hm.shape, dtype=bool), []
+    if stands:
+        hidden.result()
+        timer.merge(tracing)
     level = (TOP_M - hm.hidden_m).astype(np.float32)  # unknown cells: their hidden height
     objects = _objects_on_two_threads(
         accepted, depth_g, intrinsics, config, level, timer, 1.0 / cell, hm.workspace
@@ -341,6 +348,11 @@ def _detection(
     timer.ms["total"] = (time.perf_counter() - start) * 1e3
     return Detection(grasps=tuple(grasps), objects=tuple(objects), strategy=config.strategy,
                      timings_ms=dict(timer.ms), reason=reason, **stages)  # fmt: skip
+
+
+def _trace_hidden(hm: HeightMap, timer: StageTimer) -> None:
+    with timer.stage("heightmap"):
+        hm.hidden_m  # noqa: B018 (traced and kept on first use)
 
 
 def _objects_on_two_threads(
@@ -400,7 +412,8 @@ def _object(
         skeleton = np.zeros_like(region)
         skeleton[win] = skeletonize(part, config.skeleton)
     with timer.stage("candidates"):
-        centres, angles = strategy_candidates(config, part, skeleton[win], (u, v))
+        round_ = roundness(part)
+        centres, angles = strategy_candidates(config, part, skeleton[win], (u, v), round_)
         centres = centres + offset
     with timer.stage("selection"):
         evaluate = partial(
@@ -419,11 +432,9 @@ def _object(
             centroid_uv=centroid, gripper=config.gripper, selection=config.selection,
             candidates=config.candidates, config=config.ranking,
         )  # fmt: skip
-    return ObjectRegion(object_id, loop, region, centroid, skeleton, cands, terms)
+    return ObjectRegion(object_id, loop, region, centroid, skeleton, cands, terms, round_)
 
 
 def _wants_fallback(config: DetectorConfig, cands: CandidateSet) -> bool:
     fallback = config.strategy == "skeleton" and config.candidates.every_angle_fallback
     return fallback and not cands.valid.any()
-
-

@@ -153,6 +153,9 @@ class ObjectRegion:
         Every candidate of the active strategy, with its rejection reason.
     ranking : RankingTerms, optional
         The ranking terms and score of every valid candidate.
+    roundness : float
+        The region's minor over major second moment
+        (:func:`~skelgrasp.stages.candidates.roundness`): 1 for a disc, 0 for a line.
     """
 
     object_id: int
@@ -162,6 +165,7 @@ class ObjectRegion:
     skeleton: np.ndarray
     candidates: CandidateSet
     ranking: Any = None
+    roundness: float = 0.0
 
     def rejection_counts(self) -> dict[str, int]:
         """How many candidates failed for each reason (``"valid"`` for those that passed)."""

@@ -15,7 +15,7 @@ class Grid(NamedTuple):
 
     height_m: np.ndarray
     known: np.ndarray
-    hidden_m: np.ndarray
+    camera_cell: tuple[float, float, float]
     source_px: np.ndarray
     border: np.ndarray
     x0_m: float

@@ -4,7 +4,9 @@ Every valid pixel's point in the support frame (z along the normal, away from th
 surface) is binned into square cells of ``PlanConfig.cell_m``; a cell keeps its highest
 point (what a gripper coming from above meets first). Cells with no point are
 *unknown*; each gets the highest height the camera could not have seen there
-(:func:`hidden_heights`): behind an object, that is nearly the object's own height.
+(:func:`hidden_heights`): behind an object, that is nearly the object's own height. Only
+the grasps' selection needs those, so they are traced when first asked for: the
+detector asks on its helper thread, beside the boundary score.
 
 :func:`build_heightmap` grids the frame (:func:`grid_frame`), lets the support settle on
 the grid (:func:`.support.settle_support`: a plane, or a smooth surface) and marks the
@@ -17,6 +19,7 @@ Grid coordinates: column ``u`` runs along the support frame's +x, row ``v`` alon
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numba as nb
 import numpy as np
@@ -46,9 +49,6 @@ class HeightMap:
         Height of each cell's highest point above the support; 0 where unknown.
     known : (R, C) bool
         Cells that hold at least one point.
-    hidden_m : (R, C) float32
-        For unknown cells, the highest height the camera could not have seen there
-        (:func:`hidden_heights`); equal to ``height_m`` where known.
     background_m : (R, C) float32
         The local background under each cell: the grey opening of the height map over
         ``PlanConfig.smooth_window_m``. Objects are what rises above it; in a pile that
@@ -66,11 +66,17 @@ class HeightMap:
         Cells inside the workspace.
     z_limits_m : (float, float)
         Heights (support frame) outside which nothing is an object.
+    sight_height_m : (R, C) float32
+        The heights over the support plane that lines of sight cross: ``height_m``
+        plus ``taken_m``.
+    camera_cell : (float, float, float)
+        Grid ``(u, v)`` of the camera centre, and its height.
+    taken_m : (R, C) float32, optional
+        The smooth support taken off the heights (``Support.model == "smooth"``).
     """
 
     height_m: np.ndarray
     known: np.ndarray
-    hidden_m: np.ndarray
     background_m: np.ndarray
     cell_m: float
     x0_m: float
@@ -79,6 +85,20 @@ class HeightMap:
     border: np.ndarray
     workspace: np.ndarray
     z_limits_m: tuple[float, float]
+    sight_height_m: np.ndarray
+    camera_cell: tuple[float, float, float]
+    taken_m: np.ndarray | None = None
+
+    @cached_property
+    def hidden_m(self) -> np.ndarray:
+        """``(R, C)`` float32: for unknown cells, the highest height the camera could not
+        have seen there (:func:`hidden_heights`, on the lines of sight over the plane,
+        less ``taken_m``); equal to ``height_m`` where known. Traced on first use."""
+        reach = int(np.ceil(_HIDDEN_REACH_M / self.cell_m))
+        hidden = hidden_heights(self.sight_height_m, self.known, self.camera_cell, reach)
+        if self.taken_m is None:
+            return hidden
+        return (hidden - self.taken_m).astype(np.float32)
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -372,7 +392,8 @@ def grid_frame(
 ) -> Grid:
     """Grid the frame over its workspace: each cell's highest point above the support
     plane, the cells the camera saw, the hidden heights of the others, each cell's
-    source pixel, and the cells seen at the image border or the view's edge."""
+    source pixel, the cells seen at the image border or the view's edge, and where the
+    camera stands (for the hidden heights, :attr:`HeightMap.hidden_m`)."""
     rx = ((np.arange(intrinsics.width) - intrinsics.cx) / intrinsics.fx).astype(np.float64)
     ry = ((np.arange(intrinsics.height) - intrinsics.cy) / intrinsics.fy).astype(np.float64)
     rot = np.ascontiguousarray(support.cam_to_support[:3, :3])
@@ -402,11 +423,7 @@ def grid_frame(
 
     cam = support.camera_support_m
     camera_cell = ((cam[0] - x0) / plan.cell_m - 0.5, (y1 - cam[1]) / plan.cell_m - 0.5, cam[2])
-    # Lines of sight are straight in the support frame: hidden heights before any
-    # smooth support is taken off.
-    reach = int(np.ceil(_HIDDEN_REACH_M / plan.cell_m))
-    hidden = hidden_heights(height, known, camera_cell, reach)
-    return Grid(height, known, hidden, source, border, x0, y1, plan.cell_m)
+    return Grid(height, known, camera_cell, source, border, x0, y1, plan.cell_m)
 
 
 def build_heightmap(
@@ -425,13 +442,13 @@ def build_heightmap(
     :func:`.support.settle_support`)."""
     grid = grid_frame(depth, intrinsics, support, plan, border_px=border_px,
                       cam_to_base=cam_to_base, workspace_mask_px=workspace_mask_px)  # fmt: skip
-    support, grid, background = settle_support(support, grid, plan, support_config)
+    sight = grid.height_m  # lines of sight are straight over the plane
+    support, grid, background, taken = settle_support(support, grid, plan, support_config)
     workspace, z_limits = workspace_cells(grid, support, plan, support_config,
                                           cam_to_base, workspace_mask_px)  # fmt: skip
     hm = HeightMap(
         height_m=grid.height_m,
         known=grid.known,
-        hidden_m=grid.hidden_m,
         background_m=np.where(grid.known, background, 0).astype(np.float32),
         cell_m=plan.cell_m,
         x0_m=grid.x0_m,
@@ -440,5 +457,8 @@ def build_heightmap(
         border=grid.border,
         workspace=workspace,
         z_limits_m=z_limits,
+        sight_height_m=sight,
+        camera_cell=grid.camera_cell,
+        taken_m=taken,
     )
     return hm, support

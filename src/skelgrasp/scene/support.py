@@ -314,17 +314,18 @@ def _below_the_support(coarse: np.ndarray, big: np.float32, kernel: np.ndarray) 
 
 def settle_support(
     support: Support, grid: Grid, plan: PlanConfig, support_config: SupportConfig
-) -> tuple[Support, Grid, np.ndarray]:
-    """The support's last word, on the frame's grid: ``(support, grid, background)``.
+) -> tuple[Support, Grid, np.ndarray, np.ndarray | None]:
+    """The support's last word, on the frame's grid: ``(support, grid, background,
+    taken)``.
 
     The smooth surface under the scene (:func:`_smooth_support`) is each cell's local
     background. Where a fitted plane (not a bin's floor: its walls prove it, and the
     table around the bin would pull the surface down near them) lies more than
     ``plan.max_deviation_m`` from that surface, by the median over the cells on it, the
-    support is the surface (``model="smooth"``): the heights are taken from it, and the
-    background becomes 0.
+    support is the surface (``model="smooth"``): the heights are taken from it, the
+    background becomes 0, and ``taken`` is that surface (None on the plane).
     """
-    height, known, hidden = grid.height_m, grid.known, grid.hidden_m
+    height, known = grid.height_m, grid.known
     surface = _smooth_support(height, known, plan)
     if support.model == "plane" and not support.walled:
         # The cells that lie on the smooth surface near the plane: the seen support.
@@ -333,10 +334,8 @@ def settle_support(
 
         deviation = float(np.median(np.abs(surface[on]))) if on.any() else 0.0
         model = "smooth" if deviation > plan.max_deviation_m else "plane"
+        support = replace(support, model=model, deviation_m=deviation)
         if model == "smooth":
             height = np.where(known, height - surface, 0).astype(np.float32)
-            hidden = (hidden - surface).astype(np.float32)
-            surface = np.zeros_like(surface)
-            grid = grid._replace(height_m=height, hidden_m=hidden)
-        support = replace(support, model=model, deviation_m=deviation)
-    return support, grid, surface
+            return support, grid._replace(height_m=height), np.zeros_like(surface), surface
+    return support, grid, surface, None

@@ -313,14 +313,21 @@ def _axis_points(region, mu, mv, cos_a, sin_a, step, n):  # pragma: no cover
 
 
 def strategy_candidates(
-    config: DetectorConfig, region: np.ndarray, skeleton: np.ndarray, centroid: tuple[float, float]
+    config: DetectorConfig,
+    region: np.ndarray,
+    skeleton: np.ndarray,
+    centroid: tuple[float, float],
+    round_: float,
 ) -> tuple[np.ndarray, np.ndarray]:
+    """The candidates of ``config.strategy`` on ``region``, whose :func:`roundness` is
+    ``round_``."""
+
     def skeleton_and_axis() -> tuple[np.ndarray, np.ndarray]:
         parts = [skeleton_candidates(skeleton, config.candidates)]
         if config.candidates.with_principal_axis:
             parts.append(pca_candidates(region, config.candidates))
         ratio = config.candidates.round_ratio
-        if ratio is not None and roundness(region) >= ratio:
+        if ratio is not None and round_ >= ratio:
             parts.append(every_angle_candidates(skeleton, centroid, config))
         if len(parts) == 1:
             return parts[0]

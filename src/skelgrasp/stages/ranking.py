@@ -65,7 +65,7 @@ from ..config import (
     SelectionConfig,
 )
 from ..result import Grasp, ObjectRegion
-from .candidates import roundness, tls_scalar, wrap_scalar
+from .candidates import tls_scalar, wrap_scalar
 from .selection import CandidateSet
 
 __all__ = ["RankingTerms", "object_order", "rank_order", "ranking_record", "ranking_terms"]
@@ -476,7 +476,7 @@ def ranked_candidates(obj: ObjectRegion, config: DetectorConfig) -> np.ndarray:
     """Indices of an object's valid candidates, best first, by ``config.ranking``."""
     weight = config.selection.opening_weight
     ratio = config.candidates.round_ratio
-    without_axis = ratio is not None and roundness(obj.region) >= ratio
+    without_axis = ratio is not None and obj.roundness >= ratio
     return rank_order(obj.candidates, obj.ranking, opening_weight=weight,
                       config=config.ranking, without_axis=without_axis)  # fmt: skip
 
