@@ -26,6 +26,7 @@ from skelgrasp.scene.bin_floor import (
     _DIP_MAX_FRACTION,
     _WALL_MIN_M,
     _WALL_RING_M,
+    _levels,
     _walls_around,
 )
 from skelgrasp.scene.heightmap import build_heightmap, hidden_heights
@@ -548,6 +549,39 @@ def test_a_noisy_bin_floor_a_centimetre_above_the_table_is_the_support(seed):
     assert support.walled and support.model == "plane"
     assert abs(support.offset_m) == pytest.approx(0.79, abs=1.5e-3)
     assert math.degrees(math.acos(-support.normal_cam[2])) < 0.3
+
+
+def test_floor_levels_come_lowest_first_and_need_their_share():
+    """Heights in three tight clusters (2 mm bins at a 4 mm band): 30 at 1 cm, 200 at
+    3 cm, 10 at 5 cm. With 20 needed, the levels are 1 cm and then 3 cm, each the mean
+    of its cluster; the 5 cm cluster is too small."""
+    heights = np.concatenate([np.full(30, 0.0101), np.full(200, 0.0302), np.full(10, 0.0499)])
+    levels = _levels(heights, 0.004, 20)
+    np.testing.assert_allclose(levels, [0.0101, 0.0302], atol=1e-9)
+    assert _levels(heights, 0.004, 31) == pytest.approx([0.0302])
+
+
+@pytest.mark.parametrize("tilt_deg", [0.0, 15.0])
+@pytest.mark.parametrize("noisy", [False, True])
+def test_a_flat_box_covering_most_of_a_bin_floor_is_not_the_support(tilt_deg, noisy):
+    """A 24 x 16 cm box, 3 cm high, on a bin's floor, with two blocks on it: the floor
+    shows only in a 3.5 cm ring along the walls, and the box's top holds more points
+    than the floor. The support is the floor, the lowest level inside the walls, not
+    the most populated one (which the box's top also is, with walls around it)."""
+    margin = 0.035
+    floor = (-0.17, 0.17, -0.13, 0.13, 0.0, 0.01)
+    box = (-0.155 + margin, 0.155 - margin, -0.115 + margin, 0.115 - margin, 0.01, 0.04)
+    blocks = [(-0.10, -0.04, -0.05, 0.03, 0.04, 0.09), (0.05, 0.11, 0.0, 0.06, 0.04, 0.07)]
+    pose = look_down(math.radians(tilt_deg))
+    depth = render([TABLE, floor, *BIN_WALLS, box, *blocks], pose)
+    if noisy:
+        rng = np.random.default_rng(0)
+        noise = rng.normal(0.0, 0.0015, depth.shape)
+        depth = np.where(depth > 0, np.round((depth + noise) / 0.002) * 0.002, 0.0)
+    support = detect(depth.astype(np.float32), INTR).support
+    camera_above_floor = 0.7 * math.cos(math.radians(tilt_deg)) - 0.01
+    assert support.walled
+    assert abs(support.offset_m) == pytest.approx(camera_above_floor, abs=2e-3)
 
 
 def test_a_block_against_a_bin_wall_is_grasped_along_the_wall():

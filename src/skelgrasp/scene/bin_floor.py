@@ -1,8 +1,10 @@
-"""A bin's floor: walls standing around a plane's inliers, and a floor above the table.
+"""A bin's floor: walls standing around a plane's inliers, and the lowest such floor
+parallel to the fitted plane (above the table, or below a flat box's top).
 
 A bin's floor is a plane whose own patch (where its inliers are, not the stray points of
 a parallel surface's noise) has walls on most sides within a few centimetres of its
-outline; a large box's top has the lower table all around it instead. Used by
+outline; a large box's top on a table has the lower table all around it instead, and
+one on a bin's floor has the floor, lower, inside the same walls. Used by
 :func:`.support.find_support`.
 """
 
@@ -15,7 +17,7 @@ import numba as nb
 import numpy as np
 
 from ..config import PlanConfig, SupportConfig
-from .plane import _best_level, _frame_from_plane, _on_patch, _refit_on_patch
+from .plane import _frame_from_plane, _on_patch, _refit_on_patch
 
 __all__: list[str] = []
 
@@ -32,6 +34,13 @@ _PATCH_GAP_M = 0.05  # pieces of the support closer than this (along x or y) are
 _DIP_MAX_FRACTION = 0.05  # a floor's outline holds at most this many points below it
 
 
+# A floor inside walls needs only this share of the sample (the walls are its evidence):
+# objects and flat boxes may hide the rest of it.
+_FLOOR_MIN_FRACTION = 0.02
+_BIN_MIN_M = 0.15  # a bin's floor spans at least this along x and y
+_FLOOR_LEVELS = 8  # levels tried, lowest first
+
+
 def _bin_floor(
     sample: np.ndarray,
     view: np.ndarray,
@@ -39,22 +48,66 @@ def _bin_floor(
     offset: float,
     support: SupportConfig,
     plan: PlanConfig,
+    *,
+    below: bool = False,
 ) -> tuple[np.ndarray, float, np.ndarray] | None:
-    """A bin's floor standing on the fitted table: the second level of the table's
-    normal among the sampled points above the table (at most ``extent_band_m`` above)
-    with walls around it in the whole ``view``'s sample (:func:`_walls_around`), or
-    None."""
+    """The lowest bin floor parallel to the fitted plane ``(normal, offset)``, as
+    ``(normal, offset, inliers of sample)``, or None.
+
+    Among the levels of that normal that the sampled points form within
+    ``extent_band_m`` above the plane (a bin standing on the table), or ``below`` it (a
+    walled plane that may be a flat box's top inside the bin), the lowest whose own
+    patch spans at least ``_BIN_MIN_M`` and holds ``_FLOOR_MIN_FRACTION`` of the sample,
+    with walls around it in the whole ``view``'s sample (:func:`_walls_around`). The
+    lowest, not the most populated: large flat boxes on a bin's floor may hold more
+    points than the floor between them, but the floor is what everything stands on."""
     above = sample @ normal + offset
-    cand = (above > support.inlier_m) & (above < plan.extent_band_m)
-    if cand.sum() < plan.min_plane_fraction * len(sample):
+    if below:
+        cand = (above < -support.inlier_m) & (above > -plan.extent_band_m)
+    else:
+        cand = (above > support.inlier_m) & (above < plan.extent_band_m)
+    least = max(3, int(np.ceil(_FLOOR_MIN_FRACTION * len(sample))))
+    if cand.sum() < least:
         return None
-    d2, _ = _best_level(sample[cand], normal, support)
-    level = (d2, np.abs(sample @ normal + d2) <= support.inlier_m)
-    n2, d2, on2 = _refit_on_patch(sample, normal, level, support)
-    parallel = float(n2 @ normal) > np.cos(np.radians(5.0))
-    if not parallel or on2.sum() < plan.min_plane_fraction * len(sample):
-        return None
-    return (n2, d2, on2) if _walls_around(view, n2, d2, support.inlier_m) else None
+    for level in _levels(above[cand], support.inlier_m, least):
+        on = np.abs(above - level) <= support.inlier_m
+        n2, d2, on2 = _refit_on_patch(sample, normal, (offset - level, on), support)
+        if float(n2 @ normal) <= np.cos(np.radians(5.0)) or on2.sum() < least:
+            continue
+        if _patch_span(sample, n2, d2, on2) >= _BIN_MIN_M and _walls_around(
+            view, n2, d2, support.inlier_m
+        ):
+            return n2, d2, on2
+    return None
+
+
+def _levels(heights: np.ndarray, band: float, least: int) -> list[float]:
+    """Up to ``_FLOOR_LEVELS`` levels that ``heights`` form, lowest first: the peaks of
+    their histogram in bins half ``band`` wide that hold at least ``least`` heights
+    within ``band``, each the mean of those heights (twice)."""
+    lo = float(heights.min())
+    bins = np.floor((heights - lo) / (band / 2)).astype(np.int64)
+    counts = np.bincount(bins)
+    # Heights within the band of a bin's centre: the bin and its neighbours.
+    near = counts + np.pad(counts[1:], (0, 1)) + np.pad(counts[:-1], (1, 0))
+    peak = (near >= least) & (near >= np.pad(near[1:], (0, 1))) & (near > np.pad(near[:-1], (1, 0)))
+    levels: list[float] = []
+    for b in np.flatnonzero(peak)[:_FLOOR_LEVELS]:
+        level = lo + (b + 0.5) * (band / 2)
+        for _ in range(2):
+            level = float(heights[np.abs(heights - level) <= band].mean())
+        levels.append(level)
+    return levels
+
+
+def _patch_span(sample: np.ndarray, normal: np.ndarray, offset: float, on: np.ndarray) -> float:
+    """The smaller side of the box around the plane's own patch of inliers, in its plane."""
+    frame = _frame_from_plane(normal, offset)
+    local = sample @ frame[:3, :3].T + frame[:3, 3]
+    patch = local[_on_patch(local, on), :2]
+    if len(patch) < 3:
+        return 0.0
+    return float(np.min(patch.max(axis=0) - patch.min(axis=0)))
 
 
 def _walls_around(sample: np.ndarray, normal: np.ndarray, offset: float, inlier_m: float) -> bool:

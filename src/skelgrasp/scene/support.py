@@ -175,8 +175,10 @@ def find_support(
         walled = _walls_around(view, patch[0], patch[1], support.inlier_m)
         if walled:
             normal, offset, on_plane = patch
-        floor = None if walled else _bin_floor(sample, view, normal, offset, support, plan)
-        if floor is not None:  # a bin stands on the table: its floor is the support
+        # A bin stands on the table: its floor is the support. Or the walled plane is a
+        # flat box's top, and the floor around it lies lower, inside the same walls.
+        floor = _bin_floor(sample, view, normal, offset, support, plan, below=walled)
+        if floor is not None:
             normal, offset, on_plane = floor
             walled = True
         fraction = float(np.mean(on_plane))
