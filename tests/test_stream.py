@@ -71,6 +71,23 @@ def test_new_intrinsics_fit_the_support_anew():
     assert not stream.detect(sc.depth, other).support.kept
 
 
+def test_a_stream_goes_on_from_a_pickled_state(still_frames):
+    # What the services do: the state goes to a worker process and back between frames.
+    import pickle
+
+    pose = still_frames[0].cam_to_world
+    whole = Stream(cam_to_base=pose)
+    pieces_state = None
+    for sc in still_frames:
+        det = whole.detect(sc.depth, sc.intrinsics)
+        piece = Stream(cam_to_base=pose, state=pieces_state)
+        again = piece.detect(sc.depth, sc.intrinsics)
+        pieces_state = pickle.loads(pickle.dumps(piece.state))
+        assert again.support.kept is det.support.kept
+        assert _grasps(again) == _grasps(det)
+    assert whole.refits == 1 and pieces_state.held is not None
+
+
 def test_a_support_that_is_no_support_is_refused():
     sc = demo_scene(0)
     with pytest.raises(InputError, match="support must be a Detection's support"):

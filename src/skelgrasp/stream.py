@@ -13,13 +13,17 @@ closing direction within ``hold_rad``, in the support frame) scoring within
 ``hold_score`` of this frame's best, it stays first, so that sensor noise that reorders
 equally good grasps does not make the robot's target jump.
 
-``skelgrasp detect --all`` (bags, RealSense) runs its frames through one.
+``skelgrasp detect --all`` (bags, RealSense) runs its frames through one. What a stream
+carries from frame to frame is one small :class:`StreamState` (``Stream.state``): the
+services keep it between requests and hand it to the worker process that detects the
+next frame (:mod:`skelgrasp.service`).
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import replace
+from typing import NamedTuple
 
 import numpy as np
 
@@ -32,7 +36,25 @@ from .result import Detection, Grasp
 from .scene.support import Support
 from .stages.ranking import ranked_grasp
 
-__all__ = ["Stream"]
+__all__ = ["Stream", "StreamState"]
+
+
+class StreamState(NamedTuple):
+    """What a stream carries from one frame to the next; picklable.
+
+    Attributes
+    ----------
+    support : Support or None
+        The last frame's support (None before the first, or on the camera path).
+    intrinsics : Intrinsics or None
+        The camera it was found with: a frame with other intrinsics fits anew.
+    held : Grasp or None
+        The last frame's first grasp, which the next frame may hold.
+    """
+
+    support: Support | None = None
+    intrinsics: Intrinsics | None = None
+    held: Grasp | None = None
 
 
 class Stream:
@@ -48,6 +70,9 @@ class Stream:
     hold_m, hold_rad : float
         How far its centre may move and its closing direction turn (modulo pi) and
         still be the same grasp.
+    state : StreamState, optional
+        Go on from an earlier stream's :attr:`state` (a service keeps it between
+        frames); by default the first frame starts afresh.
 
     Attributes
     ----------
@@ -57,6 +82,8 @@ class Stream:
         Frames whose support was fitted anew (the first one included).
     holds : int
         Frames whose first grasp is the previous frame's, held over a better-scoring one.
+    state : StreamState
+        What the next frame starts from.
     """
 
     def __init__(
@@ -68,6 +95,7 @@ class Stream:
         hold_score: float = 0.05,
         hold_m: float = 0.01,
         hold_rad: float = math.radians(10.0),
+        state: StreamState | None = None,
     ) -> None:
         for name, value in (("hold_score", hold_score), ("hold_m", hold_m),
                             ("hold_rad", hold_rad)):  # fmt: skip
@@ -80,32 +108,32 @@ class Stream:
         self.frames = 0
         self.refits = 0
         self.holds = 0
-        self._support: Support | None = None
-        self._intrinsics: Intrinsics | None = None
-        self._held: Grasp | None = None
+        self.state = StreamState() if state is None else state
 
     def detect(
         self, depth: np.ndarray, intrinsics: Intrinsics, color: np.ndarray | None = None
     ) -> Detection:
         """:func:`~skelgrasp.detect` on the next frame; raises what it raises (the
         stream keeps its support for the frame after)."""
-        previous = self._support if intrinsics == self._intrinsics else None
+        last = self.state
+        previous = last.support if intrinsics == last.intrinsics else None
         det = detect(
             depth, intrinsics, config=self.config, cam_to_base=self.cam_to_base,
             workspace_mask=self.workspace_mask, color=color, support=previous,
         )  # fmt: skip
         self.frames += 1
-        if det.support is not None:
-            self.refits += not det.support.kept
-            self._support, self._intrinsics = det.support, intrinsics
-            if det.support.kept and self._held is not None and self.hold_score > 0:
-                det = self._hold(det, self._held)
-        self._held = det.best
+        if det.support is None:
+            self.state = last._replace(held=det.best)
+            return det
+        self.refits += not det.support.kept
+        if det.support.kept and last.held is not None and self.hold_score > 0:
+            det = self._hold(det, last.held)
+        self.state = StreamState(det.support, intrinsics, det.best)
         return det
 
     def reset(self) -> None:
         """Forget the support and the held grasp: the next frame starts afresh."""
-        self._support = self._intrinsics = self._held = None
+        self.state = StreamState()
 
     def _hold(self, det: Detection, held: Grasp) -> Detection:
         """``det`` with ``held``'s candidate first, if one of this frame's objects still
