@@ -79,15 +79,20 @@ class Node:
             self.log.seek(0)
             pytest.fail(f"the node did not start: {line!r} {self.log.read()[-2000:]}")
 
-    def stop(self) -> None:
+    def stop(self) -> str:
+        """Stop the node; what it printed after its ready line (its stop line)."""
+        if self.proc.stdout.closed:
+            return ""
         self.proc.terminate()
         try:
             self.proc.wait(15)
         except subprocess.TimeoutExpired:
             self.proc.kill()
             self.proc.wait(10)
+        out = self.proc.stdout.read()
         self.proc.stdout.close()
         self.log.close()
+        return out
 
 
 @pytest.fixture
@@ -190,7 +195,7 @@ def _without_timing(doc):
 
 def test_round_trip_latency_and_the_services_json(ros_env, node_factory, demo, tmp_path, capsys):
     _, client = ros_env
-    node_factory("--depth-topic", "/cam/depth", "--info-topic", "/cam/info")
+    node = node_factory("--depth-topic", "/cam/depth", "--info-topic", "/cam/info")
     frames = Frames(client, "/cam/depth", "/cam/info")
     depth, intr = demo.depth.astype(np.float32), demo.intrinsics
     ref = detect(depth, intr)
@@ -222,8 +227,16 @@ def test_round_trip_latency_and_the_services_json(ros_env, node_factory, demo, t
     assert main(["detect", "--depth", str(tmp_path / "d.npy"), "--intrinsics",
                  str(tmp_path / "cam.json"), "--json", str(tmp_path / "want.json")]) == 0
     want = json.loads((tmp_path / "want.json").read_text())
-    assert _without_timing(json.loads(res.message)) == _without_timing(want)
+    got = json.loads(res.message)
+    # The eight frames were a stream: the last kept the first one's support, and answers
+    # as the frame alone would but for that.
+    assert got["support"].pop("kept") is True and want["support"].pop("kept") is False
+    assert _without_timing(got) == _without_timing(want)
     frames.close()
+    # Its stop line: the first frame fitted the support, the others (a frame the client
+    # sent again included) kept it.
+    stopped = json.loads(node.stop().strip().splitlines()[-1])
+    assert stopped["frames"]["fitted"] == 1 and stopped["frames"]["kept"] >= 7
     with capsys.disabled():  # shown in CI's log, not only on failure
         print(f"\nROS 2 frame -> PoseArray latency (640x480 32FC1, rclpy client, same "
               f"machine): first {latencies[0]:.1f} ms, next {len(latencies) - 1} median "
@@ -313,3 +326,47 @@ def test_bad_options_are_one_error_line(tmp_path, capsys):
                  "--gripper-opening-m", "-1"]) == 2  # fmt: skip
     err = capsys.readouterr().err.strip()
     assert err.startswith("error: ") and "\n" not in err
+
+
+def test_the_nodes_frames_are_a_stream_restarted_by_a_parameter(ros_env, demo):
+    """GraspNode2's detection called on the messages directly, without DDS traffic: the
+    second frame keeps the support, a table 5 cm further away fits it anew, a changed
+    parameter starts the stream afresh, a refused one does not, and ``stream`` false
+    detects each frame alone."""
+    import argparse
+
+    from rclpy.parameter import Parameter
+
+    from skelgrasp.service.ros2_node import GraspNode2, _detector_values, add_arguments
+
+    _, client = ros_env
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    args = parser.parse_args(["--depth-topic", "/direct/depth", "--info-topic", "/direct/info"])
+    node = GraspNode2(rclpy, depth_topic=args.depth_topic, info_topic=args.info_topic,
+                      color_topic=None, cam_to_base=None, base_frame="base_link",
+                      detector=_detector_values(args), stream=args.stream)  # fmt: skip
+    intr = demo.intrinsics
+    moved = np.where(demo.depth > 0, demo.depth + 0.05, 0).astype(np.float32)
+
+    def kept(depth) -> bool:
+        stamp = client.get_clock().now().to_msg()
+        found = node.detect((_depth(depth.astype(np.float32), stamp), _info(intr, stamp), None))
+        assert json.loads(found.json)["support"]["kept"] is found.kept
+        return found.kept
+
+    def set_param(name, value) -> bool:
+        return node.node.set_parameters([Parameter(name, value=value)])[0].successful
+
+    try:
+        assert [kept(demo.depth) for _ in range(2)] == [False, True]
+        assert [kept(moved) for _ in range(2)] == [False, True]
+        assert set_param("gripper_opening_m", 0.08)
+        assert [kept(moved) for _ in range(2)] == [False, True]
+        assert not set_param("gripper_opening_m", -1.0) and kept(moved)
+        assert set_param("stream", False)
+        assert [kept(moved) for _ in range(2)] == [False, False]
+        counts = node.frames.to_dict()
+        assert (counts["kept"], counts["fitted"]) == (4, 5)
+    finally:
+        node.node.destroy_node()

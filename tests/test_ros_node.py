@@ -220,6 +220,15 @@ def test_topic_mode_reads_compressed_depth_and_colour(ros_env, compressed_node, 
     assert len(res["markers"]) == 1 + len(ref.grasps)
 
 
+def test_a_stream_setting_other_than_true_or_false_is_refused(ros_env):
+    out = subprocess.run(
+        [sys.executable, "-c", BOOT, str(NODE), "__name:=skelgrasp_bad", "_stream:=maybe"],
+        env=ros_env, capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert out.returncode == 2
+    assert "~stream true or false" in out.stdout + out.stderr
+
+
 @pytest.mark.skipif(not Path("/usr/bin/roslaunch").exists(), reason="roslaunch not installed")
 def test_the_launch_file_starts_the_node_with_its_remappings(tmp_path):
     env = dict(os.environ, ROS_PACKAGE_PATH=str(ROOT / "ros"), ROS_HOME=str(tmp_path))

@@ -210,6 +210,84 @@ def test_bad_requests_get_one_line_and_the_server_keeps_serving(server, files, t
     assert code == 200 and json.loads(body)["grasps"]
 
 
+# --- streams ------------------------------------------------------------------------------
+
+
+def _health(url: str) -> dict:
+    with request.urlopen(f"{url}/health", timeout=10) as resp:
+        return json.loads(resp.read())
+
+
+def _kept(url: str, fields, query: str = "") -> bool:
+    status, body, _ = post(url, fields, query)
+    assert status == 200, body
+    return json.loads(body)["support"]["kept"]
+
+
+def test_a_named_stream_keeps_its_support_until_the_table_moves(server, files, demo):
+    still = _fields(files)
+    # The table 5 cm further away (tests/test_stream.py): the stream fits it anew.
+    moved = np.where(demo.depth > 0, demo.depth + 0.05, 0).astype(np.float32)
+    shifted = {**still, "depth": ("depth.npy", _npy(moved))}
+    before = _health(server.url)["frames"]
+    assert [_kept(server.url, still, "?stream=cell-1") for _ in range(2)] == [False, True]
+    assert [_kept(server.url, shifted, "?stream=cell-1") for _ in range(2)] == [False, True]
+    assert _kept(server.url, shifted, "?stream=cell_2.b") is False  # another name: its own
+    assert [_kept(server.url, still) for _ in range(2)] == [False, False]  # no stream
+    # Other options (or another cam_to_base, workspace mask) start the stream afresh.
+    assert _kept(server.url, shifted, "?stream=cell-1&strategy=pca") is False
+    assert _kept(server.url, shifted, "?strategy=pca&stream=cell-1") is True
+    health = _health(server.url)
+    assert health["max_streams"] == 16 and health["streams"] >= 2
+    after = health["frames"]
+    assert after["kept"] - before["kept"] == 3 and after["fitted"] - before["fitted"] == 6
+    assert after["kept_median_ms"] > 0 and after["fitted_median_ms"] > 0
+
+
+def test_a_kept_support_answers_as_the_frame_alone_but_for_kept(server, files):
+    fields = _fields(files)
+    alone = json.loads(post(server.url, fields)[1])
+    post(server.url, fields, "?stream=same")
+    status, body, _ = post(server.url, fields, "?stream=same")
+    kept = json.loads(body)
+    assert status == 200 and kept["support"].pop("kept") and not alone["support"].pop("kept")
+    _same(kept, alone)
+    req_body, ctype = _form(fields)  # the picture takes a stream too
+    req = request.Request(f"{server.url}/detect/picture?stream=same", data=req_body,
+                          headers={"Content-Type": ctype})  # fmt: skip
+    with request.urlopen(req, timeout=120) as resp:
+        assert resp.status == 200 and resp.headers.get_content_type() == "image/png"
+
+
+def test_bad_stream_names_get_a_400_with_one_line(server, files):
+    fields = _fields(files)
+    for query, message in (("?stream=", "a name of 1-64 letters"),
+                           ("?stream=a%20b", "got 'a b'"),
+                           (f"?stream={'x' * 65}", "a name of 1-64 letters"),
+                           ("?stream=a&stream=b", "'stream' is given twice")):  # fmt: skip
+        code, body, _ = post(server.url, fields, query)
+        line = json.loads(body)["error"]
+        assert code == 400 and message in line and "\n" not in line, (query, line)
+
+
+def test_the_store_keeps_the_most_recently_used_streams():
+    from skelgrasp import InputError
+    from skelgrasp.service.streams import StreamStore
+    from skelgrasp.stream import StreamState
+
+    store = StreamStore(2)
+    marked = StreamState(held="g")  # any state, told apart from a fresh one
+    for name in ("a", "b"):
+        store.put(name, ("q",), marked)
+    assert store.get("a", ("q",)) is marked  # "a" used: "b" is the least recent
+    store.put("c", ("q",), marked)
+    assert len(store) == 2 and store.get("b", ("q",)) == StreamState()
+    assert store.get("a", ("other options",)) == StreamState()
+    assert store.get("c", ("q",)) is marked
+    with pytest.raises(InputError, match="--max-streams must be >= 1"):
+        StreamStore(0)
+
+
 def test_unknown_route_and_method(server):
     for url, method, status in ((f"{server.url}/nowhere", "GET", 404),
                                 (f"{server.url}/detect", "GET", 405)):  # fmt: skip
@@ -433,6 +511,7 @@ def test_openapi_document_lists_every_route():
     documented = {(m.upper(), p) for p, ops in doc["paths"].items() for m in ops}
     assert documented == served
     detect = doc["paths"]["/detect"]["post"]
+    assert "stream" in {p["name"] for p in detect["parameters"]}
     assert set(detect["responses"]) == {"200", "400", "413", "500", "503"}
     assert detect["requestBody"]["content"]["multipart/form-data"]["schema"]["required"] == [
         "depth", "intrinsics"]  # fmt: skip

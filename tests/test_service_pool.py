@@ -48,6 +48,27 @@ def test_a_call_runs_in_a_worker_and_answers_as_here(pool, demo):
     assert found.reason is None and '"grasps"' in found.json
 
 
+def test_a_streams_state_goes_to_the_worker_and_back(pool, demo):
+    """The node keeps its stream's state and hands it to the worker with each frame: the
+    second frame keeps the support, a table 5 cm further away fits it anew, and a worker
+    replaced in between loses nothing."""
+    intr = demo.intrinsics
+    image, info = _messages(demo.depth, intr.fx, intr.cx, intr.cy)
+    moved = np.where(demo.depth > 0, demo.depth + 0.05, 0).astype(np.float32)
+    moved_image, _ = _messages(moved, intr.fx, intr.cx, intr.cy)
+    first = pool.run(detect_messages, image, info, None, DetectorConfig(), None, None)
+    assert first.kept is False and first.state.support is not None
+    with pytest.raises(OverLimit):
+        pool.run(np.ones, 10**9)  # its worker is replaced
+    second = pool.run(detect_messages, image, info, None, DetectorConfig(), None, first.state)
+    assert second.kept is True and '"kept": true' in second.json
+    assert [g.to_dict() for g in second.grasps] == [g.to_dict() for g in first.grasps]
+    third = pool.run(detect_messages, moved_image, info, None, DetectorConfig(), None,
+                     second.state)  # fmt: skip
+    assert third.kept is False
+    assert pool.run(detect_messages, image, info, None, DetectorConfig()).kept is False
+
+
 def test_an_input_error_in_the_worker_is_an_input_error_here(pool):
     with pytest.raises(InputError, match="focal lengths"):
         pool.run(Intrinsics, -1.0, 1.0, 0.0, 0.0, 10, 10)

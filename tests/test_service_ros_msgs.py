@@ -121,3 +121,29 @@ def test_ros_parameters_become_the_command_lines_options():
     cli = config_from_args(_build_parser().parse_args(["demo", *argv]))
     assert _config(values) == cli
     assert cli.gripper.max_opening_m == 0.08 and not cli.selection.palm_check
+
+
+# -- the ROS 1 node's topic stream, without ROS ------------------------------------------
+
+
+def test_the_ros1_nodes_topic_frames_are_a_stream_and_its_service_requests_alone(demo):
+    from skelgrasp.service.ros_node import GraspNode
+
+    intr = demo.intrinsics
+    info = SimpleNamespace(width=intr.width, height=intr.height,
+                           K=[intr.fx, 0, intr.cx, 0, intr.fy, intr.cy, 0, 0, 1])  # fmt: skip
+    still = SimpleNamespace(**image_fields_from_depth(demo.depth, "32FC1"))
+    moved = np.where(demo.depth > 0, demo.depth + 0.05, 0)  # the table 5 cm further away
+    shifted = SimpleNamespace(**image_fields_from_depth(moved, "32FC1"))
+    node = GraspNode(None, None, None, strategy="skeleton")
+    topic = [node.detect(still, info, in_stream=True) for _ in range(2)]
+    assert [f.kept for f in topic] == [False, True]
+    assert [g.to_dict() for g in topic[1].grasps] == [g.to_dict() for g in topic[0].grasps]
+    assert node.detect(still, info).kept is False  # a service request: a frame alone
+    assert node.detect(still, info, in_stream=True).kept is True  # the stream went on
+    assert [node.detect(shifted, info, in_stream=True).kept for _ in range(2)] == [False, True]
+    counts = node.frames.to_dict()
+    assert (counts["kept"], counts["fitted"]) == (3, 3)
+
+    alone = GraspNode(None, None, None, strategy="skeleton", stream=False)  # ~stream: false
+    assert [alone.detect(still, info, in_stream=True).kept for _ in range(2)] == [False, False]

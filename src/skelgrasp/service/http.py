@@ -10,7 +10,10 @@ Endpoints
     detect`` with ``_`` for ``-`` (``strategy=pca``, ``paper=true``,
     ``gripper_opening_m=0.08``, ``plan_in=camera``, ...), ``depth_scale``, ``depth_kind``
     and any number of ``set=GROUP.FIELD=VALUE``. The answer is the JSON document that
-    ``skelgrasp detect --json`` writes.
+    ``skelgrasp detect --json`` writes. ``stream=NAME`` makes the request the next frame
+    of the client's stream ``NAME``: the support is kept from its frame before while
+    the frame agrees with it, and the grasp held (:class:`~skelgrasp.stream.Stream`);
+    the server keeps the ``--max-streams`` most recently used streams.
 ``POST /detect/picture``
     The same, answering with the stages picture (PNG) of ``--viz``.
 ``GET /health``
@@ -37,6 +40,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import hashlib
 import math
 import os
 import socket
@@ -50,11 +54,13 @@ from collections import deque
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 from .._version import __version__
 from ..core.errors import InputError
+from ..stream import Stream, StreamState
 from .pool import DEFAULT_MEMORY_MB, DEFAULT_TIMEOUT_S, DetectionPool, OverLimit
+from .streams import DEFAULT_STREAMS, FrameTimes, StreamStore, check_stream_name
 
 #: Requests that may wait for a worker, per worker, unless ``--queue`` says otherwise.
 QUEUE_PER_WORKER = 4
@@ -62,7 +68,10 @@ QUEUE_PER_WORKER = 4
 SHUTDOWN_S = 60.0
 ACCESS_LOG_FORMAT = '%a "%r" %s %b %Tf'
 
-__all__ = ["RunningServer", "add_arguments", "detect_request", "make_app", "run", "start_server"]
+__all__ = [
+    "Answer", "RunningServer", "add_arguments", "detect_request", "make_app", "run",
+    "start_server",
+]  # fmt: skip
 
 #: multipart fields of ``POST /detect``: name -> required
 FIELDS = {
@@ -152,12 +161,26 @@ def _suffix(name: str, data: bytes, field: str) -> str:
     return suffix
 
 
+class Answer(NamedTuple):
+    """A request's answer: the JSON of ``skelgrasp detect --json`` (or the PNG of
+    ``--viz``), whether the support was kept from the stream's frame before (False on
+    the camera path), the detection's milliseconds, and the state its stream goes on from."""
+
+    body: bytes
+    kept: bool
+    detect_ms: float
+    state: StreamState
+
+
 def detect_request(
-    uploads: dict[str, tuple[str, bytes]], query: list[tuple[str, str]], *, picture: bool = False
-) -> bytes:
-    """Run one request: ``uploads`` maps field -> (file name, bytes). Returns the JSON of
-    ``skelgrasp detect --json`` (or the PNG of ``--viz``). Raises :class:`InputError`."""
-    from ..detector import detect
+    uploads: dict[str, tuple[str, bytes]],
+    query: list[tuple[str, str]],
+    *,
+    picture: bool = False,
+    state: StreamState | None = None,
+) -> Answer:
+    """Run one request: ``uploads`` maps field -> (file name, bytes); ``state`` is the
+    stream's it continues (None: a lone frame). Raises :class:`InputError`."""
     from ..io.files import load_color, load_depth, load_mask, load_transform
     from ..io.intrinsics import read_camera_file
     from ..io.output import write_outputs
@@ -183,12 +206,13 @@ def detect_request(
         mask = load_mask(mask_path, depth.shape) if mask_path is not None else None
         color = load_color(paths["color"], depth.shape) if "color" in paths else None
         rgb = None if color is None else color[:, :, ::-1].copy()  # BGR -> RGB, for edges
-        det = detect(
-            depth, intr, config=config, cam_to_base=cam_to_base, workspace_mask=mask, color=rgb
-        )
+        stream = Stream(config=config, cam_to_base=cam_to_base, workspace_mask=mask,
+                        state=state)  # fmt: skip
+        det = stream.detect(depth, intr, color=rgb)
         out = Path(tmp) / ("stages.png" if picture else "grasp.json")
         write_outputs(det, None if picture else out, out if picture else None, color)
-        return out.read_bytes()
+        kept = det.support is not None and det.support.kept
+        return Answer(out.read_bytes(), kept, det.timings_ms["total"], stream.state)
 
 
 def _warm_request() -> None:
@@ -221,10 +245,13 @@ def make_app(
     timeout_s: float = DEFAULT_TIMEOUT_S,
     max_memory_mb: float = DEFAULT_MEMORY_MB,
     queue: int | None = None,
+    max_streams: int = DEFAULT_STREAMS,
 ) -> Any:
     """The aiohttp application; detection runs in a pool of ``workers`` processes, each
     request within ``timeout_s`` and ``max_memory_mb`` (:class:`DetectionPool`), and at
-    most ``queue`` requests (``QUEUE_PER_WORKER`` per worker) wait for a worker."""
+    most ``queue`` requests (``QUEUE_PER_WORKER`` per worker) wait for a worker. The
+    states of the ``max_streams`` most recently used named streams are kept here, and
+    each goes to the worker that detects its stream's next frame."""
     web = _import_aiohttp()
     from aiohttp import BodyPartReader
 
@@ -233,11 +260,13 @@ def make_app(
     if queue < 0:
         raise InputError(f"--queue must be >= 0, got {queue}")
     max_bytes = int(max_upload_mb * 2**20)
+    streams = StreamStore(max_streams)
     pool = DetectionPool(workers, timeout_s=timeout_s, memory_mb=max_memory_mb, warm=_warm_request)
     # One thread per worker process waits on it, so the event loop never blocks.
     executor = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="detect")
     stats = {"served": 0, "failed": 0, "over_limit": 0, "refused_busy": 0, "errors": 0}
     load = _Load(workers, workers + queue)
+    frames = FrameTimes()
 
     def error(status: int, message: str, headers: dict[str, str] | None = None) -> Any:
         line = " ".join(str(message).split())  # one line, whatever the message held
@@ -275,13 +304,19 @@ def make_app(
                              f"progress or waiting; retry in {wait} s",
                              headers={"Retry-After": str(wait)})  # fmt: skip
             try:
+                name, query = _stream_name(list(request.query.items()))
                 uploads = await read_form(request)
-                query = list(request.query.items())
+                stream = None if name is None else (name, _stream_key(query, uploads))
+                state = None if stream is None else streams.get(*stream)
                 start = time.perf_counter()
-                body = await asyncio.get_running_loop().run_in_executor(
-                    executor, lambda: pool.run(detect_request, uploads, query, picture=picture)
-                )
+                answer = await asyncio.get_running_loop().run_in_executor(
+                    executor, lambda: pool.run(detect_request, uploads, query,
+                                               picture=picture, state=state),
+                )  # fmt: skip
                 load.took(time.perf_counter() - start)
+                frames.add(answer.kept, answer.detect_ms)
+                if stream is not None:
+                    streams.put(*stream, answer.state)
             except InputError as exc:
                 stats["failed"] += 1
                 return error(413 if isinstance(exc, _TooLarge) else 400, str(exc))
@@ -295,7 +330,7 @@ def make_app(
                 load.release()
             stats["served"] += 1
             kind = "image/png" if picture else "application/json"
-            return web.Response(body=body, content_type=kind)
+            return web.Response(body=answer.body, content_type=kind)
 
         return handler
 
@@ -304,7 +339,8 @@ def make_app(
             {"status": "ok", "skelgrasp_version": __version__, "workers": workers,
              "workers_ready": pool.ready, "queue": queue, "in_progress": load.admitted,
              "timeout_s": timeout_s, "max_memory_mb": max_memory_mb,
-             "worker_pids": pool.pids(), **stats}
+             "worker_pids": pool.pids(), **stats, "streams": len(streams),
+             "max_streams": streams.most, "frames": frames.to_dict()}
         )  # fmt: skip
 
     async def ready(request: Any) -> Any:
@@ -351,6 +387,24 @@ def make_app(
     app.on_shutdown.append(closing)
     app.on_cleanup.append(shutdown)
     return app
+
+
+def _stream_name(query: list[tuple[str, str]]) -> tuple[str | None, list[tuple[str, str]]]:
+    """The ``stream=NAME`` of a query, checked, and the query without it."""
+    names = [value for key, value in query if key == "stream"]
+    if len(names) > 1:
+        raise InputError("query parameter 'stream' is given twice")
+    rest = [(key, value) for key, value in query if key != "stream"]
+    return (check_stream_name(names[0]) if names else None), rest
+
+
+def _stream_key(query: list[tuple[str, str]], uploads: dict[str, tuple[str, bytes]]) -> tuple:
+    """What a stream's frames share: the options and the files besides the frame (a
+    request that changes one starts its stream afresh; the intrinsics are the
+    stream's own to compare)."""
+    files = tuple(hashlib.sha256(uploads[f][1]).hexdigest() if f in uploads else None
+                  for f in ("cam_to_base", "workspace_mask"))  # fmt: skip
+    return (tuple(query), *files)
 
 
 class _Load:
@@ -404,7 +458,15 @@ def openapi_document() -> dict[str, Any]:
          "description": "a detector option of skelgrasp detect, '_' for '-'"}
         for name in ("strategy", "paper", "gripper_opening_m", "plan_in", "depth_scale",
                      "depth_kind", "set")
-    ]  # fmt: skip
+    ] + [{
+        "name": "stream", "in": "query", "required": False,
+        "schema": {"type": "string", "pattern": "^[A-Za-z0-9_.-]{1,64}$"},
+        "description": "the client's stream this frame is the next of: its support is kept "
+        "from the stream's frame before while the frame agrees with it (\"kept\" in the "
+        "answer's support), and its grasp held; the server keeps the --max-streams "
+        f"({DEFAULT_STREAMS} by default) most recently used streams, and a request with "
+        "other options or files starts its stream afresh",
+    }]  # fmt: skip
 
     def detect(answer: dict[str, Any], summary: str) -> dict[str, Any]:
         return {"post": {
@@ -501,6 +563,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--queue", type=int,
                         help="requests that may wait for a worker; beyond them, 503 with "
                         f"Retry-After ({QUEUE_PER_WORKER} per worker)")  # fmt: skip
+    parser.add_argument("--max-streams", type=int, default=DEFAULT_STREAMS,
+                        help="named streams (stream=NAME) kept, the most recently used "
+                        f"({DEFAULT_STREAMS})")  # fmt: skip
     parser.add_argument("--no-access-log", action="store_true",
                         help="do not log each request on stderr")  # fmt: skip
 
@@ -514,7 +579,7 @@ def run(args: argparse.Namespace) -> int:
     sock = _listen(host, port)
     app = make_app(
         workers=args.workers, max_upload_mb=args.max_upload_mb, timeout_s=args.timeout_s,
-        max_memory_mb=args.max_memory_mb, queue=args.queue,
+        max_memory_mb=args.max_memory_mb, queue=args.queue, max_streams=args.max_streams,
     )  # fmt: skip
     line = f"serving on {_url(sock)} (POST /detect, GET /health, /ready); Ctrl-C stops"
     # run_app calls ``print`` once the socket serves and Ctrl-C is handled; on SIGTERM or

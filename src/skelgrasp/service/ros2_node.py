@@ -23,6 +23,13 @@ command-line options (``gripper_opening_m``, ``strategy``, ``plan_in``, ...), se
 the command line or ``--ros-args -p NAME:=VALUE``, and changeable at run time
 (``ros2 param set``); a value the command line would refuse is refused.
 
+The frames are a stream (:class:`~skelgrasp.stream.Stream`): each frame is handed the
+support of the frame before, kept while the frame agrees with it and fitted anew when
+the camera or the table moves, and the grasp is held. The node keeps the stream's state
+and hands it to the worker with each frame, so a replaced worker loses nothing. A
+changed parameter starts the stream afresh; ``--no-stream`` (the parameter ``stream``)
+detects each frame on its own.
+
 Needs the ROS 2 Jazzy wheels: ``pip install 'skelgrasp[ros2]'`` (no ROS installation).
 """
 
@@ -30,7 +37,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import time
 from collections import deque
 from pathlib import Path
 from typing import Any
@@ -38,8 +44,10 @@ from typing import Any
 import numpy as np
 
 from ..core.errors import InputError
+from ..stream import StreamState
 from .pool import DEFAULT_MEMORY_MB, DEFAULT_TIMEOUT_S, DetectionPool, OverLimit
 from .ros_msgs import Found, detect_messages, grasp_boxes, plain_message, pose_fields_from_matrix
+from .streams import FrameTimes
 
 __all__ = ["FramePairing", "GraspNode2", "add_arguments", "detector_argv", "run"]
 
@@ -151,6 +159,7 @@ class GraspNode2:
         base_frame: str,
         detector: dict[str, Any],
         pool: DetectionPool | None = None,
+        stream: bool = True,
     ) -> None:
         from geometry_msgs.msg import Pose, PoseArray
         from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
@@ -169,13 +178,16 @@ class GraspNode2:
         self._names = list(detector)
         for name, value in detector.items():
             self.node.declare_parameter(name, value, ParameterDescriptor(dynamic_typing=True))
+        self.node.declare_parameter("stream", stream)
         self.config = _config(self._parameters())
+        self.streaming = bool(self.node.get_parameter("stream").value)  # or --ros-args -p
+        self.state = StreamState()  # what the stream's next frame starts from
+        self.frames = FrameTimes()
         self.node.add_on_set_parameters_callback(self._on_parameters)
 
         self.pairing = FramePairing(use_color=color_topic is not None)
         self.latest: tuple[Any, Any, Any] | None = None
         self._latest_det: tuple[Any, Any] | None = None  # (frame, its detection)
-        self.detect_ms: list[float] = []
         qos = qos_profile_sensor_data
         n = self.node
         n.create_subscription(_image_type(depth_topic, Image, CompressedImage), depth_topic,
@@ -197,19 +209,24 @@ class GraspNode2:
         return values
 
     def _on_parameters(self, params: list[Any]) -> Any:
+        if not any(p.name in self._names or p.name == "stream" for p in params):
+            return self._SetParametersResult(successful=True)  # not the detector's
         try:
             config = _config(self._parameters(params))
         except InputError as exc:
             return self._SetParametersResult(successful=False, reason=str(exc))
         self.config = config
+        self.streaming = next((p.value for p in params if p.name == "stream"), self.streaming)
+        self.state = StreamState()  # the stream starts afresh with the new detector
         self._latest_det = None
         return self._SetParametersResult(successful=True)
 
     # -- frames --------------------------------------------------------------------------
 
     def detect(self, frame: tuple[Any, Any, Any]) -> Found:
-        """The detection of one ``(depth, info, color)`` frame; in the pool's worker,
-        within its limits, when the node has one.
+        """The detection of one ``(depth, info, color)`` frame, the stream's next unless
+        the node detects each frame on its own; in the pool's worker, within its limits,
+        when the node has one.
 
         Raises
         ------
@@ -218,13 +235,16 @@ class GraspNode2:
         """
         if self._latest_det is not None and self._latest_det[0] is frame:
             return self._latest_det[1]
-        plain = [plain_message(m) for m in frame]
-        start = time.perf_counter()
+        depth, info, color = (plain_message(m) for m in frame)
+        args = (depth, info, color, self.config, self.cam_to_base,
+                self.state if self.streaming else None)  # fmt: skip
         if self.pool is None:
-            det = detect_messages(*plain, self.config, self.cam_to_base)
+            det = detect_messages(*args)
         else:
-            det = self.pool.run(detect_messages, *plain, self.config, self.cam_to_base)
-        self.detect_ms.append((time.perf_counter() - start) * 1000.0)
+            det = self.pool.run(detect_messages, *args)
+        if self.streaming:
+            self.state = det.state
+        self.frames.add(det.kept, det.detect_ms)
         self._latest_det = (frame, det)
         return det
 
@@ -324,6 +344,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-memory-mb", type=positive_float, default=DEFAULT_MEMORY_MB,
                         help="memory one detection may add to its worker process "
                         f"({DEFAULT_MEMORY_MB:g})")
+    parser.add_argument("--no-stream", dest="stream", action="store_false",
+                        help="detect each frame on its own, not keeping the support and "
+                        "holding the grasp from frame to frame (parameter stream)")  # fmt: skip
     parser.add_argument("--ros-args", nargs=argparse.REMAINDER, default=None,
                         help="the rest goes to ROS (remappings, -p NAME:=VALUE)")
     add_detector_options(parser)  # fmt: skip
@@ -351,11 +374,12 @@ def run(args: argparse.Namespace) -> int:
     # Each frame is detected in a worker process within the limits (docs/robot.md).
     pool = DetectionPool(1, timeout_s=args.timeout_s, memory_mb=args.max_memory_mb)
     rclpy.init(args=["skelgrasp", *ros_args])
+    node = None
     try:
         node = GraspNode2(
             rclpy, depth_topic=args.depth_topic, info_topic=args.info_topic,
             color_topic=args.color_topic, cam_to_base=cam_to_base, base_frame=args.base_frame,
-            detector=_detector_values(args), pool=pool,
+            detector=_detector_values(args), pool=pool, stream=args.stream,
         )  # fmt: skip
         # Ready means able to answer: the worker has loaded (a cold numba cache takes a
         # minute or more), as the HTTP service's /ready says.
@@ -377,4 +401,6 @@ def run(args: argparse.Namespace) -> int:
         pool.close()
         if rclpy.ok():
             rclpy.shutdown()
+        if node is not None:  # the frames that kept the support apart from those fitted
+            print(json.dumps({"stopped": NODE_NAME, "frames": node.frames.to_dict()}), flush=True)
     return 0

@@ -17,6 +17,7 @@ from scipy.spatial.transform import Rotation
 
 from ..core.errors import InputError
 from ..io.messages import DEPTH_ENCODINGS, depth_from_image, intrinsics_from_camera_info
+from ..stream import Stream, StreamState
 
 __all__ = [
     "DEPTH_ENCODINGS",
@@ -74,13 +75,18 @@ def grasp_boxes(det: Any, finger_width_m: float, *, base: bool = False) -> list[
 
 
 class Found(NamedTuple):
-    """What a node needs of a detection: its grasps, the reason when there is none, and
-    the JSON of ``skelgrasp detect --json``; small, so a worker process sends it back
-    cheaply (:mod:`skelgrasp.service.pool`)."""
+    """What a node needs of a detection: its grasps, the reason when there is none, the
+    JSON of ``skelgrasp detect --json``, whether the support was kept from the frame
+    before (False on the camera path), the detection's milliseconds and the state its
+    stream goes on from; small, so a worker process sends it back cheaply
+    (:mod:`skelgrasp.service.pool`)."""
 
     grasps: tuple[Any, ...]
     reason: str | None
     json: str
+    kept: bool
+    detect_ms: float
+    state: StreamState
 
 
 def plain_message(msg: Any) -> Any:
@@ -101,16 +107,20 @@ def detect_messages(
     color_msg: Any,
     config: Any,
     cam_to_base: np.ndarray | None = None,
+    state: StreamState | None = None,
 ) -> Found:
     """The detection of a depth ``Image`` or ``CompressedImage``, its ``CameraInfo`` and
     an optional colour image, as both ROS nodes run it (in a worker of their pool).
+
+    With ``state`` (an earlier frame's ``Found.state``) the frame is the next of that
+    :class:`~skelgrasp.stream.Stream`: its support is kept while the frame agrees with
+    it, and its grasp held; without, a lone frame (:func:`~skelgrasp.detect`'s answer).
 
     Raises
     ------
     InputError
         On a message that cannot be decoded or sizes that disagree.
     """
-    from ..detector import detect
     from ..io.files import fit_color
     from ..io.messages import color_from_message, depth_from_message
     from ..io.output import detection_json
@@ -125,5 +135,8 @@ def detect_messages(
     rgb = None
     if color_msg is not None:
         rgb = fit_color(color_from_message(color_msg), depth.shape)[:, :, ::-1].copy()
-    det = detect(depth, intr, config=config, cam_to_base=cam_to_base, color=rgb)
-    return Found(det.grasps, det.reason, detection_json(det))
+    stream = Stream(config=config, cam_to_base=cam_to_base, state=state)
+    det = stream.detect(depth, intr, color=rgb)
+    kept = det.support is not None and det.support.kept
+    return Found(det.grasps, det.reason, detection_json(det), kept, det.timings_ms["total"],
+                 stream.state)  # fmt: skip

@@ -14,7 +14,11 @@ synchronized by stamp; each pair publishes the best grasp on ``~best_grasp``
 ``depth/compressedDepth`` (``sensor_msgs/CompressedImage``, PNG or RVL, 16-bit or
 quantized 32-bit) instead of the raw ``depth``. ``~color: true`` adds the colour image
 (``color``, or ``color/compressed`` with ``~color_transport: compressed``, JPEG or PNG),
-synchronized by nearest stamp, for the colour edges.
+synchronized by nearest stamp, for the colour edges. The topic frames are a stream
+(:class:`~skelgrasp.stream.Stream`, ``~stream: true``): each is handed the support of
+the frame before, kept while the frame agrees with it and fitted anew when the camera or
+the table moves, and the grasp is held; ``~stream: false`` detects each on its own. A
+service request is a frame on its own (its client may be any camera).
 
 The message classes come from a catkin build of ``ros/skelgrasp_ros`` when there is
 one; otherwise genpy generates them from the package's ``.msg``/``.srv`` files into a
@@ -36,8 +40,10 @@ from typing import Any
 
 from ..core.errors import InputError
 from ..core.memory import keep_freed_memory
+from ..stream import StreamState
 from .pool import DEFAULT_MEMORY_MB, DEFAULT_TIMEOUT_S, DetectionPool, OverLimit
 from .ros_msgs import Found, detect_messages, grasp_boxes, plain_message, pose_fields_from_matrix
+from .streams import FrameTimes
 
 __all__ = ["generate_interfaces", "load_interfaces", "main"]
 
@@ -126,28 +132,50 @@ class GraspNode:
     """Runs :func:`skelgrasp.detect` on ROS messages; see the module docstring."""
 
     def __init__(
-        self, rospy: Any, msg: Any, srv: Any, *, strategy: str, pool: DetectionPool | None = None
+        self,
+        rospy: Any,
+        msg: Any,
+        srv: Any,
+        *,
+        strategy: str,
+        pool: DetectionPool | None = None,
+        stream: bool = True,
     ) -> None:
         from ..config import DetectorConfig
 
         self.rospy, self.msg, self.srv = rospy, msg, srv
         self.config = DetectorConfig(strategy)
         self.pool = pool
+        self.streaming = stream
+        # The topic stream's next frame starts from this. Two frames detected at once
+        # (two workers) both start from it, and the one finishing last goes on.
+        self.state = StreamState()
+        self.frames = FrameTimes()
 
-    def detect(self, depth_msg: Any, info_msg: Any, color_msg: Any = None) -> Found:
+    def detect(
+        self, depth_msg: Any, info_msg: Any, color_msg: Any = None, *, in_stream: bool = False
+    ) -> Found:
         """Detect on a depth ``Image`` or ``CompressedImage``, its ``CameraInfo`` and an
-        optional colour ``Image`` or ``CompressedImage``; in the pool's worker, within
-        its limits, when the node has one.
+        optional colour ``Image`` or ``CompressedImage``; with ``in_stream``, as the
+        topic stream's next frame (unless ``~stream`` is false); in the pool's worker,
+        within its limits, when the node has one.
 
         Raises
         ------
         InputError, OverLimit, RuntimeError
             A bad frame; one past the time or memory limit; a worker that died.
         """
-        frame = (plain_message(depth_msg), plain_message(info_msg), plain_message(color_msg))
+        streaming = in_stream and self.streaming
+        args = (plain_message(depth_msg), plain_message(info_msg), plain_message(color_msg),
+                self.config, None, self.state if streaming else None)  # fmt: skip
         if self.pool is None:
-            return detect_messages(*frame, self.config)
-        return self.pool.run(detect_messages, *frame, self.config)
+            found = detect_messages(*args)
+        else:
+            found = self.pool.run(detect_messages, *args)
+        if streaming:
+            self.state = found.state
+        self.frames.add(found.kept, found.detect_ms)
+        return found
 
     def grasp_messages(self, det: Any, header: Any) -> list[Any]:
         out = []
@@ -210,7 +238,7 @@ class GraspNode:
 
     def handle_frame(self, depth_msg: Any, info_msg: Any, color_msg: Any = None) -> None:
         try:
-            det = self.detect(depth_msg, info_msg, color_msg)
+            det = self.detect(depth_msg, info_msg, color_msg, in_stream=True)
         except (InputError, OverLimit, RuntimeError) as exc:
             self.rospy.logwarn("skelgrasp: skipped a frame: %s", exc)
             return
@@ -259,6 +287,7 @@ def main(argv: list[str] | None = None, *, package_dir: Path | None = None) -> i
     limits = [rospy.get_param("~timeout_s", DEFAULT_TIMEOUT_S),
               rospy.get_param("~max_memory_mb", DEFAULT_MEMORY_MB)]  # fmt: skip
     workers = rospy.get_param("~workers", 1)
+    stream = rospy.get_param("~stream", True)
     if (
         mode not in ("service", "topic", "both")
         or strategy not in ("skeleton", "centroid", "pca")
@@ -266,17 +295,20 @@ def main(argv: list[str] | None = None, *, package_dir: Path | None = None) -> i
         or color_transport not in ("raw", "compressed")
         or not all(isinstance(v, (int, float)) and v > 0 for v in limits)
         or not (isinstance(workers, int) and workers >= 1)
+        or not isinstance(stream, bool)
     ):
         rospy.logerr(
             "skelgrasp: ~mode must be service|topic|both, ~strategy skeleton|centroid|pca, "
             "~depth_transport raw|compressedDepth, ~color_transport raw|compressed, "
-            "~timeout_s and ~max_memory_mb positive numbers and ~workers a whole number >= 1"
+            "~timeout_s and ~max_memory_mb positive numbers, ~workers a whole number >= 1 "
+            "and ~stream true or false"
         )
         return 2
     # Each frame is detected in a worker process within the limits (docs/robot.md).
     pool = DetectionPool(workers, timeout_s=float(limits[0]), memory_mb=float(limits[1]))
     rospy.on_shutdown(pool.close)
-    node = GraspNode(rospy, msg, srv, strategy=strategy, pool=pool)
+    node = GraspNode(rospy, msg, srv, strategy=strategy, pool=pool, stream=stream)
+    rospy.on_shutdown(lambda: rospy.loginfo("skelgrasp: frames %s", node.frames.to_dict()))
     if mode in ("service", "both"):
         rospy.Service("~detect_grasps", srv.DetectGrasps, node.handle_service)
     if mode in ("topic", "both"):
