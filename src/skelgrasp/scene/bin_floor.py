@@ -57,8 +57,8 @@ def _bin_floor(
     Among the levels of that normal that the sampled points form within
     ``extent_band_m`` above the plane (a bin standing on the table), or ``below`` it (a
     walled plane that may be a flat box's top inside the bin), the lowest whose own
-    patch spans at least ``_BIN_MIN_M`` and holds ``_FLOOR_MIN_FRACTION`` of the sample,
-    with walls around it in the whole ``view``'s sample (:func:`_walls_around`). The
+    patch spans at least ``_BIN_MIN_M`` and which, refitted on that patch, holds
+    ``_FLOOR_MIN_FRACTION`` of the sample, with walls around it in the whole ``view``'s sample (:func:`_walls_around`). The
     lowest, not the most populated: large flat boxes on a bin's floor may hold more
     points than the floor between them, but the floor is what everything stands on."""
     above = sample @ normal + offset
@@ -71,12 +71,11 @@ def _bin_floor(
         return None
     for level in _levels(above[cand], support.inlier_m, least):
         on = np.abs(above - level) <= support.inlier_m
+        if _patch_span(sample, normal, offset - level, on) < _BIN_MIN_M:
+            continue  # an object's top (the cheap test first: most levels are)
         n2, d2, on2 = _refit_on_patch(sample, normal, (offset - level, on), support)
-        if float(n2 @ normal) <= np.cos(np.radians(5.0)) or on2.sum() < least:
-            continue
-        if _patch_span(sample, n2, d2, on2) >= _BIN_MIN_M and _walls_around(
-            view, n2, d2, support.inlier_m
-        ):
+        parallel = float(n2 @ normal) > np.cos(np.radians(5.0))
+        if parallel and on2.sum() >= least and _walls_around(view, n2, d2, support.inlier_m):
             return n2, d2, on2
     return None
 
