@@ -195,11 +195,14 @@ def _without_timing(doc):
 
 def test_round_trip_latency_and_the_services_json(ros_env, node_factory, demo, tmp_path, capsys):
     _, client = ros_env
-    node = node_factory("--depth-topic", "/cam/depth", "--info-topic", "/cam/info")
-    frames = Frames(client, "/cam/depth", "/cam/info")
     depth, intr = demo.depth.astype(np.float32), demo.intrinsics
+    # Detected here first, so that every kernel the frame needs is in numba's cache
+    # before the node's worker starts: a worker compiling them on its first frame may
+    # run past the node's time limit on a busy machine, and be replaced, frame by frame.
     ref = detect(depth, intr)
     assert ref.grasps, "the demo frame has grasps"
+    node = node_factory("--depth-topic", "/cam/depth", "--info-topic", "/cam/info")
+    frames = Frames(client, "/cam/depth", "/cam/info")
 
     latencies = []
     for _ in range(8):
