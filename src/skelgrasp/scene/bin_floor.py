@@ -58,9 +58,10 @@ def _bin_floor(
     ``extent_band_m`` above the plane (a bin standing on the table), or ``below`` it (a
     walled plane that may be a flat box's top inside the bin), the lowest whose own
     patch spans at least ``_BIN_MIN_M`` and which, refitted on that patch, holds
-    ``_FLOOR_MIN_FRACTION`` of the sample, with walls around it in the whole ``view``'s sample (:func:`_walls_around`). The
-    lowest, not the most populated: large flat boxes on a bin's floor may hold more
-    points than the floor between them, but the floor is what everything stands on."""
+    ``_FLOOR_MIN_FRACTION`` of the sample, with walls around it in the whole ``view``'s
+    sample (:func:`_walls_around`). The lowest, not the most populated: large flat boxes
+    on a bin's floor may hold more points than the floor between them, but the floor is
+    what everything stands on."""
     above = sample @ normal + offset
     if below:
         cand = (above < -support.inlier_m) & (above > -plan.extent_band_m)
