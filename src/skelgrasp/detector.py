@@ -306,7 +306,8 @@ def _detect_on_support(
     if stands:
         hidden.result()
         timer.merge(tracing)
-    level = (TOP_M - hm.hidden_m).astype(np.float32)  # unknown cells: their hidden height
+    # Unknown cells at their hidden height; traced only where there are objects to test.
+    level = (TOP_M - hm.hidden_m).astype(np.float32) if accepted else None
     objects = _objects_on_two_threads(
         accepted, depth_g, intrinsics, config, level, timer, 1.0 / cell, hm.workspace
     )
@@ -360,7 +361,7 @@ def _objects_on_two_threads(
     depth: np.ndarray,
     intrinsics: Intrinsics,
     config: DetectorConfig,
-    level: np.ndarray,
+    level: np.ndarray | None,
     timer: StageTimer,
     px_per_m: float,
     workspace: np.ndarray | None = None,

@@ -17,7 +17,7 @@ import numba as nb
 import numpy as np
 
 from ..config import PlanConfig, SupportConfig
-from .plane import _frame_from_plane, _on_patch, _refit_on_patch
+from .plane import _frame_from_plane, _on_patch, _own_patch, _refit_on_patch, _settled_level
 
 __all__: list[str] = []
 
@@ -72,9 +72,10 @@ def _bin_floor(
         return None
     for level in _levels(above[cand], support.inlier_m, least):
         on = np.abs(above - level) <= support.inlier_m
-        if _patch_span(sample, normal, offset - level, on) < _BIN_MIN_M:
+        local, keep = _own_patch(sample, normal, offset - level, on)
+        if _span(local[keep]) < _BIN_MIN_M:
             continue  # an object's top (the cheap test first: most levels are)
-        n2, d2, on2 = _refit_on_patch(sample, normal, (offset - level, on), support)
+        n2, d2, on2 = _refit_on_patch(sample, normal, (offset - level, on), support, keep)
         parallel = float(n2 @ normal) > np.cos(np.radians(5.0))
         if parallel and on2.sum() >= least and _walls_around(view, n2, d2, support.inlier_m):
             return n2, d2, on2
@@ -91,23 +92,18 @@ def _levels(heights: np.ndarray, band: float, least: int) -> list[float]:
     # Heights within the band of a bin's centre: the bin and its neighbours.
     near = counts + np.pad(counts[1:], (0, 1)) + np.pad(counts[:-1], (1, 0))
     peak = (near >= least) & (near >= np.pad(near[1:], (0, 1))) & (near > np.pad(near[:-1], (1, 0)))
-    levels: list[float] = []
-    for b in np.flatnonzero(peak)[:_FLOOR_LEVELS]:
-        level = lo + (b + 0.5) * (band / 2)
-        for _ in range(2):
-            level = float(heights[np.abs(heights - level) <= band].mean())
-        levels.append(level)
-    return levels
+    return [
+        _settled_level(heights, lo + (b + 0.5) * (band / 2), band)
+        for b in np.flatnonzero(peak)[:_FLOOR_LEVELS]
+    ]
 
 
-def _patch_span(sample: np.ndarray, normal: np.ndarray, offset: float, on: np.ndarray) -> float:
-    """The smaller side of the box around the plane's own patch of inliers, in its plane."""
-    frame = _frame_from_plane(normal, offset)
-    local = sample @ frame[:3, :3].T + frame[:3, 3]
-    patch = local[_on_patch(local, on), :2]
-    if len(patch) < 3:
+def _span(patch_local: np.ndarray) -> float:
+    """The smaller side of the box around a plane's patch (points in its own frame)."""
+    if len(patch_local) < 3:
         return 0.0
-    return float(np.min(patch.max(axis=0) - patch.min(axis=0)))
+    xy = patch_local[:, :2]
+    return float(np.min(xy.max(axis=0) - xy.min(axis=0)))
 
 
 def _walls_around(sample: np.ndarray, normal: np.ndarray, offset: float, inlier_m: float) -> bool:

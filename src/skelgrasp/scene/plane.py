@@ -216,12 +216,18 @@ def _best_level(
     levels = lo + (peaks + 0.5) * (band / 2)
     normals = np.repeat(normal[None, :], len(levels), axis=0)
     cost = _msac_costs(np.ascontiguousarray(points), normals, levels, float(band**2))
-    level = float(levels[int(np.argmin(cost))])
+    level = _settled_level(along, float(levels[int(np.argmin(cost))]), band)
+    return -level, np.abs(along - level) <= band
+
+
+def _settled_level(along: np.ndarray, level: float, band: float) -> float:
+    """``level`` moved to the mean of the heights ``along`` within ``band`` of it,
+    twice (kept where none is)."""
     for _ in range(2):
         near = np.abs(along - level) <= band
         if near.any():
             level = float(along[near].mean())
-    return -level, np.abs(along - level) <= band
+    return level
 
 
 def _most_populated(bins: np.ndarray, k: int) -> np.ndarray:
@@ -236,13 +242,17 @@ def _most_populated(bins: np.ndarray, k: int) -> np.ndarray:
 
 
 def _refit_on_patch(
-    points: np.ndarray, normal: np.ndarray, level: tuple[float, np.ndarray], config: SupportConfig
+    points: np.ndarray,
+    normal: np.ndarray,
+    level: tuple[float, np.ndarray],
+    config: SupportConfig,
+    keep: np.ndarray | None = None,
 ) -> tuple[np.ndarray, float, np.ndarray]:
     """Least squares on the inliers of the plane ``(normal, level)`` that form its own
-    patch (:func:`_on_patch`): ``(normal, offset, inliers of points)``."""
+    patch (``keep``, else :func:`_own_patch`): ``(normal, offset, inliers of points)``."""
     offset, on = level
-    frame = _frame_from_plane(normal, offset)
-    keep = _on_patch(points @ frame[:3, :3].T + frame[:3, 3], on)
+    if keep is None:
+        keep = _own_patch(points, normal, offset, on)[1]
     if keep.sum() < 3:
         return normal, offset, on
     centre = column_mean(points[keep])
@@ -250,6 +260,16 @@ def _refit_on_patch(
     refit = vt[2] if vt[2][2] <= 0 else -vt[2]
     refit_offset = float(-refit @ centre)
     return refit, refit_offset, np.abs(points @ refit + refit_offset) <= config.inlier_m
+
+
+def _own_patch(
+    points: np.ndarray, normal: np.ndarray, offset: float, on: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """``(local, keep)``: ``points`` in the frame of the plane ``normal . p + offset =
+    0`` and, of its inliers ``on``, those that form its own patch (:func:`_on_patch`)."""
+    frame = _frame_from_plane(normal, offset)
+    local = points @ frame[:3, :3].T + frame[:3, 3]
+    return local, _on_patch(local, on)
 
 
 def _frame_from_plane(normal: np.ndarray, offset: float) -> np.ndarray:
@@ -332,4 +352,3 @@ def _patch_kernel(local, on, cell):  # pragma: no cover
     for i in range(n):
         keep[i] = on[i] and 2 * inliers[key[i]] >= count[key[i]]
     return keep
-
