@@ -134,6 +134,13 @@ def test_variants_stack_on_the_base():
     assert cfg.boundary.threshold == 0.5 and cfg.plan_in == "camera"
 
 
+def test_a_variant_value_may_be_a_comma_tuple():
+    base = Variant("base", "skeleton", ())
+    v = parse_variant("box:plan.workspace_box=-0.2,0.2,-0.1,0.1,0,0.3,strategy=pca", base)
+    assert v.strategy == "pca"
+    assert v.detector().plan.workspace_box == (-0.2, 0.2, -0.1, 0.1, 0.0, 0.3)
+
+
 @pytest.mark.parametrize(
     ("extra", "message"),
     [

@@ -43,7 +43,7 @@ from .result import Detection, Grasp, ObjectRegion, no_grasp_reason
 from .scene.background import image_footprint
 from .scene.heightmap import TOP_M, HeightMap, build_heightmap
 from .scene.splat import splat_cloud
-from .scene.support import Support, find_support, keep_support
+from .scene.support import Support, find_support
 from .scene.workspace import check_workspace_mask
 from .stages.boundary import (
     boundary_score_cloud,
@@ -108,8 +108,9 @@ def detect(
     support : Support, optional
         Support planning, in a stream of frames of one view: an earlier frame's
         ``Detection.support``. It is kept while this frame agrees with it
-        (:func:`~skelgrasp.scene.support.keep_support`; ``Detection.support.kept``), so
-        the plane and the grid's cells stay put, and fitted anew otherwise.
+        (:func:`~skelgrasp.scene.support.find_support` with ``previous``;
+        ``Detection.support.kept``), so the plane and the grid's cells stay put, and
+        fitted anew otherwise.
         :class:`skelgrasp.stream.Stream` does this frame by frame.
 
     Returns
@@ -255,15 +256,8 @@ def _detect_on_support(
     """The stages on a height map over the support (see the module docstring)."""
     plan = config.plan
     with timer.stage("support"):
-        support = None
-        if previous is not None:
-            support = keep_support(
-                depth, intrinsics, previous, config.support, plan, workspace_mask
-            )
-        if support is None:
-            support = find_support(
-                depth, intrinsics, config.support, plan, cam_to_base, workspace_mask
-            )
+        support = find_support(depth, intrinsics, config.support, plan, cam_to_base,
+                               workspace_mask, previous=previous)  # fmt: skip
     with timer.stage("heightmap"):
         hm, support = build_heightmap(
             depth, intrinsics, support, plan, config.support,

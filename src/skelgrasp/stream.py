@@ -3,7 +3,7 @@
 A camera over a table or a bin sees the same support frame after frame; only the
 objects change. :class:`Stream` detects on each frame as :func:`~skelgrasp.detect` does,
 but hands it the previous frame's support: while the frame agrees with it (the frame's
-fit sample lies on its plane, :func:`~skelgrasp.scene.support.keep_support`), the plane,
+fit sample lies on its plane, :func:`~skelgrasp.scene.support.find_support`), the plane,
 its frame and so the height map's cells stay those of the first frame, and the support's
 fit is skipped. A camera or a table that moves, or a new intrinsics, fits it anew.
 
@@ -29,11 +29,12 @@ import numpy as np
 
 from .config import DetectorConfig
 from .core.camera import Intrinsics
-from .core.errors import InputError
+from .core.checks import positive
 from .detector import detect
 from .grasps import grasp_maker
 from .result import Detection, Grasp
 from .scene.support import Support
+from .stages.candidates import wrap_angle
 from .stages.ranking import ranked_grasp
 
 __all__ = ["Stream", "StreamState"]
@@ -99,8 +100,7 @@ class Stream:
     ) -> None:
         for name, value in (("hold_score", hold_score), ("hold_m", hold_m),
                             ("hold_rad", hold_rad)):  # fmt: skip
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
-                raise InputError(f"{name} must be a number >= 0, got {value!r}")
+            positive(value, name, zero_ok=True)
         self.config = config
         self.cam_to_base = cam_to_base
         self.workspace_mask = workspace_mask
@@ -142,26 +142,25 @@ class Stream:
         if best is None or best.ranking is None or held.position_support_m is None:
             return det
         floor = best.ranking["score"] - self.hold_score
-        hm, found = det.heightmap, None
-        make = grasp_maker(det, self.config, self.cam_to_base)
+        hm, found = det.heightmap, None  # (object, candidate, score): the first best
         for obj in det.objects:
             c = obj.candidates
             if obj.ranking is None:
                 return det
             near = np.linalg.norm(hm.cell_to_support(c.centres_uv[:, 0], c.centres_uv[:, 1])
                                   - held.position_support_m[:2], axis=1) <= self.hold_m  # fmt: skip
-            for i in np.flatnonzero(near & c.valid & (obj.ranking.score >= floor)):
-                if found is not None and obj.ranking.score[i] <= found[1]:
-                    continue
-                g = ranked_grasp(obj, int(i), self.config, make)
-                turn = (g.yaw_support_rad - held.yaw_support_rad) % math.pi
-                if min(turn, math.pi - turn) <= self.hold_rad:
-                    found = (g, float(obj.ranking.score[i]))
+            # On the height map a candidate's support-frame yaw is minus its angle.
+            turn = np.abs(wrap_angle(-c.angles_rad - held.yaw_support_rad))
+            same = near & c.valid & (obj.ranking.score >= floor) & (turn <= self.hold_rad)
+            for i in np.flatnonzero(same):
+                if found is None or obj.ranking.score[i] > found[2]:
+                    found = (obj, int(i), float(obj.ranking.score[i]))
         if found is None:
             return det
-        g, score = found
-        if g.object_id == best.object_id and score >= best.ranking["score"]:
+        obj, i, score = found
+        if obj.object_id == best.object_id and score >= best.ranking["score"]:
             return det  # this frame's best anyway
+        g = ranked_grasp(obj, i, self.config, grasp_maker(det, self.config, self.cam_to_base))
         self.holds += 1
         others = tuple(o for o in det.grasps if o.object_id != g.object_id)
         return replace(det, grasps=(g, *others))

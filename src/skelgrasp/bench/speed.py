@@ -488,10 +488,11 @@ def time_frame(
     rows = []
     for path in paths or list(DEFAULT_PATHS):
         config = PATHS[path](base)
-        kept = None  # the stream path's support, from the run before
-        for _ in range(max(warmup, 1 if path == "stream" else 0)):
+        streams = path == "stream"  # each run handed the run before's support
+        kept = None
+        for _ in range(max(warmup, 1 if streams else 0)):
             det = _detect(frame, config, "pruned", kept)
-            kept = det.support if path == "stream" else None
+            kept = det.support if streams else None
         totals: list[float] = []
         stages: dict[str, list[float]] = {}
         det_fast = None
@@ -501,7 +502,7 @@ def time_frame(
             totals.append((time.perf_counter() - start) * 1e3)
             for name, ms in det_fast.timings_ms.items():
                 stages.setdefault(name, []).append(ms)
-            kept = det_fast.support if path == "stream" else None
+            kept = det_fast.support if streams else None
         assert det_fast is not None
         det_exact = _detect(frame, config, "exact", kept)
         rows.append(

@@ -45,7 +45,7 @@ from .plane import (
 if TYPE_CHECKING:
     from .grid import Grid
 
-__all__ = ["SUPPORT_MODELS", "Support", "find_support", "keep_support", "settle_support"]
+__all__ = ["SUPPORT_MODELS", "Support", "find_support", "settle_support"]
 
 
 SUPPORT_MODELS = ("plane", "smooth", "given")
@@ -81,7 +81,7 @@ class Support:
         The support is a bin's floor: walls stand around it (:func:`find_support`).
     kept : bool
         The support is an earlier frame's, which this frame still agrees with
-        (:func:`keep_support`), not fitted anew.
+        (:func:`find_support` with ``previous``), not fitted anew.
     """
 
     model: str
@@ -125,11 +125,14 @@ def find_support(
     plan: PlanConfig,
     cam_to_base: np.ndarray | None = None,
     workspace_mask_px: np.ndarray | None = None,
+    previous: Support | None = None,
 ) -> Support:
     """The support plane and frame seen in a z-depth image (metres, 0 = invalid).
 
     The smooth model is decided later, on the height map (:func:`build_heightmap`);
-    this returns ``model="plane"`` or ``"given"``.
+    this returns ``model="plane"`` or ``"given"``. With ``previous`` (an earlier frame's
+    support of the same view, as :class:`Detection.support` holds it), that support is
+    kept while this frame agrees with it (:func:`_kept`), and fitted anew otherwise.
 
     Raises
     ------
@@ -142,6 +145,10 @@ def find_support(
     (sample, sample_px), (view, view_px), (seen, _) = _valid_samples(
         depth, intrinsics, support.sample_points, (plan.fit_region, 1.0, plan.view_region)
     )
+    if previous is not None:
+        kept = _kept(previous, sample, (view, view_px, seen), support, plan, workspace_mask_px)
+        if kept is not None:
+            return kept
     if cam_to_base is not None and plan.table_z_m is not None:
         base_to_support = np.eye(4)
         base_to_support[2, 3] = -plan.table_z_m
@@ -216,32 +223,31 @@ def _extent(
     return np.stack([column_min(xy), column_max(xy)])
 
 
-def keep_support(
-    depth: np.ndarray,
-    intrinsics: Intrinsics,
+def _kept(
     previous: Support,
+    sample: np.ndarray,
+    view_samples: tuple[np.ndarray, np.ndarray, np.ndarray],
     support: SupportConfig,
     plan: PlanConfig,
-    workspace_mask_px: np.ndarray | None = None,
+    workspace_mask_px: np.ndarray | None,
 ) -> Support | None:
-    """An earlier frame's support (``previous``, as :class:`Detection.support` holds it),
-    if this frame of the same view still agrees with it, else None.
+    """The earlier frame's support ``previous``, if this frame still agrees with it, else
+    None.
 
-    It agrees when the frame's fit sample (:func:`find_support`'s) lies on its plane, to
-    ``support.inlier_m``, in at least :data:`_KEPT_SHARE` of the share that the plane
-    held when it was fitted (and ``plan.min_plane_fraction``): a camera or a table that
-    moves by more than the inlier band, or a pile that covers the support, refits it.
-    The plane, its frame and so the grid's cells stay those of the earlier frame; the
-    extent is this frame's; the smooth model is decided again on this frame's grid."""
-    (sample, _), (view, view_px), (seen, _) = _valid_samples(
-        depth, intrinsics, support.sample_points, (plan.fit_region, 1.0, plan.view_region)
-    )
+    It agrees when the frame's fit ``sample`` lies on its plane, to ``support.inlier_m``,
+    in at least :data:`_KEPT_SHARE` of the share that the plane held when it was fitted
+    (and ``plan.min_plane_fraction``): a camera or a table that moves by more than the
+    inlier band, or a pile that covers the support, refits it. The plane, its frame and
+    so the grid's cells stay those of the earlier frame; the extent is this frame's (from
+    ``view_samples``, :func:`find_support`'s whole-view and grid samples); the smooth
+    model is decided again on this frame's grid."""
     if len(sample) == 0:
         return None
     normal, offset = previous.normal_cam, previous.offset_m
     fraction = float(np.mean(np.abs(sample @ normal + offset) <= support.inlier_m))
     if fraction < max(plan.min_plane_fraction, _KEPT_SHARE * previous.inlier_fraction):
         return None
+    view, view_px, seen = view_samples
     extent = _extent(seen, view, view_px, normal, offset, previous.cam_to_support, plan,
                      workspace_mask_px)  # fmt: skip
     model = "given" if previous.model == "given" else "plane"

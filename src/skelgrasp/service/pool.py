@@ -26,11 +26,11 @@ from typing import Any
 from ..core.errors import InputError
 from ..selftest import warm_up
 
-__all__ = ["DEFAULT_MEMORY_MB", "DEFAULT_TIMEOUT_S", "DetectionPool", "OverLimit"]
+__all__ = ["DEFAULT_MEMORY_MB", "DEFAULT_TIMEOUT_S", "WORKER_START_S", "DetectionPool", "OverLimit"]
 
 DEFAULT_TIMEOUT_S = 30.0  # a valid frame takes milliseconds; the largest about 5 s
 DEFAULT_MEMORY_MB = 2048.0  # a detection at the height map's ceiling adds about 1 GB
-_START_S = 300.0  # a fresh worker's imports and kernel loads (a cold numba cache: ~60 s)
+WORKER_START_S = 300.0  # a fresh worker's imports and kernel loads (a cold numba cache: ~60 s)
 _MOST_RESTARTS = 1000  # workers that failed to start are replaced this often at most
 
 
@@ -156,14 +156,14 @@ class DetectionPool:
 
     def _await_ready(self, w: _Worker) -> None:
         try:
-            started = w.conn.poll(_START_S) and w.conn.recv()[0] == "ready"
+            started = w.conn.poll(WORKER_START_S) and w.conn.recv()[0] == "ready"
         except (EOFError, OSError):
             started = False
         if self._closed:
             return
         if not started:  # it died while loading (or hangs): count it out, try another
             code = w.proc.exitcode
-            why = f"did not start in {_START_S:g} s" if code is None else f"exited ({code})"
+            why = f"did not start in {WORKER_START_S:g} s" if code is None else f"exited ({code})"
             print(f"skelgrasp: a detection worker {why} while loading", file=sys.stderr)
             self._retire(w)
             if self.replaced < _MOST_RESTARTS:
@@ -216,9 +216,11 @@ class DetectionPool:
             The call failed otherwise (a defect) or its worker died.
         """
         try:
-            w = self._idle.get(timeout=_START_S)
+            w = self._idle.get(timeout=WORKER_START_S)
         except queue.Empty:
-            raise RuntimeError(f"no detection worker became ready in {_START_S:g} s") from None
+            raise RuntimeError(
+                f"no detection worker became ready in {WORKER_START_S:g} s"
+            ) from None
         start = time.monotonic()
         w.conn.send((fn, args, kwargs))
         if not w.conn.poll(self.timeout_s):

@@ -45,13 +45,18 @@ import numpy as np
 
 from ..core.errors import InputError
 from ..stream import StreamState
-from .pool import DEFAULT_MEMORY_MB, DEFAULT_TIMEOUT_S, DetectionPool, OverLimit
+from .pool import (
+    DEFAULT_MEMORY_MB,
+    DEFAULT_TIMEOUT_S,
+    WORKER_START_S,
+    DetectionPool,
+    OverLimit,
+)
 from .ros_msgs import Found, detect_messages, grasp_boxes, plain_message, pose_fields_from_matrix
 from .streams import FrameTimes
 
 __all__ = ["FramePairing", "GraspNode2", "add_arguments", "detector_argv", "run"]
 
-_WORKER_START_S = 300.0  # the longest wait for the worker before announcing readiness
 
 #: A colour image belongs to the depth frame stamped within this many seconds of it.
 COLOR_SLOP_S = 0.05
@@ -383,9 +388,9 @@ def run(args: argparse.Namespace) -> int:
         )  # fmt: skip
         # Ready means able to answer: the worker has loaded (a cold numba cache takes a
         # minute or more), as the HTTP service's /ready says.
-        if not pool.wait_ready(_WORKER_START_S):
+        if not pool.wait_ready(WORKER_START_S):
             node.node.get_logger().warning(
-                f"no detection worker loaded in {_WORKER_START_S:g} s; frames wait for one"
+                f"no detection worker loaded in {WORKER_START_S:g} s; frames wait for one"
             )
         node.node.get_logger().info(
             f"ready: {args.depth_topic} -> {node.node.get_fully_qualified_name()}/grasps"

@@ -32,7 +32,7 @@ import cv2
 import numpy as np
 
 from .config import BinFillConfig, SceneConfig
-from .objects import ObjectModel, Part, quat_axis
+from .objects import ObjectModel, Part, quat_axis, yaw_quat
 from .scene import Bin, Placement
 
 __all__ = [
@@ -50,7 +50,6 @@ __all__ = [
     "object_points",
     "packed_layout",
     "resting_z",
-    "yaw_quat",
 ]
 
 FLAT_BOX = "flat_box"
@@ -97,11 +96,6 @@ def _quat_mul(q1, q2) -> tuple[float, float, float, float]:
     )
 
 
-def yaw_quat(yaw_rad: float) -> tuple[float, float, float, float]:
-    """The unit quaternion (w, x, y, z) of a turn by ``yaw_rad`` about world z."""
-    return (math.cos(yaw_rad / 2), 0.0, 0.0, math.sin(yaw_rad / 2))
-
-
 def _part_points(part: Part, meshes) -> np.ndarray:
     """Points ``(N, 3)`` on a part's surface in its own frame whose hull is the part
     (round parts: circles of :data:`_CIRCLE_POINTS`)."""
@@ -136,14 +130,12 @@ def object_points(obj: ObjectModel) -> np.ndarray:
 @dataclass(frozen=True)
 class Footprint:
     """An object's axis-aligned extent in the world's x and y after a yaw, relative to its
-    frame's origin, metres; ``bottom_m`` is its lowest point below the origin (<= 0 for
-    an object standing on its origin)."""
+    frame's origin, metres."""
 
     x_min: float
     x_max: float
     y_min: float
     y_max: float
-    bottom_m: float
 
     @property
     def size(self) -> tuple[float, float]:
@@ -155,9 +147,7 @@ def footprint(points: np.ndarray, yaw_rad: float) -> Footprint:
     c, s = math.cos(yaw_rad), math.sin(yaw_rad)
     x = c * points[:, 0] - s * points[:, 1]
     y = s * points[:, 0] + c * points[:, 1]
-    return Footprint(
-        float(x.min()), float(x.max()), float(y.min()), float(y.max()), float(points[:, 2].min())
-    )
+    return Footprint(float(x.min()), float(x.max()), float(y.min()), float(y.max()))
 
 
 # ---- packed -----------------------------------------------------------------------------

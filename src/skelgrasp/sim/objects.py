@@ -96,8 +96,9 @@ def quat_axis(axis: str) -> tuple[float, float, float, float]:
     return {"x": (h, 0.0, h, 0.0), "y": (h, -h, 0.0, 0.0), "z": _IDENTITY_QUAT}[axis]
 
 
-def _yaw_quat(yaw: float) -> tuple[float, float, float, float]:
-    return (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
+def yaw_quat(yaw_rad: float) -> tuple[float, float, float, float]:
+    """The unit quaternion (w, x, y, z) of a turn by ``yaw_rad`` about world z."""
+    return (math.cos(yaw_rad / 2), 0.0, 0.0, math.sin(yaw_rad / 2))
 
 
 def part_volume_m3(part: Part, meshes: tuple[MeshData, ...] = ()) -> float:
@@ -197,7 +198,7 @@ def _mug(rng: np.random.Generator) -> tuple[tuple[Part, ...], float]:
     for k in range(n):
         a = 2 * math.pi * k / n
         pos = ((r - wall / 2) * math.cos(a), (r - wall / 2) * math.sin(a), h / 2)
-        parts.append(Part("box", (wall / 2, seg / 2, h / 2), pos, _yaw_quat(a)))
+        parts.append(Part("box", (wall / 2, seg / 2, h / 2), pos, yaw_quat(a)))
     parts.append(Part("box", (0.012, 0.005, h * 0.3), (r + 0.010, 0, h / 2)))
     return tuple(parts), 700.0
 

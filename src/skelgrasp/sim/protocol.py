@@ -33,7 +33,7 @@ from .camera import camera_tilt_rad, round_camera
 from .config import SceneConfig, SimConfig
 from .cycle import execute_grasp, sweep
 from .noise import kinect_noise
-from .objects import BUILTIN_KINDS, ObjectModel, builtin_object
+from .objects import BUILTIN_KINDS, ObjectModel, builtin_object, yaw_quat
 from .scene import Bin, Placement, SimScene, random_quat_yaw
 
 __all__ = [
@@ -238,7 +238,7 @@ def round_objects(
     objs = source.sample(rng, n)
     if scenario == "bin" and scene.bin_layout == "packed":
         return objs, [
-            None if p is None else (p[0], p[1], 0.0, bin_fill.yaw_quat(p[2]))
+            None if p is None else (p[0], p[1], 0.0, yaw_quat(p[2]))
             for p in bin_fill.packed_layout(objs, rng, scene, keep_out)
         ]
     poses: list[Pose | None] = []
@@ -334,7 +334,7 @@ def _stand_packed(scene: SimScene, objs, poses) -> None:
         if pose is not None:  # else it did not fit the floor: left out
             x, y, _, quat = pose
             xy = (ox + x, oy + y)
-            z = bin_fill.resting_z(objs[i], xy, quat, lambda p: scene.height_below(p)[0])
+            z = bin_fill.resting_z(objs[i], xy, quat, scene.height_below)
             scene.restore(i, (*xy, z), quat)
 
 

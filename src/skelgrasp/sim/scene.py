@@ -557,14 +557,11 @@ class SimScene:
                 return float(start[2] - dist), g
             start = start + down * (dist + 1e-6)  # look past the hand
 
-    def height_below(self, xy) -> tuple[float, int | None]:
+    def height_below(self, xy) -> float:
         """World z of the first surface straight below world ``(x, y)`` (as
-        :meth:`surface_below` finds it; -inf for nothing) and the object it belongs to
-        (None: not an object)."""
+        :meth:`surface_below` finds it; -inf for nothing)."""
         hit = self._first_below(xy)
-        if hit is None:
-            return -math.inf, None
-        return hit[0], self.object_of_body(self.body_of_geom(hit[1]))
+        return -math.inf if hit is None else hit[0]
 
     def top_z_m(self) -> float:
         """Highest world z of the objects in the scene (their geoms' bounding boxes), or

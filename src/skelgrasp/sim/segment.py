@@ -17,6 +17,7 @@ Layout of an output folder::
 from __future__ import annotations
 
 import json
+import re
 import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -60,15 +61,17 @@ class Variant:
 
 
 def parse_variant(text: str, base: Variant) -> Variant:
-    """``NAME:GROUP.FIELD=VALUE,...`` (``strategy=paper`` picks the literal method) on top
-    of ``base``; raises InputError on a bad name, setting or strategy."""
+    """``NAME:GROUP.FIELD=VALUE,...`` (``strategy=paper`` picks the literal method; a
+    VALUE may be a comma tuple) on top of ``base``; raises InputError on a bad name,
+    setting or strategy."""
     name, sep, body = text.partition(":")
     if not sep or not name or not name.replace("_", "").replace("-", "").isalnum():
         raise InputError(f"--variant must be NAME:GROUP.FIELD=VALUE,..., got {text!r}")
     if name == BASE_VARIANT:
         raise InputError(f"--variant name {BASE_VARIANT!r} is taken by the base detector")
     strategy, settings = base.strategy, list(base.settings)
-    for item in filter(None, body.split(",")):
+    # A comma starts the next setting only before its ``NAME=``: a value may be a tuple.
+    for item in filter(None, re.split(r",(?=[A-Za-z_][\w.]*=)", body)):
         key, value = parse_setting(item)
         if key == "strategy":
             strategy = str(value)

@@ -65,7 +65,7 @@ from ..config import (
     SelectionConfig,
 )
 from ..result import Grasp, ObjectRegion
-from .candidates import tls_scalar, wrap_scalar
+from .candidates import tls_scalar, wrap_angle, wrap_scalar
 from .selection import CandidateSet
 
 __all__ = ["RankingTerms", "object_order", "rank_order", "ranking_record", "ranking_terms"]
@@ -413,7 +413,7 @@ def steady_choice(order: np.ndarray, terms: RankingTerms, angles_rad: np.ndarray
     angle from the grid's column axis over pi / 2. Ties go to the better-ranked one."""
     best = terms.score[order[0]]
     tied = order[np.round(terms.score[order], 9) >= np.round(best - config.tie_score, 9)]
-    turn = np.abs(np.mod(angles_rad[tied] + np.pi / 2, np.pi) - np.pi / 2)
+    turn = np.abs(wrap_angle(angles_rad[tied]))
     cost = terms.centroid_distance_m[tied] / config.centroid_scale_m + turn / (np.pi / 2)
     return int(tied[np.argmin(np.round(cost, 9))])
 
