@@ -36,6 +36,8 @@ from skelgrasp.scene.plane import (
     _frame_from_plane,
     _local_normals,
     _on_patch,
+    _own_patch,
+    _settled_refit,
     _surface_normal,
     _valid_samples,
 )
@@ -642,8 +644,64 @@ def test_surface_normal_of_an_exact_plane_is_its_normal(tilt_deg):
     pixels = np.flatnonzero(depth > 0)[::97]
     true = -pose[:3, :3].T @ np.array([0.0, 0.0, 1.0])  # world z up, in the camera frame
     true = true if true[2] < 0 else -true
-    start = np.array([0.0, 0.0, -1.0])
+    start = true + [0.0, 0.03, 0.0]  # a fit's normal, a couple of degrees off
+    start /= np.linalg.norm(start)
     np.testing.assert_allclose(_surface_normal(depth, INTR, pixels, start), true, atol=1e-4)
+
+
+def _stereo_steps(
+    depth: np.ndarray, focal_px: float = 525.0, baseline_m: float = 0.075, step_px: float = 0.125
+) -> np.ndarray:
+    """``depth`` as a stereo camera reports it: disparity rounded to ``step_px``."""
+    with np.errstate(divide="ignore"):
+        disparity = np.round(focal_px * baseline_m / depth / step_px) * step_px
+        stepped = focal_px * baseline_m / disparity
+    return np.where(depth > 0, stepped, 0.0).astype(np.float32)
+
+
+@pytest.mark.parametrize("tilt_deg", [0.0, 10.0, 20.0, 30.0])
+def test_a_tote_beside_the_bin_leaves_the_bin_floor_the_support(tilt_deg):
+    """A bin with a 1 cm floor and a second, empty bin (the tote) 15 cm beside it, its
+    floor at the same height, seen through a stereo camera's depth steps from 0.8 m,
+    tilted towards the tote. One hull over both floors would hold the table between
+    them (no walls: "dips"); the bin's own floor, in the middle of the view, has walls
+    all round. The depth steps tilt the floor's local normals by a few degrees (their
+    median followed the steps' treads), which looked like a plane bridging two levels:
+    a walled plane is not tested for that."""
+    intr = Intrinsics(525.0, 525.0, 319.5, 239.5, 640, 480)
+    tote = [tuple(np.array(b) + [0.49, 0.49, 0, 0, 0, 0]) for b in
+            [(-0.17, 0.17, -0.13, 0.13, 0.0, 0.01), *BIN_WALLS]]  # fmt: skip
+    boxes = [TABLE, (-0.17, 0.17, -0.13, 0.13, 0.0, 0.01), *BIN_WALLS, *tote, BOX]
+    pose = look_down(0.0, distance_m=0.8)
+    c, s = math.cos(math.radians(tilt_deg)), math.sin(math.radians(tilt_deg))
+    turn = np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])  # about world y: towards +x
+    pose[:3, :3] = turn @ pose[:3, :3]
+    pose[:3, 3] = -pose[:3, 2] * 0.8
+    depth = _stereo_steps(render(boxes, pose, intr))
+    support = detect(depth, intr, cam_to_base=pose).support
+    assert support.walled and support.model == "plane"
+    floor_below_camera = pose[2, 3] - 0.01
+    assert abs(support.offset_m) == pytest.approx(floor_below_camera, abs=3e-3)
+
+
+def test_a_floor_refit_settles_off_the_table_it_started_on():
+    """A bin's floor (30 x 30 cm, 1 cm up) and a 5 cm ring of table seen around it (the
+    walls hide the rest), on a 5 mm grid 0.8 m below the camera. A plane through the
+    floor's left edge, tilted 1.2 degrees, holds the floor's left part and the table's
+    ring on the right; settled, the refit is the floor."""
+    x, y = np.meshgrid(np.arange(-0.2, 0.2, 0.005), np.arange(-0.2, 0.2, 0.005))
+    floor = (np.abs(x) < 0.15) & (np.abs(y) < 0.15)
+    z = 0.8 - np.where(floor, 0.01, 0.0)  # depth: the camera looks straight down
+    points = np.stack([x.ravel(), y.ravel(), z.ravel()], axis=1)
+    tilt = math.radians(1.2)
+    normal = np.array([-math.sin(tilt), 0.0, -math.cos(tilt)])
+    offset = -float(normal @ [-0.15, 0.0, 0.79])
+    on = np.abs(points @ normal + offset) <= 0.004
+    keep = _own_patch(points, normal, offset, on)[1]
+    n, d, on, own = _settled_refit(points, normal, (offset, on), SupportConfig(), keep)
+    assert math.degrees(math.acos(-n[2])) < 0.01 and d == pytest.approx(0.79, abs=1e-4)
+    np.testing.assert_array_equal(on, floor.ravel())
+    assert floor.ravel()[own].all()
 
 
 def test_on_patch_drops_inliers_where_most_points_are_not():

@@ -17,7 +17,7 @@ import numba as nb
 import numpy as np
 
 from ..config import PlanConfig, SupportConfig
-from .plane import _frame_from_plane, _on_patch, _own_patch, _refit_on_patch, _settled_level
+from .plane import _frame_from_plane, _on_patch, _own_patch, _settled_level, _settled_refit
 
 __all__: list[str] = []
 
@@ -57,7 +57,8 @@ def _bin_floor(
     Among the levels of that normal that the sampled points form within
     ``extent_band_m`` above the plane (a bin standing on the table), or ``below`` it (a
     walled plane that may be a flat box's top inside the bin), the lowest whose own
-    patch spans at least ``_BIN_MIN_M`` and which, refitted on that patch, holds
+    patch spans at least ``_BIN_MIN_M`` and which, refitted on that patch until it
+    settles (:func:`.plane._settled_refit`), holds
     ``_FLOOR_MIN_FRACTION`` of the sample, with walls around it in the whole ``view``'s
     sample (:func:`_walls_around`). The lowest, not the most populated: large flat boxes
     on a bin's floor may hold more points than the floor between them, but the floor is
@@ -75,9 +76,11 @@ def _bin_floor(
         local, keep = _own_patch(sample, normal, offset - level, on)
         if _span(local[keep]) < _BIN_MIN_M:
             continue  # an object's top (the cheap test first: most levels are)
-        n2, d2, on2 = _refit_on_patch(sample, normal, (offset - level, on), support, keep)
+        n2, d2, on2, own = _settled_refit(sample, normal, (offset - level, on), support, keep)
         parallel = float(n2 @ normal) > np.cos(np.radians(5.0))
-        if parallel and on2.sum() >= least and _walls_around(view, n2, d2, support.inlier_m):
+        if parallel and on2.sum() >= least and _walls_around(
+            view, n2, d2, support.inlier_m, sample[own]
+        ):
             return n2, d2, on2
     return None
 
@@ -106,13 +109,29 @@ def _span(patch_local: np.ndarray) -> float:
     return float(np.min(xy.max(axis=0) - xy.min(axis=0)))
 
 
-def _walls_around(sample: np.ndarray, normal: np.ndarray, offset: float, inlier_m: float) -> bool:
+def _walls_around(
+    sample: np.ndarray,
+    normal: np.ndarray,
+    offset: float,
+    inlier_m: float,
+    floor: np.ndarray | None = None,
+) -> bool:
     """Whether walls surround a plane's inliers: on most sides, sampled points within
     ``_WALL_RING_M`` outside their convex hull stand ``_WALL_MIN_M`` above the plane. A
-    large box's top has the lower table all around it instead."""
+    large box's top has the lower table all around it instead.
+
+    ``floor`` (``(M, 3)``, camera frame): the plane's own patch in the fit's sample (the
+    middle of the view), whose hull is then the floor's. Without it, the hull is that of
+    the ``sample``'s inliers on their own patch; but a tilted view may show a second bin
+    (a tote) whose floor is at the same level, and one hull over both floors holds the
+    table between them."""
     frame = _frame_from_plane(normal, offset)
     local = sample @ frame[:3, :3].T + frame[:3, 3]
-    on = _on_patch(local, np.abs(local[:, 2]) <= inlier_m)
+    if floor is None:
+        on = _on_patch(local, np.abs(local[:, 2]) <= inlier_m)
+    else:
+        local = np.concatenate([floor @ frame[:3, :3].T + frame[:3, 3], local])
+        on = np.arange(len(local)) < len(floor)
     if on.sum() < 3:
         return False
     near, cx, cy = _floor_grid(local, on, 2 * _WALL_RING_M, _BIN_CELL_M, _BIN_MAX_M)

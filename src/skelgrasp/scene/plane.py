@@ -262,6 +262,34 @@ def _refit_on_patch(
     return refit, refit_offset, np.abs(points @ refit + refit_offset) <= config.inlier_m
 
 
+def _settled_refit(
+    points: np.ndarray,
+    normal: np.ndarray,
+    level: tuple[float, np.ndarray],
+    config: SupportConfig,
+    keep: np.ndarray,
+) -> tuple[np.ndarray, float, np.ndarray, np.ndarray]:
+    """:func:`_refit_on_patch`, repeated on the refitted plane's own patch until it
+    settles (``_SETTLE_RAD``, at most ``_SETTLE_ROUNDS`` rounds): ``(normal, offset,
+    inliers, patch)``. A floor's level taken along a plane that is a degree off it (one
+    bridging a table and a bin's floor) holds the table's points along one side: the
+    first refit leans towards them, and each round drops more of them (1.16, 0.83, 0.17,
+    0.02 degrees on a simulated bin)."""
+    n, d, on = _refit_on_patch(points, normal, level, config, keep)
+    for _ in range(_SETTLE_ROUNDS):
+        _, keep = _own_patch(points, n, d, on)
+        n2, d2, on2 = _refit_on_patch(points, n, (d, on), config, keep)
+        settled = float(n2 @ n) >= np.cos(_SETTLE_RAD)
+        n, d, on = n2, d2, on2
+        if settled:
+            break
+    return n, d, on, keep
+
+
+_SETTLE_ROUNDS = 4
+_SETTLE_RAD = np.radians(0.05)
+
+
 def _own_patch(
     points: np.ndarray, normal: np.ndarray, offset: float, on: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:

@@ -36,7 +36,8 @@ from .plane import (
     _BRIDGE_RAD,
     _best_level,
     _frame_from_plane,
-    _refit_on_patch,
+    _own_patch,
+    _settled_refit,
     _surface_normal,
     _valid_samples,
     ransac_plane,
@@ -169,17 +170,22 @@ def find_support(
                 "(--plan-in camera)"
             )
         normal, offset, on_plane = fit
-        surface = _surface_normal(depth, intrinsics, sample_px[on_plane], normal)
-        if float(surface @ normal) < np.cos(_BRIDGE_RAD):
-            # The plane bridges two parallel surfaces (a table and a bin's floor a
-            # centimetre above it): the best level of their own normal instead.
-            level = _best_level(sample, surface, support)
-            normal, offset, on_plane = _refit_on_patch(sample, surface, level, support)
         # Walls around the plane: it is a bin's floor, seen from inside the bin, and
         # its own patch fits it best (the table's noise tails may tilt the plane of
         # all the inliers). Otherwise a bin may stand on it (the table), floor above.
-        patch = _refit_on_patch(sample, normal, (offset, on_plane), support)
-        walled = _walls_around(view, patch[0], patch[1], support.inlier_m)
+        patch, walled = _walled_patch(sample, view, (normal, offset, on_plane), support)
+        if not walled:
+            surface = _surface_normal(depth, intrinsics, sample_px[on_plane], normal)
+            if float(surface @ normal) < np.cos(_BRIDGE_RAD):
+                # The plane bridges two parallel surfaces (a table and a bin's floor a
+                # centimetre above it): the best level of their own normal instead. A
+                # walled plane is a floor already: a stereo camera's depth steps tilt
+                # the local normals of a floor seen obliquely by a few degrees.
+                level = _best_level(sample, surface, support)
+                own = _own_patch(sample, surface, *level)[1]
+                bridged = _settled_refit(sample, surface, level, support, own)[:3]
+                patch, walled = _walled_patch(sample, view, bridged, support)
+                normal, offset, on_plane = bridged
         if walled:
             normal, offset, on_plane = patch
         # A bin stands on the table: its floor is the support. Or the walled plane is a
@@ -195,6 +201,21 @@ def find_support(
     return Support(
         model, cam_to_support, normal, offset, fraction, 0.0, len(sample), extent, walled
     )
+
+
+def _walled_patch(
+    sample: np.ndarray,
+    view: np.ndarray,
+    plane: tuple[np.ndarray, float, np.ndarray],
+    support: SupportConfig,
+) -> tuple[tuple[np.ndarray, float, np.ndarray], bool]:
+    """The plane ``(normal, offset, inliers of sample)`` refitted on its own patch until
+    it settles (:func:`.plane._settled_refit`), and whether walls stand around that
+    patch (:func:`.bin_floor._walls_around`)."""
+    normal, offset, on = plane
+    _, own = _own_patch(sample, normal, offset, on)
+    n, d, inliers, own = _settled_refit(sample, normal, (offset, on), support, own)
+    return (n, d, inliers), _walls_around(view, n, d, support.inlier_m, sample[own])
 
 
 def _extent(
