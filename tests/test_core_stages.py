@@ -403,6 +403,34 @@ def test_selection_kernel_matches_reference_with_shadows_and_levels(use_level):
         np.testing.assert_allclose(getattr(fast, name)[ok], getattr(slow, name)[ok], atol=1e-6)
 
 
+@given(st.integers(0, 10_000))
+def test_selection_kernel_matches_reference_on_a_thin_object(seed):
+    """A 5 mm bar on a noisy support (the height map's levels, TOP_M = 10 at the
+    support): the kernel and the reference agree, thin grasps included."""
+    rng = np.random.default_rng(seed)
+    level = (10.0 - rng.normal(0.0, 0.0005, (60, 80))).astype(np.float32)
+    region = np.zeros((60, 80), dtype=bool)
+    region[15:45, 36:42] = True
+    level[region] = 10.0 - 0.005
+    level[rng.random(level.shape) < 0.05] = 0.0  # unknown cells
+    neighbour = rng.integers(0, 2)  # sometimes a 2 cm neighbour beside the bar
+    level[20:30, 46:52] = np.where(neighbour, 10.0 - 0.02, level[20:30, 46:52])
+    intr = Intrinsics(500.0, 500.0, 39.5, 29.5, 80, 60)
+    centres = np.stack([rng.uniform(36, 42, 40), rng.uniform(15, 45, 40)], axis=1)
+    angles = rng.uniform(-np.pi / 2, np.pi / 2, 40)
+    kwargs = dict(region=region, depth=level, intrinsics=intr, centroid_uv=(38.5, 29.5),
+                  px_per_m=400.0, support=(10.0, 0.008))  # fmt: skip
+    thin = SelectionConfig(thin_clearance_m=0.002)
+    fast = evaluate_candidates(centres, angles, config=thin, **kwargs)
+    slow = evaluate_candidates(centres, angles, config=thin, reference=True, **kwargs)
+    np.testing.assert_array_equal(fast.reason, slow.reason)
+    ok = fast.valid
+    assert ok.any()
+    for name in ("centres_uv", "opening_m", "grasp_depth_m", "block_level"):
+        np.testing.assert_allclose(getattr(fast, name)[ok], getattr(slow, name)[ok], atol=1e-6)
+    assert (fast.grasp_depth_m[ok] < 0.005).all()  # the fingers stop above the support
+
+
 @given(st.integers(0, 10_000), st.integers(0, 12))
 def test_spur_pruning_matches_its_array_reference(seed, length_px):
     from skelgrasp.stages.skeleton import _prune_spurs_reference, prune_spurs

@@ -201,6 +201,18 @@ class SupportConfig:
         above the support) to the loops, and keep object regions above the support.
     min_height_m : float
         Height above the plane from which a point belongs to an object.
+    thin_height_m : float or None
+        Ours, on the height map: a part of the cells higher than this above their
+        background, less than half of it above ``min_height_m``, is a thin object (a
+        pen, a card: 2-8 mm) and joins the footprint (:meth:`.HeightMap.footprint`).
+        None (the default) finds none: 0.004 grew the footprints of low objects and
+        found parts of the table in the simulator (isolated random objects, seed 0:
+        86.4 % -> 72.3 % grasp success), and on Cornell's inpainted Kinect frames the
+        pens came out in fragments (17 of 40 either way). The threshold rises with the
+        support's noise (below).
+    thin_noise_factor : float
+        The thin threshold is at least this many times the support's noise, the robust
+        spread of its heights (a noisy sensor finds no thin objects).
     inlier_m : float
         RANSAC inlier distance.
     min_inlier_fraction : float
@@ -213,6 +225,8 @@ class SupportConfig:
     method: Literal["background", "plane"] = "background"
     background_window_m: float = 0.15
     min_height_m: float = 0.008
+    thin_height_m: float | None = None
+    thin_noise_factor: float = 4.0
     inlier_m: float = 0.004
     min_inlier_fraction: float = 0.3
     iterations: int = 200
@@ -222,6 +236,9 @@ class SupportConfig:
     def __post_init__(self) -> None:
         _check_choice("support method", self.method, ("background", "plane"))
         positive_fields(self, "min_height_m", "background_window_m", most=_MOST_LENGTH_M)
+        if self.thin_height_m is not None:
+            positive_fields(self, "thin_height_m", most=_MOST_LENGTH_M)
+        positive_fields(self, "thin_noise_factor", most=100.0, zero_ok=True)
         positive_fields(self, "inlier_m", "min_inlier_fraction", most=1.0)
         _check_int(self, "iterations", most=_MOST_ITERATIONS)
         _check_int(self, "sample_points")
@@ -416,6 +433,18 @@ class SelectionConfig:
         to ``finger_clearance_m`` it is the paper's fixed clearance.
     floor_margin_m : float
         Height above the floor at which the fingertips stop.
+    thin_clearance_m : float or None
+        Ours, on the support (``plan_in="support"``): an object too low for the
+        clearance above (its top less than ``min_finger_clearance_m`` above what is
+        under the fingers, so that they collide, and the fingers' floor the support: a
+        pen, a card) is grasped with the fingertips ``thin_margin_m`` above the highest
+        point under them, when that leaves at least this much of the object between
+        them (0.002 with ``SupportConfig.thin_height_m``, which finds such objects).
+        None (the default) refuses them, as the paper does: 0.002 alone changed the
+        grasps of low objects on Cornell's uneven table (15 of 40 against 17).
+    thin_margin_m : float
+        Height above the highest point under the fingers at which a thin object's
+        fingertips stop.
     opening_weight : float
         Ranking: a candidate's cost is its distance to the centroid plus this times its
         needed opening (both px). 0 is the paper's nearest-the-centroid rule; a positive
@@ -443,12 +472,17 @@ class SelectionConfig:
     finger_placement: Literal["adaptive", "max_opening"] = "adaptive"
     finger_margin_m: float = 0.01
     palm_check: bool = True
+    thin_clearance_m: float | None = None
+    thin_margin_m: float = 0.001
 
     def __post_init__(self) -> None:
         positive_fields(
             self, "finger_clearance_m", "finger_margin_m", "min_finger_clearance_m",
             most=_MOST_LENGTH_M,
         )  # fmt: skip
+        if self.thin_clearance_m is not None:
+            positive_fields(self, "thin_clearance_m", most=_MOST_LENGTH_M)
+        positive_fields(self, "thin_margin_m", most=_MOST_LENGTH_M, zero_ok=True)
         if self.min_finger_clearance_m > self.finger_clearance_m:
             raise InputError(
                 f"min_finger_clearance_m={self.min_finger_clearance_m} exceeds "
@@ -656,6 +690,13 @@ class PlanConfig:
         a cable or a gripper in view is seen. It is still an obstacle to the fingers and
         the palm. A ``workspace_box``'s zmax replaces it. In the camera image
         (``plan_in="camera"``) it holds with ``SupportConfig.method="plane"`` only.
+    shadows : {"bounded", "solid"}
+        What the fingers meet in cells the camera did not see
+        (:mod:`~skelgrasp.scene.shadows`). ``bounded``: a shadow that runs into the
+        seen support is the support; any other is solid up to the line of sight. A
+        grasp whose finger goes down into unseen space reports it
+        (``Grasp.relies_on_unseen``). ``solid``: every unseen cell is solid up to its
+        line of sight, which refuses every such grasp.
     """
 
     cell_m: float = 0.0025
@@ -670,8 +711,10 @@ class PlanConfig:
     table_z_m: float | None = None
     workspace_box: tuple[float, float, float, float, float, float] | None = None
     max_height_m: float = 0.4
+    shadows: Literal["bounded", "solid"] = "bounded"
 
     def __post_init__(self) -> None:
+        _check_choice("shadows", self.shadows, ("bounded", "solid"))
         positive_fields(self, "cell_m", most=0.05)
         if self.cell_m < _MIN_CELL_M:  # finer than any depth camera resolves
             raise InputError(f"cell_m must be at least {_MIN_CELL_M} m, got {self.cell_m!r}")

@@ -9,9 +9,9 @@ With ``DetectorConfig.plan_in="support"`` (the default):
    over the workspace and the support settled on it
    (:func:`~skelgrasp.scene.heightmap.build_heightmap`), the objects' footprint;
 2. stages: boundary score near the footprint, cleanup, then closed loops; beside them,
-   on a helper thread, the footprint's edges, cores and outlines, and the hidden heights
-   of the cells the camera did not see (:attr:`~.scene.heightmap.HeightMap.hidden_m`,
-   for the selection); regions; then per
+   on a helper thread, the footprint's edges, cores and outlines, and the heights the
+   fingers meet in the cells the camera did not see (:mod:`~.scene.shadows`, for the
+   selection); regions; then per
    object skeleton, candidates, selection and ranking (the objects shared by both
    threads; the results do not depend on it);
 3. grasps: each object's best candidate as a pose in the camera, support and base frames
@@ -42,6 +42,7 @@ from .grasps import make_grasp, make_grasp_on_support
 from .result import Detection, Grasp, ObjectRegion, no_grasp_reason
 from .scene.background import image_footprint
 from .scene.heightmap import TOP_M, HeightMap, build_heightmap
+from .scene.shadows import tested_heights
 from .scene.splat import splat_cloud
 from .scene.support import Support, find_support
 from .scene.workspace import check_workspace_mask
@@ -233,7 +234,11 @@ def _detect_from_score(
     ]
 
     grasps = best_grasps(
-        objects, config, lambda obj, i, rank: make_grasp(obj, i, intrinsics, cam_to_base, rank)
+        objects,
+        config,
+        lambda obj, i, rank: make_grasp(
+            obj, i, intrinsics, cam_to_base, rank, depth=depth, config=config
+        ),
     )
     reason = None if grasps else no_grasp_reason(boundary, loops, objects)
     return _detection(
@@ -267,7 +272,8 @@ def _detect_on_support(
     cell = hm.cell_m
     depth_g = np.where(hm.known, TOP_M - hm.height_m, 0).astype(np.float32)
     with timer.stage("footprint"):
-        footprint = hm.footprint(config.support.min_height_m)
+        sup = config.support
+        footprint = hm.footprint(sup.min_height_m, sup.thin_height_m, sup.thin_noise_factor)
         cut = cut_by_the_view(footprint, hm.border, int(np.ceil(plan.wall_margin_m / cell)) + 3)
     stands = bool(footprint.any())
     if stands:
@@ -275,8 +281,8 @@ def _detect_on_support(
         # boundary: on the helper thread it runs beside the boundary score and the walk.
         branch, tracing = StageTimer(), StageTimer()
         job = run_beside(split_footprint, hm, depth_g, footprint, config, color, branch)
-        # Then the hidden heights, which only the selection needs.
-        hidden = run_beside(_trace_hidden, hm, tracing)
+        # Then what the fingers meet in unseen cells, which only the selection needs.
+        unseen = run_beside(_heights_to_test, hm, config, tracing)
     with timer.stage("boundary"):
         score, reach = heightmap_boundary(hm, footprint, config.boundary)
     with timer.stage("cleanup"):
@@ -297,11 +303,12 @@ def _detect_on_support(
             accepted = reach_the_edges(accepted, footprint, EDGE_BAND_CELLS)
     else:
         loops, curves, accepted = [], np.zeros(hm.shape, dtype=bool), []
+    level = None
     if stands:
-        hidden.result()
+        tested = unseen.result()
         timer.merge(tracing)
-    # Unknown cells at their hidden height; traced only where there are objects to test.
-    level = (TOP_M - hm.hidden_m).astype(np.float32) if accepted else None
+        if accepted:
+            level = (TOP_M - tested).astype(np.float32)
     objects = _objects_on_two_threads(
         accepted, depth_g, intrinsics, config, level, timer, 1.0 / cell, hm.workspace
     )
@@ -345,9 +352,12 @@ def _detection(
                      timings_ms=dict(timer.ms), reason=reason, **stages)  # fmt: skip
 
 
-def _trace_hidden(hm: HeightMap, timer: StageTimer) -> None:
+def _heights_to_test(hm: HeightMap, config: DetectorConfig, timer: StageTimer) -> np.ndarray:
+    """The heights the selection tests the cells at: unseen ones by the shadow model."""
     with timer.stage("heightmap"):
-        hm.hidden_m  # noqa: B018 (traced and kept on first use)
+        if config.plan.shadows == "solid":
+            return hm.hidden_m
+        return tested_heights(hm, config.support.min_height_m)
 
 
 def _objects_on_two_threads(
@@ -411,10 +421,12 @@ def _object(
         centres, angles = strategy_candidates(config, part, skeleton[win], (u, v), round_)
         centres = centres + offset
     with timer.stage("selection"):
+        # On the height map the support lies at TOP_M: thin objects on it can be grasped.
+        support = None if px_per_m is None else (TOP_M, config.support.min_height_m)
         evaluate = partial(
             evaluate_candidates, region=region, depth=depth, intrinsics=intrinsics,
             centroid_uv=centroid, gripper=config.gripper, config=config.selection,
-            level=level, px_per_m=px_per_m,
+            level=level, px_per_m=px_per_m, support=support,
         )  # fmt: skip
         cands = inside_workspace(evaluate(centres, angles), workspace)
         if _wants_fallback(config, cands):

@@ -32,7 +32,7 @@ from .result import Detection, Grasp, ObjectRegion
 from .scene.heightmap import TOP_M, HeightMap
 from .stages.candidates import wrap_angle
 from .stages.ranking import GraspMaker, ranked_candidates, ranked_grasp
-from .stages.selection import CandidateSet
+from .stages.selection import CandidateSet, finger_pixels
 
 __all__ = ["NO_UNTRIED_GRASP", "RetryRule", "TriedGrasp", "base_pose", "objects_near"]
 
@@ -169,13 +169,42 @@ def _deproject(u: float, v: float, z: float, intr: Intrinsics) -> np.ndarray:
     return np.array([(u - intr.cx) / intr.fx * z, (v - intr.cy) / intr.fy * z, z])
 
 
+def relies_on_unseen_support(
+    obj: ObjectRegion, i: int, hm: HeightMap, config: DetectorConfig
+) -> bool:
+    """Whether a finger of candidate ``i`` goes down into space the camera did not see:
+    a finger sample on an unknown cell whose line of sight passes above the fingertips
+    (:attr:`HeightMap.hidden_m`), where an object wholly in shadow could stand."""
+    c: CandidateSet = obj.candidates
+    rows, cols = finger_pixels(c, i, config.gripper, config.selection, hm.shape)
+    unseen = ~hm.known[rows, cols]
+    if not unseen.any():
+        return False
+    hidden = hm.hidden_m[rows[unseen], cols[unseen]]
+    return bool(np.any(TOP_M - hidden <= c.block_level[i]))
+
+
+def relies_on_unseen_image(
+    obj: ObjectRegion, i: int, depth: np.ndarray, config: DetectorConfig
+) -> bool:
+    """Whether a finger of candidate ``i`` lies on a pixel without depth (a shadow or a
+    dropout, which the camera-image selection lets the fingers through)."""
+    rows, cols = finger_pixels(obj.candidates, i, config.gripper, config.selection, depth.shape)
+    return bool(np.any(depth[rows, cols] <= 0))
+
+
 def make_grasp(
     obj: ObjectRegion,
     i: int,
     intr: Intrinsics,
     cam_to_base: np.ndarray | None,
     ranking: dict[str, Any] | None = None,
+    *,
+    depth: np.ndarray,
+    config: DetectorConfig,
 ) -> Grasp:
+    """A grasp from camera-image candidate ``i`` of ``obj``, found in ``depth`` (the image
+    the selection tested it on)."""
     c: CandidateSet = obj.candidates
     u, v = (float(x) for x in c.centres_uv[i])
     angle = float(c.angles_rad[i])
@@ -202,6 +231,7 @@ def make_grasp(
         object_id=obj.object_id,
         centroid_distance_px=float(c.centroid_distance_px[i]),
         pose_cam=pose_cam,
+        relies_on_unseen=relies_on_unseen_image(obj, i, depth, config),
         ranking=ranking,
         **extra,  # type: ignore[arg-type]
     )
@@ -276,6 +306,7 @@ def make_grasp_on_support(
         position_support_m=position_s,
         yaw_support_rad=math.atan2(closing_s[1], closing_s[0]),
         centroid_distance_m=math.hypot(x - cu, y - cv),
+        relies_on_unseen=relies_on_unseen_support(obj, i, hm, config),
         ranking=ranking,
         **extra,  # type: ignore[arg-type]
     )
@@ -341,6 +372,8 @@ def grasp_maker(
     else:
 
         def make(o: ObjectRegion, i: int, rank: dict[str, Any] | None) -> Grasp:
-            return make_grasp(o, i, det.intrinsics, cam_to_base, rank)
+            return make_grasp(
+                o, i, det.intrinsics, cam_to_base, rank, depth=det.depth, config=config
+            )
 
     return make

@@ -60,6 +60,12 @@ class Grasp:
         :class:`~skelgrasp.scene.support.Support`).
     centroid_distance_m : float, optional
         Support planning: distance from the centre to the object's centroid.
+    relies_on_unseen : bool
+        A finger goes down into space the camera did not see: on the support, an unseen
+        cell whose line of sight passes above the fingertips, tested as the support
+        continuing under a shadow (``PlanConfig.shadows="bounded"``); in the camera
+        image, a pixel without depth. An object wholly hidden there would stop the
+        finger; ``PlanConfig.shadows="solid"`` refuses such grasps.
     ranking : dict, optional
         Why this candidate won: ``{"method", "score", "terms": {term: value}}``, the
         terms with their units in their names (:mod:`~skelgrasp.stages.ranking`).
@@ -87,6 +93,7 @@ class Grasp:
     position_support_m: np.ndarray | None = None
     yaw_support_rad: float | None = None
     centroid_distance_m: float | None = None
+    relies_on_unseen: bool = False
     ranking: dict[str, Any] | None = None
 
     def corners_uv(self, length_px: float | None = None) -> np.ndarray:
@@ -111,6 +118,7 @@ class Grasp:
             "object_id": self.object_id,
             "centroid_distance_px": round(self.centroid_distance_px, 3),
             "pose_cam": _list(self.pose_cam),
+            "relies_on_unseen": self.relies_on_unseen,
         }
         if self.pose_base is not None:
             out["position_base_m"] = _list(self.position_base_m)

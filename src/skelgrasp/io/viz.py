@@ -115,7 +115,11 @@ def _chosen_label(det: Detection) -> str:
         return "4 chosen grasps"
     off_deg = np.degrees(rank["terms"]["antipodality_rad"])
     width = 100 * rank["terms"]["width_fraction"]
-    return f"4 chosen; 1: score {rank['score']:.2f}, contacts {off_deg:.0f} deg, {width:.0f} % open"
+    unseen = ", a finger in unseen space" if det.grasps[0].relies_on_unseen else ""
+    return (
+        f"4 chosen; 1: score {rank['score']:.2f}, contacts {off_deg:.0f} deg, "
+        f"{width:.0f} % open{unseen}"
+    )
 
 
 def _label(img: np.ndarray, text: str) -> None:
@@ -181,7 +185,9 @@ def stages_image(det: Detection, color: np.ndarray | None = None) -> np.ndarray:
     for rank, g in enumerate(det.grasps):
         thick = 3 if rank == 0 else 1
         draw_grasp(p4, g.u_px, g.v_px, g.angle_rad, g.opening_px, g.breadth_px, _GREEN, thick)
-        cv2.putText(p4, str(rank + 1), (int(g.u_px) + 6, int(g.v_px) - 6),
+        # "?" marks a grasp whose finger goes down into space the camera did not see.
+        name = f"{rank + 1}?" if g.relies_on_unseen else str(rank + 1)
+        cv2.putText(p4, name, (int(g.u_px) + 6, int(g.v_px) - 6),
                     cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1)  # fmt: skip
     _label(p4, _chosen_label(det))
     panels = [p1, p2, p3]

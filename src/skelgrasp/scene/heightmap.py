@@ -21,6 +21,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from functools import cached_property
 
+import cv2
 import numba as nb
 import numpy as np
 
@@ -159,13 +160,52 @@ class HeightMap:
         cells[inside] = fi[inside].astype(np.int64) * cols + fj[inside].astype(np.int64)
         return cells
 
-    def footprint(self, min_height_m: float) -> np.ndarray:
+    def footprint(
+        self, min_height_m: float, thin_height_m: float | None = None, noise_factor: float = 0.0
+    ) -> np.ndarray:
         """The cells of objects ``(R, C)`` bool: known cells more than ``min_height_m``
-        above their local background, within the workspace's heights, in the workspace."""
+        above their local background, within the workspace's heights, in the workspace.
+
+        With ``thin_height_m``, also each 8-connected part of the cells more than the
+        thin threshold above the background of which less than half are such cells and
+        which the workspace's edge does not cut: a thin object (a pen, a card, with its
+        clip or hinge), whole. The thin threshold is ``thin_height_m`` or
+        ``noise_factor`` times the support's noise (:meth:`support_noise_m`), whichever
+        is higher; at ``min_height_m`` or above there are no thin objects. Objects that
+        rise above ``min_height_m`` anywhere keep the footprint they had without it.
+        """
         z_lo, z_hi = self.z_limits_m
-        above = self.known & (self.height_m - self.background_m > min_height_m)
-        above &= (self.height_m > z_lo) & (self.height_m <= z_hi)
-        return above & self.workspace
+        rise = self.height_m - self.background_m
+        inside = self.known & self.workspace & (self.height_m > z_lo) & (self.height_m <= z_hi)
+        above = inside & (rise > min_height_m)
+        if thin_height_m is None:
+            return above
+        thin_m = max(thin_height_m, noise_factor * self.support_noise_m(min_height_m))
+        if thin_m >= min_height_m:
+            return above
+        low = (inside & (rise > thin_m)).astype(np.uint8)
+        n, labels = cv2.connectedComponents(low, connectivity=8)
+        cells = np.bincount(labels.ravel(), minlength=n)
+        tall = np.bincount(labels[above], minlength=n)
+        thin = tall < _THIN_SHARE * cells
+        thin[0] = False  # the background label
+        # A thin part that the workspace's edge cuts is more likely a support's edge (a
+        # table's rim, a bin's foot) than an object: only whole ones count.
+        inner = cv2.erode(self.workspace.astype(np.uint8), np.ones((3, 3), np.uint8),
+                          borderType=cv2.BORDER_CONSTANT, borderValue=0)  # fmt: skip
+        thin[labels[self.workspace & ~inner.astype(bool)]] = False
+        return above | thin[labels]
+
+    def support_noise_m(self, band_m: float) -> float:
+        """The support's noise: the robust spread (1.4826 x the median absolute
+        deviation) of the heights over the local background, on every fourth row and
+        column of the workspace's known cells within ``band_m`` of it; 0 without any."""
+        rise = (self.height_m - self.background_m)[::4, ::4]
+        near = self.known[::4, ::4] & self.workspace[::4, ::4] & (np.abs(rise) < band_m)
+        if not near.any():
+            return 0.0
+        values = rise[near]
+        return float(1.4826 * np.median(np.abs(values - np.median(values))))
 
     def cell_points(self, depth_like: np.ndarray) -> np.ndarray:
         """The cells as an organized cloud ``(R, C, 3)`` float32: ``x = col * cell``,
@@ -372,6 +412,10 @@ def _grid_extent(
     return float(lo[0]), float(hi[1]), max(rows, 1), max(cols, 1)
 
 
+# A part of the thin footprint is a thin object when fewer of its cells than this rise
+# above the footprint's threshold (a pen's clip, a frame's hinge); otherwise it is a
+# taller object's low rim, and the object keeps its footprint.
+_THIN_SHARE = 0.5
 _MAX_CELLS = 4_000_000
 # A grid far larger than the view's pixels is a view the plane does not describe (a few
 # points spread wide): it would hold almost nothing but unknown cells.

@@ -10,6 +10,9 @@ splits into the object part and two finger regions. A candidate is valid when
    fixed ``finger_clearance_m``; by default it shrinks, down to ``min_finger_clearance_m``,
    to what the floor under the fingers allows, so that objects lower than 3 cm stay
    graspable while a neighbour between the fingers' floor and the top still blocks;
+   with ``thin_clearance_m`` set, an object lower than that on the support (a pen, a
+   card) is grasped with the fingertips just above whatever is under them, on the
+   height map;
 3. (ours, ``palm_check``) nothing under the hand body's footprint stands higher than the
    palm's bottom, ``finger_length_m`` above the fingertips at that clearance: a bin's
    wall beside the object, or a taller neighbour, would stop the hand on its way down.
@@ -36,7 +39,14 @@ import numpy as np
 from ..config import GripperConfig, SelectionConfig
 from ..core.camera import Intrinsics
 
-__all__ = ["CandidateSet", "REASONS", "evaluate_candidates", "focal_along", "inside_workspace"]
+__all__ = [
+    "CandidateSet",
+    "REASONS",
+    "evaluate_candidates",
+    "finger_pixels",
+    "focal_along",
+    "inside_workspace",
+]
 
 REASONS = (
     "",  # valid
@@ -149,6 +159,7 @@ def evaluate_candidates(
     config: SelectionConfig = SelectionConfig(),
     level: np.ndarray | None = None,
     px_per_m: float | None = None,
+    support: tuple[float, float] | None = None,
     reference: bool = False,
 ) -> CandidateSet:
     """Test every candidate of one object and measure what it needs.
@@ -178,6 +189,11 @@ def evaluate_candidates(
         Pixels per metre of an orthographic image (a height map); the rectangle sizes
         are then the same everywhere. Defaults to the perspective scale ``f / z`` of
         ``intrinsics`` at each candidate's depth.
+    support : (float, float), optional
+        ``(level, band_m)``: the support surface's value in ``level`` and the height
+        above it within which a point is the support. With it, thin objects are grasped
+        (``SelectionConfig.thin_clearance_m``); the height map's support lies at
+        ``TOP_M``.
     reference : bool
         Use the plain NumPy implementation (the rectangle test vectorized, the rest
         array by array) instead of the numba kernels: slow, for tests.
@@ -193,9 +209,12 @@ def evaluate_candidates(
         centroid_z = zc if zc > 0 else float(np.median(level_region)) if len(level_region) else 0.0
     else:
         centroid_z = np.nan  # measure from each candidate's own surface
-    clearance = np.array(
-        [config.min_finger_clearance_m, config.finger_clearance_m, config.floor_margin_m]
-    )
+    thin = config.thin_clearance_m
+    support_level, band = (np.nan, 0.0) if support is None or thin is None else support
+    clearance = np.array([
+        config.min_finger_clearance_m, config.finger_clearance_m, config.floor_margin_m,
+        np.nan if thin is None else thin, config.thin_margin_m, support_level, band,
+    ])  # fmt: skip
     task = _Task(centres, angles, region, depth, level, intrinsics, centroid_uv, gripper,
                  config, px_per_m, centroid_z, clearance)  # fmt: skip
     return _evaluate_reference(task) if reference else _evaluate(task)
@@ -215,7 +234,8 @@ class _Task(NamedTuple):
     config: SelectionConfig
     px_per_m: float | None
     centroid_z: float  # NaN: measure from each candidate's own surface
-    clearance: np.ndarray  # (min, max, floor margin), metres
+    # (min, max, floor margin, thin least, thin margin, support level, support band), m
+    clearance: np.ndarray
 
 
 def _region_median_depth(region: np.ndarray, depth: np.ndarray) -> float:
@@ -534,8 +554,18 @@ def _test_rectangles_reference(
     floor_left = floor_depth[:, (t < 0)].reshape(n, -1).max(axis=1) if n else ref_z
     floor_right = floor_depth[:, (t >= 0)].reshape(n, -1).max(axis=1) if n else ref_z
     floor = np.minimum(floor_left, floor_right)
+    room = floor - ref_z - clearance[2]
     # No valid pixel under a finger (a shadow): the floor is unknown, descend the least.
-    clear = np.clip(floor - ref_z - clearance[2], clearance[0], clearance[1])
+    clear = np.clip(room, clearance[0], clearance[1])
+    # A thin object on the support, too low for the least clearance: the fingertips
+    # stop just above what is under them.
+    under = np.where(finger_valid, sample_level, np.inf)
+    highest = under.reshape(n, -1).min(axis=1) if n else ref_z
+    thin_clear = highest - ref_z - clearance[4]
+    with np.errstate(invalid="ignore"):
+        low = (highest <= ref_z + clear) & (room < clearance[0])
+        thin = low & (floor >= clearance[5] - clearance[6])
+        clear = np.where(thin & (thin_clear >= clearance[3]), thin_clear, clear)
     too_shallow = sample_level <= (ref_z + clear)[:, None, None]
     collision = (finger_valid & too_shallow).any(axis=(1, 2))
     reason[(reason == 0) & collision] = REASONS.index("finger_collision")
@@ -628,9 +658,13 @@ def _test_rectangles(
 ):  # fmt: skip
     """Test each candidate's rectangle on a one-pixel grid (t along, s across).
 
-    ``clearance`` is ``(min, max, floor_margin)`` in metres: the fingers must clear the
-    top by ``clip(floor - top - floor_margin, min, max)``, where ``floor`` is the
-    shallower of the two finger regions' deepest pixels.
+    ``clearance`` is ``(min, max, floor_margin, thin_least, thin_margin, support_level,
+    support_band)`` in metres: the fingers must clear the top by ``clip(floor - top -
+    floor_margin, min, max)``, where ``floor`` is the shallower of the two finger
+    regions' deepest pixels. Where a finger then collides, that room is under ``min``
+    and the floor is the support (within the band of its level), by ``highest - top -
+    thin_margin`` instead, ``highest`` the finger regions' shallowest pixel, if that is
+    at least ``thin_least`` (a NaN level or least: never).
 
     Returns ``(reason, run_lo, run_hi, surface_z, clearance_used, block_level)``: the
     first rejection reason, the object run along the closing line (first and last t,
@@ -735,11 +769,19 @@ def _test_rectangles(
         if not (left_in and right_in):
             reason[i] = outside
             continue
-        clear = min(floor_l, floor_r) - ref - clearance[2]
+        floor = min(floor_l, floor_r)
+        room = floor - ref - clearance[2]
         # No valid pixel under a finger (a shadow): the floor is unknown, descend the least.
         clear = (
-            clearance[0] if not np.isfinite(clear) else min(max(clear, clearance[0]), clearance[1])
+            clearance[0] if not np.isfinite(room) else min(max(room, clearance[0]), clearance[1])
         )
+        # A thin object on the support, too low for the least clearance: the fingertips
+        # stop just above what is under them.
+        low = lowest <= ref + clear and room < clearance[0]
+        if low and floor >= clearance[5] - clearance[6]:
+            thin = lowest - ref - clearance[4]
+            if thin >= clearance[3]:
+                clear = thin
         used[i] = clear
         block[i] = ref + clear
         if lowest <= ref + clear:  # a finger sample is occupied at the fingers' depth
@@ -749,6 +791,41 @@ def _test_rectangles(
 
 # The same kernel on one thread (``prange`` runs as ``range``).
 _test_rectangles_serial = nb.njit(cache=True, nogil=True)(_test_rectangles.py_func)
+
+
+def finger_pixels(
+    cands: CandidateSet,
+    i: int,
+    gripper: GripperConfig,
+    config: SelectionConfig,
+    shape: tuple[int, int],
+) -> tuple[np.ndarray, np.ndarray]:
+    """``(rows, cols)`` of the samples under candidate ``i``'s two finger regions that
+    lie inside an image of ``shape``: the one-pixel grid the selection tested them on
+    (along the closing line from the object run's first sample, across within the
+    finger's breadth)."""
+    px_per_m = cands.length_px[i] / gripper.max_opening_m
+    thick = gripper.finger_thickness_m * px_per_m
+    lo, hi = float(cands.run_lo_px[i]), float(cands.run_hi_px[i])
+    if config.finger_placement == "adaptive":
+        inner_lo = lo - config.finger_margin_m * px_per_m
+        inner_hi = hi + config.finger_margin_m * px_per_m
+        outer_lo, outer_hi = inner_lo - thick, inner_hi + thick
+    else:
+        outer_lo, outer_hi = -cands.length_px[i] / 2, cands.length_px[i] / 2
+        inner_lo, inner_hi = outer_lo + thick, outer_hi - thick
+    # The tested grid steps from the run's first sample, which the re-centring kept.
+    t = lo + np.arange(np.floor(outer_lo - lo), np.ceil(outer_hi - lo) + 1)
+    t = t[((t >= outer_lo) & (t < inner_lo)) | ((t > inner_hi) & (t <= outer_hi))]
+    half_b = cands.breadth_px[i] / 2
+    s = np.arange(-np.floor(half_b), np.floor(half_b) + 1)
+    angle = float(cands.angles_rad[i])
+    ca, sa = np.cos(angle), np.sin(angle)
+    cu, cv = (float(x) for x in cands.centres_uv[i])
+    cols = np.rint(cu + t[:, None] * ca - s[None, :] * sa).astype(np.int64).ravel()
+    rows = np.rint(cv + t[:, None] * sa + s[None, :] * ca).astype(np.int64).ravel()
+    inside = (rows >= 0) & (rows < shape[0]) & (cols >= 0) & (cols < shape[1])
+    return rows[inside], cols[inside]
 
 
 def joined_candidates(first: CandidateSet, second: CandidateSet) -> CandidateSet:
