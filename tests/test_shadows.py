@@ -9,13 +9,14 @@ from __future__ import annotations
 
 import math
 
+import cv2
 import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
 from skelgrasp import DetectorConfig, Intrinsics, detect, grasps_of
-from skelgrasp.scene.shadows import floor_behind
+from skelgrasp.scene.shadows import _away_from_standing, floor_behind
 from skelgrasp.stages.selection import REASONS, evaluate_candidates, finger_pixels
 from test_plan import TABLE, look_down, render
 
@@ -79,6 +80,22 @@ def test_floor_behind_matches_its_reference(seed):
     slow = _floor_behind_reference(height, known, cam[:2], 0.008, 12)
     np.testing.assert_array_equal(fast[0], slow[0])
     np.testing.assert_array_equal(fast[1], slow[1])
+
+
+@given(st.integers(0, 10_000), st.integers(0, 3))
+def test_away_from_standing_matches_a_dilation(seed, near):
+    """The kernel against its plain reference: backed cells off a square dilation of
+    the seen cells above the floor and the unseen cells not backed."""
+    rng = np.random.default_rng(seed)
+    known = rng.random((15, 18)) > 0.5
+    height = rng.choice([0.0, 0.003, 0.02], size=known.shape).astype(np.float32)
+    backed = ~known & (rng.random(known.shape) > 0.3)
+    stands = (known & (height > 0.008)) | (~known & ~backed)
+    kernel = np.ones((2 * near + 1, 2 * near + 1), np.uint8)
+    grown = cv2.dilate(stands.astype(np.uint8), kernel, borderType=cv2.BORDER_CONSTANT,
+                       borderValue=0).astype(bool)  # fmt: skip
+    got = _away_from_standing(backed, height, known, 0.008, near)
+    np.testing.assert_array_equal(got, backed & ~grown)
 
 
 def test_finger_pixels_are_the_samples_the_selection_tested():

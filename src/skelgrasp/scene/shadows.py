@@ -17,7 +17,7 @@ foot, the first cell the camera saw tells what the shadow runs into:
 - an object, the view's edge or nothing within reach: the object may reach back into the
   shadow, so the cell stays solid up to its line of sight.
 
-Shadow cells within 5 mm of a solid one or of a seen object stay solid too: the walks
+Shadow cells within 5 mm (a square) of a solid one or of a seen object stay solid too: the walks
 fan out from the camera and may pass a hidden object's corner, and a top seen at a
 grazing angle has its samples cells apart. Beyond that, the object casting the shadow
 is assumed to end at its visible edge, within the finger margin
@@ -28,7 +28,6 @@ seen at 45 degrees.
 
 from __future__ import annotations
 
-import cv2
 import numba as nb
 import numpy as np
 
@@ -110,15 +109,38 @@ def tested_heights(hm: HeightMap, floor_m: float) -> np.ndarray:
     if hm.known.all():
         return hidden
     reach = int(np.ceil(_HIDDEN_REACH_M / hm.cell_m))
-    backed, beyond = floor_behind(hm.height_m, hm.known, hm.camera_cell, floor_m, reach)
+    height = np.ascontiguousarray(hm.height_m, dtype=np.float32)
+    known = np.ascontiguousarray(hm.known, dtype=np.bool_)
+    backed, beyond = floor_behind(height, known, hm.camera_cell, floor_m, reach)
     # Near what stands, a shadow is not taken for the support: a walk beside a hidden
     # object's seen part may pass its corner by a cell or two (the lines fan out from
     # the camera), and the object casting the shadow may end a few cells beyond its last
     # seen one (seen at a grazing angle, its top's samples lie cells apart).
-    side = 2 * int(np.ceil(_NEAR_M / hm.cell_m)) + 1
-    stands = (~hm.known & ~backed) | (hm.known & (hm.height_m > floor_m))
-    backed &= ~cv2.dilate(stands.astype(np.uint8), np.ones((side, side), np.uint8)).astype(bool)
+    near = int(np.ceil(_NEAR_M / hm.cell_m))
+    backed = _away_from_standing(backed, height, known, floor_m, near)
     return np.where(backed, np.minimum(beyond, hidden), hidden).astype(np.float32)
+
+
+@nb.njit(cache=True, nogil=True)
+def _away_from_standing(backed, height, known, floor_m, near):  # pragma: no cover
+    """``backed`` without the cells within ``near`` cells (a square) of a seen cell
+    higher than ``floor_m`` or of an unknown cell that is not backed."""
+    rows, cols = backed.shape
+    out = backed.copy()
+    for i in range(rows):
+        for j in range(cols):
+            if not backed[i, j]:
+                continue
+            a = max(i - near, 0)
+            while out[i, j] and a < min(i + near + 1, rows):
+                for b in range(max(j - near, 0), min(j + near + 1, cols)):
+                    if (known[a, b] and height[a, b] > floor_m) or (
+                        not known[a, b] and not backed[a, b]
+                    ):
+                        out[i, j] = False
+                        break
+                a += 1
+    return out
 
 
 _NEAR_M = 0.005
