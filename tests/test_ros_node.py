@@ -162,6 +162,7 @@ def test_service_returns_the_grasps_of_detect(ros_env, node, frame, demo, capsys
         assert got["opening_m"] == pytest.approx(want.opening_m, abs=1e-12)
         assert got["frame_id"] == "camera_depth_optical_frame"
         assert got["score"] == pytest.approx(1 / (1 + want.centroid_distance_px))
+        assert got["relies_on_unseen"] == want.relies_on_unseen
     # The orientation is the grasp's rotation as a unit quaternion (x, y, z, w).
     from scipy.spatial.transform import Rotation
 

@@ -40,7 +40,7 @@ def _grasps(grasps) -> list[dict]:
          "orientation": [g.pose.pose.orientation.x, g.pose.pose.orientation.y,
                          g.pose.pose.orientation.z, g.pose.pose.orientation.w],
          "frame_id": g.pose.header.frame_id, "opening_m": g.opening_m, "score": g.score,
-         "u_px": g.u_px, "v_px": g.v_px}
+         "u_px": g.u_px, "v_px": g.v_px, "relies_on_unseen": bool(g.relies_on_unseen)}
         for g in grasps
     ]  # fmt: skip
 

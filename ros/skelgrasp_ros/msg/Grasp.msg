@@ -13,3 +13,6 @@ float64 u_px
 float64 v_px
 float64 angle_rad
 int32 object_id
+# A finger goes down into space the camera did not see (an occlusion shadow taken for
+# the support, or pixels without depth): an object wholly hidden there would stop it.
+bool relies_on_unseen

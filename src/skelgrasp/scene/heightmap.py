@@ -171,8 +171,9 @@ class HeightMap:
         which the workspace's edge does not cut: a thin object (a pen, a card, with its
         clip or hinge), whole. The thin threshold is ``thin_height_m`` or
         ``noise_factor`` times the support's noise (:meth:`support_noise_m`), whichever
-        is higher; at ``min_height_m`` or above there are no thin objects. Objects that
-        rise above ``min_height_m`` anywhere keep the footprint they had without it.
+        is higher; at ``min_height_m`` or above there are no thin objects. A part of
+        which half or more rises above ``min_height_m`` (a taller object and its low
+        rim) keeps the footprint it had without it.
         """
         z_lo, z_hi = self.z_limits_m
         rise = self.height_m - self.background_m

@@ -190,6 +190,7 @@ class GraspNode:
             m.score = 1.0 / (1.0 + float(g.centroid_distance_px))
             m.u_px, m.v_px, m.angle_rad = float(g.u_px), float(g.v_px), float(g.angle_rad)
             m.object_id = int(g.object_id)
+            m.relies_on_unseen = bool(g.relies_on_unseen)
             out.append(m)
         return out
 
