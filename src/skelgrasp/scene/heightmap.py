@@ -336,6 +336,13 @@ def _fill_pinholes(height, known):  # pragma: no cover
     return out_h, out_k
 
 
+@nb.njit(cache=True, inline="always")
+def ray_cell(i, j, di, dj, t):  # pragma: no cover
+    """The cell ``(row, col)`` nearest the point ``t`` steps of ``(di, dj)`` from cell
+    ``(i, j)``: how the line-of-sight walks over the grid round."""
+    return int(np.floor(i + di * t + 0.5)), int(np.floor(j + dj * t + 0.5))
+
+
 @nb.njit(cache=True, nogil=True, parallel=True)
 def _hidden_heights(height, known, cam_u, cam_v, cam_h, top, max_steps):  # pragma: no cover
     rows, cols = height.shape
@@ -357,8 +364,7 @@ def _hidden_heights(height, known, cam_u, cam_v, cam_h, top, max_steps):  # prag
                 t = s / dist
                 if (top - t * cam_h) / (1.0 - t) <= best:
                     break  # nothing higher along the ray can hide more
-                a = int(np.floor(i + dv * t + 0.5))
-                b = int(np.floor(j + du * t + 0.5))
+                a, b = ray_cell(i, j, dv, du, t)
                 if a < 0 or b < 0 or a >= rows or b >= cols:
                     break
                 if known[a, b]:

@@ -267,14 +267,15 @@ def _settled_refit(
     normal: np.ndarray,
     level: tuple[float, np.ndarray],
     config: SupportConfig,
-    keep: np.ndarray,
+    keep: np.ndarray | None = None,
 ) -> tuple[np.ndarray, float, np.ndarray, np.ndarray]:
-    """:func:`_refit_on_patch`, repeated on the refitted plane's own patch until it
-    settles (``_SETTLE_RAD``, at most ``_SETTLE_ROUNDS`` rounds): ``(normal, offset,
-    inliers, patch)``. A floor's level taken along a plane that is a degree off it (one
-    bridging a table and a bin's floor) holds the table's points along one side: the
-    first refit leans towards them, and each round drops more of them (1.16, 0.83, 0.17,
-    0.02 degrees on a simulated bin)."""
+    """:func:`_refit_on_patch` (from the patch ``keep``, else the plane's own),
+    repeated on the refitted plane's own patch until it settles (``_SETTLE_RAD``, at
+    most ``_SETTLE_ROUNDS`` rounds): ``(normal, offset, inliers, patch)``. A floor's
+    level taken along a plane that is a degree off it (one bridging a table and a bin's
+    floor) holds the table's points along one side: the first refit leans towards
+    them, and each round drops more of them (1.16, 0.83, 0.17, 0.02 degrees on a
+    simulated bin)."""
     n, d, on = _refit_on_patch(points, normal, level, config, keep)
     for _ in range(_SETTLE_ROUNDS):
         _, keep = _own_patch(points, n, d, on)

@@ -31,7 +31,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from .heightmap import _HIDDEN_REACH_M, HeightMap
+from .heightmap import _HIDDEN_REACH_M, HeightMap, ray_cell
 
 __all__ = ["floor_behind", "tested_heights"]
 
@@ -53,8 +53,7 @@ def _floor_behind(height, known, cam_u, cam_v, floor_m, max_steps):  # pragma: n
             du /= dist
             dv /= dist
             for s in range(1, max_steps + 1):
-                a = int(np.floor(i + dv * s + 0.5))
-                b = int(np.floor(j + du * s + 0.5))
+                a, b = ray_cell(i, j, dv, du, s)
                 if a < 0 or b < 0 or a >= rows or b >= cols:
                     break
                 if known[a, b]:

@@ -36,7 +36,6 @@ from .plane import (
     _BRIDGE_RAD,
     _best_level,
     _frame_from_plane,
-    _own_patch,
     _settled_refit,
     _surface_normal,
     _valid_samples,
@@ -182,8 +181,7 @@ def find_support(
                 # walled plane is a floor already: a stereo camera's depth steps tilt
                 # the local normals of a floor seen obliquely by a few degrees.
                 level = _best_level(sample, surface, support)
-                own = _own_patch(sample, surface, *level)[1]
-                bridged = _settled_refit(sample, surface, level, support, own)[:3]
+                bridged = _settled_refit(sample, surface, level, support)[:3]
                 patch, walled = _walled_patch(sample, view, bridged, support)
                 normal, offset, on_plane = bridged
         if walled:
@@ -213,8 +211,7 @@ def _walled_patch(
     it settles (:func:`.plane._settled_refit`), and whether walls stand around that
     patch (:func:`.bin_floor._walls_around`)."""
     normal, offset, on = plane
-    _, own = _own_patch(sample, normal, offset, on)
-    n, d, inliers, own = _settled_refit(sample, normal, (offset, on), support, own)
+    n, d, inliers, own = _settled_refit(sample, normal, (offset, on), support)
     return (n, d, inliers), _walls_around(view, n, d, support.inlier_m, sample[own])
 
 
